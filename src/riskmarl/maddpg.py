@@ -1,0 +1,513 @@
+"""MADDPG and RC-MADDPG in one trainer, readable top to bottom.
+
+MADDPG (Lowe et al. 2017) as the openai/maddpg reference runs it (SPEC.md section 2),
+and RC-MADDPG (the paper, SPEC.md section 3): MADDPG plus a second-moment critic per
+agent, a variance-of-return estimate and a Lagrange multiplier on the slowest
+timescale. ``algo="maddpg"`` is this trainer with the risk part switched off.
+
+Everything a run does is a pure function of its state: ``Trainer.train_chunk`` runs
+``n_rounds`` rounds (``train_every`` environment frames, then one update of every
+agent) inside ``jit`` + ``lax.scan``, for all seeds at once with ``vmap``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from riskmarl import risk
+from riskmarl.keepaway import ACTION_DIM, EnvState, KeepAway, float_dtype
+from riskmarl.networks import mlp_apply, mlp_flops, mlp_init
+from riskmarl.replay import Replay, replay_add, replay_init, replay_sample
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of range; the message says which and why."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """One training run (all its seeds). Defaults are the openai/maddpg reference and the paper."""
+
+    algo: Literal["maddpg", "rc-maddpg"] = "maddpg"
+    """``maddpg`` (risk-neutral) or ``rc-maddpg`` (variance-of-return constrained, the paper)."""
+    adversaries: int = 1
+    """N, the number of adversaries (>= 1)."""
+    good: int = 1
+    """M, the number of good agents (>= 1)."""
+    dynamics: Literal["classic", "mpe2"] = "classic"
+    """Environment physics: ``classic`` (openai MPE, the paper's) or ``mpe2`` (Farama)."""
+    action_head: Literal["gumbel", "gaussian"] = "gumbel"
+    """``gumbel``: 5 logits, soft Gumbel-softmax samples (reference). ``gaussian``: tanh-bounded
+    deterministic actor in [0,1]^5 plus Gaussian noise (continuous actions; use with mpe2)."""
+    episodes: int = 60_000
+    """Training episodes per seed (25 frames each); a multiple of train_every / 25."""
+    seed: int = 0
+    """Seed of the first run; the runs use seed, seed+1, ..."""
+    seeds: int = 1
+    """Independent runs trained together in one program (vmapped)."""
+    gamma: float = 0.95
+    """Discount factor."""
+    lr_critic: float = 1e-2
+    """Adam step size of the critics (the fastest timescale)."""
+    lr_actor: float | None = None
+    """Adam step size of the actors; default 1e-2 for maddpg (reference), 5e-3 for rc-maddpg (authors)."""
+    tau: float = 0.01
+    """Soft target update rate, applied after every update."""
+    batch_size: int = 1024
+    """Transitions per update (all agents use the same sampled indices)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions (stored as compact physical states)."""
+    warmup: int = 25_600
+    """Frames collected before the first update (batch_size * 25 in the reference)."""
+    train_every: int = 100
+    """Frames between two updates of every agent."""
+    hidden: int = 64
+    """Width of the two hidden layers of every actor and critic."""
+    grad_clip: float = 0.5
+    """Gradient norm clip (0 disables)."""
+    clip_mode: Literal["per-variable", "global"] = "per-variable"
+    """``per-variable``: each weight/bias clipped alone (openai); ``global``: one norm per network."""
+    logit_reg: float = 1e-3
+    """Weight of mean(logits^2) in the actor loss (reference)."""
+    other_actions: Literal["replay", "current"] = "replay"
+    """Other agents' actions in the actor loss: from the replay batch (reference) or sampled
+    from their current policies."""
+    bootstrap_at_time_limit: bool = True
+    """Bootstrap through the 25-step time limit as the reference does (critics then estimate an
+    episode that continues). False masks the bootstrap at step 25 (finite-horizon return)."""
+    critic_sees_time: bool = False
+    """Append the normalised step t/25 to the centralised critics' input (actors never see it)."""
+    exploration_std: float = 0.1
+    """Std of the Gaussian exploration noise (gaussian head only)."""
+    constraint: Literal["target", "actor"] = "target"
+    """Where the variance constraint acts (rc-maddpg): ``target`` = Algorithm 1 line 9, penalty in
+    the actor's critic target; ``actor`` = mean-variance term in the actor loss (a heuristic)."""
+    delta: tuple[float, ...] = ()
+    """Variance bound delta_i: one value for every agent, or one per agent in world order."""
+    lr_lambda: float = 1e-3
+    """Step size b of the Lagrange multiplier (the slowest timescale)."""
+    lambda_init: float = 0.0
+    """Initial multiplier."""
+    lambda_max: float = 100.0
+    """Upper end of the multiplier's projection interval [0, lambda_max]."""
+    multiplier: Literal["gradient", "pid"] = "gradient"
+    """Multiplier update: projected gradient ascent (paper) or PID Lagrangian (Stooke et al. 2020)."""
+    pid_kp: float = 1.0
+    """PID: proportional gain."""
+    pid_ki: float = 1e-3
+    """PID: integral gain."""
+    pid_kd: float = 1.0
+    """PID: derivative gain."""
+    pid_ema: float = 0.05
+    """PID: EMA rate of the error and of the variance estimate."""
+    pid_delay: int = 10
+    """PID: updates between the two variance values whose difference is the derivative."""
+    start_states: int = 128
+    """Fresh start states averaged in the multiplier's estimate Lambda_hat(s0)."""
+    variance_samples: int = 4
+    """Sampled joint actions K per state in the variance estimate of a stochastic policy."""
+    schedule: Literal["constant", "decay"] = "constant"
+    """Step sizes: constant (default) or a_n = a_0 / (1 + n / decay_updates)^p with p = 0.6
+    (critic), 0.8 (actor), 1.0 (multiplier), which satisfies the two-timescale conditions."""
+    decay_updates: int = 1000
+    """Updates after which a decaying step size has fallen by 2^p."""
+
+    @property
+    def actor_lr(self) -> float:
+        if self.lr_actor is not None:
+            return self.lr_actor
+        return 1e-2 if self.algo == "maddpg" else 5e-3
+
+    @property
+    def n_agents(self) -> int:
+        return self.adversaries + self.good
+
+    @property
+    def risk(self) -> bool:
+        return self.algo == "rc-maddpg"
+
+    @property
+    def total_rounds(self) -> int:
+        return self.episodes * 25 // self.train_every
+
+    def deltas(self) -> np.ndarray:
+        d = np.asarray(self.delta, np.float64)
+        return np.broadcast_to(d, (self.n_agents,)) if d.size == 1 else d
+
+    def validate(self) -> "Config":
+        """Raise ConfigError naming the first bad value and what is allowed."""
+
+        def need(ok, msg):
+            if not ok:
+                raise ConfigError(msg)
+
+        for name in ("adversaries", "good", "episodes", "seeds", "batch_size", "buffer_size",
+                     "train_every", "hidden", "start_states", "variance_samples", "pid_delay",
+                     "decay_updates"):
+            v = getattr(self, name)
+            need(isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"--{name.replace('_', '-')} must be an integer >= 1, got {v!r}")
+        need(self.algo in ("maddpg", "rc-maddpg"), f"unknown algo {self.algo!r}; allowed: maddpg, rc-maddpg")
+        need(self.dynamics in ("classic", "mpe2"), f"unknown dynamics {self.dynamics!r}; allowed: classic, mpe2")
+        need(self.warmup >= 0, f"--warmup must be >= 0, got {self.warmup}")
+        need(self.warmup <= self.buffer_size, f"--warmup ({self.warmup}) cannot exceed --buffer-size ({self.buffer_size})")
+        need(self.train_every % 25 == 0 or 25 % self.train_every == 0,
+             f"--train-every must divide 25 or be a multiple of 25, got {self.train_every}")
+        need((self.episodes * 25) % self.train_every == 0,
+             f"--episodes x 25 must be a multiple of --train-every ({self.train_every}); got {self.episodes} episodes")
+        need(0.0 <= self.gamma < 1.0, f"--gamma must be in [0, 1), got {self.gamma}")
+        need(0.0 < self.tau <= 1.0, f"--tau must be in (0, 1], got {self.tau}")
+        for name in ("lr_critic", "lr_lambda"):
+            need(getattr(self, name) > 0, f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
+        need(self.actor_lr > 0, f"--lr-actor must be > 0, got {self.lr_actor}")
+        need(self.grad_clip >= 0, f"--grad-clip must be >= 0 (0 disables), got {self.grad_clip}")
+        need(self.exploration_std >= 0, f"--exploration-std must be >= 0, got {self.exploration_std}")
+        need(self.lambda_max > 0, f"--lambda-max must be > 0, got {self.lambda_max}")
+        need(0 <= self.lambda_init <= self.lambda_max,
+             f"--lambda-init must be in [0, lambda-max={self.lambda_max}], got {self.lambda_init}")
+        need(0 < self.pid_ema <= 1, f"--pid-ema must be in (0, 1], got {self.pid_ema}")
+        for name in ("pid_kp", "pid_ki", "pid_kd"):
+            need(getattr(self, name) >= 0, f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+        if self.risk:
+            d = np.asarray(self.delta, np.float64)
+            need(d.size in (1, self.n_agents),
+                 f"--delta needs 1 value or {self.n_agents} (one per agent, adversaries first), got {d.size}")
+            need(bool(np.all(np.isfinite(d))) and bool(np.all(d >= 0)), f"--delta must be >= 0, got {list(self.delta)}")
+        else:
+            need(len(self.delta) == 0, "--delta is only used with --algo rc-maddpg")
+        return self
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RunState:
+    """Everything one seed's run needs to continue (a pytree; vmapped over seeds)."""
+
+    actors: tuple  # one MLP per agent
+    actors_target: tuple
+    critics: list  # MLP whose leaves carry leading axes (critic kind, agent)
+    critics_target: list
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    lam: jax.Array  # (A,) Lagrange multipliers
+    pid: risk.PIDState
+    env_state: EnvState
+    episode_return: jax.Array  # (A,) running return of the current episode
+    replay: Replay
+    n_updates: jax.Array  # () int32
+    key: jax.Array
+
+
+def _clip(grads, max_norm: float, mode: str, lead: int):
+    """Gradient clipping: per variable (openai's clip_by_norm) or one norm per network.
+
+    ``lead`` leading axes index separate networks stacked in one leaf.
+    """
+    if max_norm <= 0:
+        return grads
+
+    def sq(g):
+        return jnp.sum(g**2, axis=tuple(range(lead, g.ndim)), keepdims=True)
+
+    def scale(norm2):
+        return jnp.minimum(1.0, max_norm / jnp.maximum(jnp.sqrt(norm2), 1e-12))
+
+    if mode == "per-variable":
+        return jax.tree_util.tree_map(lambda g: g * scale(sq(g)), grads)
+    leaves = jax.tree_util.tree_leaves(grads)
+    total = sum(sq(g).reshape(g.shape[:lead]) for g in leaves)
+    s = scale(total)
+    return jax.tree_util.tree_map(lambda g: g * s.reshape(s.shape + (1,) * (g.ndim - lead)), grads)
+
+
+class Trainer:
+    """Pure functions of one configuration: ``init``, ``collect``, ``update``, ``train_chunk``."""
+
+    def __init__(self, config: Config):
+        self.cfg = config.validate()
+        c = self.cfg
+        self.env = KeepAway(c.adversaries, c.good, c.dynamics, "vector")
+        self.dtype = float_dtype()
+        self.T = self.env.max_steps
+        # critic kinds stacked on one axis: Q (maddpg); Q, W (actor mode); Q_pen, Q, W (target mode)
+        self.critic_kinds = 1 if not c.risk else (2 if c.constraint == "actor" else 3)
+        self.q_moment = 1 if self.critic_kinds == 3 else 0
+        self.w_moment = self.critic_kinds - 1
+        A = c.n_agents
+        self.actor_sizes = [(d, c.hidden, c.hidden, ACTION_DIM) for d in self.env.obs_dims]
+        self.critic_in = sum(self.env.obs_dims) + A * ACTION_DIM + int(c.critic_sees_time)
+        self.critic_sizes = (self.critic_in, c.hidden, c.hidden, 1)
+        self.actor_opt = optax.adam(self._rate(c.actor_lr, 0.8))
+        self.critic_opt = optax.adam(self._rate(c.lr_critic, 0.6))
+        self.delta = jnp.asarray(c.deltas() if c.risk else np.zeros(A), self.dtype)
+
+    def _rate(self, base: float, power: float):
+        if self.cfg.schedule == "constant":
+            return base
+        return lambda n: base / (1.0 + n / self.cfg.decay_updates) ** power
+
+    # ------------------------------------------------------------------ init
+    def init(self, seed: jax.Array) -> RunState:
+        c = self.cfg
+        key = jax.random.PRNGKey(seed)
+        key, k_act, k_crit, k_env = jax.random.split(key, 4)
+        actors = tuple(mlp_init(k, s, self.dtype) for k, s in zip(jax.random.split(k_act, c.n_agents), self.actor_sizes))
+        crit_keys = jax.random.split(k_crit, self.critic_kinds * c.n_agents).reshape(self.critic_kinds, c.n_agents, -1)
+        critics = jax.vmap(jax.vmap(lambda k: mlp_init(k, self.critic_sizes, self.dtype)))(crit_keys)
+        env_state = self.env.reset_state(k_env)
+        return RunState(
+            actors=actors,
+            actors_target=jax.tree_util.tree_map(jnp.copy, actors),  # own buffers: runs are donated
+            critics=critics,
+            critics_target=jax.tree_util.tree_map(jnp.copy, critics),
+            actor_opt=self.actor_opt.init(actors),
+            critic_opt=self.critic_opt.init(critics),
+            lam=jnp.full((c.n_agents,), c.lambda_init, self.dtype),
+            pid=risk.pid_init(c.n_agents, c.pid_delay, self.dtype),
+            env_state=env_state,
+            episode_return=jnp.zeros((c.n_agents,), self.dtype),
+            replay=replay_init(env_state, (c.n_agents, ACTION_DIM), c.buffer_size, self.dtype),
+            n_updates=jnp.int32(0),
+            key=key,
+        )
+
+    # ------------------------------------------------------------------ policies
+    def policy(self, actors, obs, key, mode: Literal["explore", "sample", "argmax", "mean"]):
+        """Joint action (..., A, 5) of all agents from their observations.
+
+        ``explore``: behaviour action (Gumbel-softmax sample, or mean + Gaussian noise);
+        ``sample``: the same without the Gaussian head's noise; ``argmax``: greedy
+        one-hot (gumbel) or the mean (gaussian). Returns (actions, raw outputs).
+        """
+        keys = jax.random.split(key, self.cfg.n_agents)
+        raw = [mlp_apply(p, o) for p, o in zip(actors, obs)]
+        acts = [self._head(out, k, mode) for out, k in zip(raw, keys)]
+        return jnp.stack(acts, axis=-2), raw
+
+    def _head(self, out, key, mode):
+        if self.cfg.action_head == "gumbel":
+            if mode == "argmax":
+                return jax.nn.one_hot(jnp.argmax(out, axis=-1), ACTION_DIM, dtype=out.dtype)
+            return jax.nn.softmax(out + jax.random.gumbel(key, out.shape, out.dtype), axis=-1)
+        mean = 0.5 * (jnp.tanh(out) + 1.0)
+        if mode == "explore":
+            noise = self.cfg.exploration_std * jax.random.normal(key, out.shape, out.dtype)
+            return jnp.clip(mean + noise, 0.0, 1.0)
+        return mean
+
+    def _target_mode(self):
+        # target actions: Gumbel samples of the target actors (reference); DDPG's mean otherwise
+        return "sample" if self.cfg.action_head == "gumbel" else "argmax"
+
+    # ------------------------------------------------------------------ critics
+    def critic_input(self, obs, actions, t):
+        """[x = all observations, a_1..a_n (, t/25)] with batch axes leading."""
+        parts = list(obs) + [actions.reshape(actions.shape[:-2] + (-1,))]
+        if self.cfg.critic_sees_time:
+            parts.append((t / self.T).astype(self.dtype)[..., None])
+        return jnp.concatenate(parts, axis=-1)
+
+    @staticmethod
+    def critics_apply(critics, inp):
+        """Every stacked critic on the same input: (kinds, A, *batch)."""
+        f = lambda p: mlp_apply(p, inp)[..., 0]  # noqa: E731
+        return jax.vmap(jax.vmap(f))(critics)
+
+    @staticmethod
+    def critic_kind(critics, kind: int):
+        return jax.tree_util.tree_map(lambda p: p[kind], critics)
+
+    def state_variance(self, critics, actors, obs, t, key):
+        """Lambda(x) of every agent at each state, averaged over K sampled joint actions (SPEC 3)."""
+        K = self.cfg.variance_samples
+        keys = jax.random.split(key, K)
+        acts = jax.vmap(lambda k: self.policy(actors, obs, k, "sample")[0])(keys)  # (K, *batch, A, 5)
+        inp = jax.vmap(lambda a: self.critic_input(obs, a, t))(acts)
+        pair = jax.tree_util.tree_map(lambda p: p[self.q_moment :], critics)  # the (Q, W) moment critics
+        moments = jax.vmap(lambda x: self.critics_apply(pair, x))(inp)  # (K, 2, A, *batch)
+        return risk.variance_of_return(moments[:, 1], moments[:, 0])
+
+    def start_state_variance(self, critics, actors, key, n_states: int):
+        """Lambda_hat(s0): the critics' variance estimate averaged over fresh start states, (A,)."""
+        k_states, k_act = jax.random.split(key)
+        states = jax.vmap(self.env.reset_state)(jax.random.split(k_states, n_states))
+        obs = jax.vmap(self.env.observations)(states)
+        return jnp.mean(self.state_variance(critics, actors, obs, states.t, k_act), axis=-1)
+
+    # ------------------------------------------------------------------ acting
+    def collect(self, run: RunState) -> tuple[RunState, dict]:
+        """``train_every`` frames of the behaviour policy, stored in the replay buffer."""
+        key, k_frames = jax.random.split(run.key)
+
+        def frame(carry, k):
+            state, ep_ret = carry
+            k_act, k_reset = jax.random.split(k)
+            actions, _ = self.policy(run.actors, self.env.observations(state), k_act, "explore")
+            _, new_state, rewards, done, _ = self.env.step(k_reset, state, actions)
+            ep_ret = ep_ret + rewards
+            finished = jnp.where(done, ep_ret, 0.0)
+            return (new_state, jnp.where(done, 0.0, ep_ret)), (state, actions, finished, done)
+
+        (env_state, ep_ret), (states, actions, finished, done) = jax.lax.scan(
+            frame, (run.env_state, run.episode_return), jax.random.split(k_frames, self.cfg.train_every)
+        )
+        run = dataclasses.replace(
+            run, env_state=env_state, episode_return=ep_ret, replay=replay_add(run.replay, states, actions), key=key
+        )
+        return run, {"return_sum": finished.sum(0), "episodes": done.sum()}
+
+    # ------------------------------------------------------------------ learning
+    def update(self, run: RunState) -> tuple[RunState, dict]:
+        """One critic step, one actor step and one multiplier step for every agent."""
+        c = self.cfg
+        key, k_batch, k_next, k_var, k_actor, k_s0 = jax.random.split(run.key, 6)
+        s, a = replay_sample(run.replay, k_batch, c.batch_size)
+        obs = jax.vmap(self.env.observations)(s)
+        s_next = jax.vmap(self.env.physics_step)(s, a)
+        r = jax.vmap(self.env.rewards)(s_next).T  # (A, B)
+        obs_next = jax.vmap(self.env.observations)(s_next)
+        mask = jnp.ones_like(r[0]) if c.bootstrap_at_time_limit else (s_next.t < self.T).astype(self.dtype)
+
+        a_next, _ = self.policy(run.actors_target, obs_next, k_next, self._target_mode())
+        nxt = self.critics_apply(run.critics_target, self.critic_input(obs_next, a_next, s_next.t))
+        q_next, w_next = nxt[self.q_moment], nxt[self.w_moment]
+        targets = [risk.q_target(r, q_next, c.gamma, mask)]
+        if self.critic_kinds == 3:  # target mode: the actor's critic learns the penalised reward
+            variance = self.state_variance(run.critics, run.actors, obs, s.t, k_var)
+            r_pen = risk.penalised_reward(r, run.lam[:, None], variance, self.delta[:, None])
+            targets.insert(0, risk.q_target(r_pen, nxt[0], c.gamma, mask))
+        if self.critic_kinds >= 2:
+            targets.append(risk.second_moment_target(r, q_next, w_next, c.gamma, mask))
+        y = jax.lax.stop_gradient(jnp.stack(targets))  # (kinds, A, B)
+
+        inp = self.critic_input(obs, a, s.t)
+
+        def critic_loss(critics):
+            per = jnp.mean((self.critics_apply(critics, inp) - y) ** 2, axis=-1)  # (kinds, A)
+            return per.sum(), per
+
+        (_, critic_losses), g = jax.value_and_grad(critic_loss, has_aux=True)(run.critics)
+        g = _clip(g, c.grad_clip, c.clip_mode, lead=2)
+        upd, critic_opt = self.critic_opt.update(g, run.critic_opt, run.critics)
+        critics = optax.apply_updates(run.critics, upd)
+
+        if c.other_actions == "current":
+            others, _ = self.policy(run.actors, obs, k_actor, "sample")
+            others = jax.lax.stop_gradient(others)
+        else:
+            others = a
+        own = jnp.arange(c.n_agents)
+
+        def actor_loss(actors):
+            new_a, raw = self.policy(actors, obs, jax.random.fold_in(k_actor, 1), "sample")
+            # row i: the batch's joint action with agent i's replaced by its policy's
+            joint = jnp.where((own[:, None] == own[None, :])[:, None, :, None], new_a[None], others[None])
+            inp_i = self.critic_input(tuple(jnp.broadcast_to(o, (c.n_agents,) + o.shape) for o in obs), joint, s.t)
+            per_agent = jax.vmap(lambda p, x: mlp_apply(p, x)[..., 0])  # agent i's critic on row i
+            q = per_agent(self.critic_kind(critics, 0), inp_i)  # (A, B)
+            if c.risk and c.constraint == "actor":
+                w = per_agent(self.critic_kind(critics, self.w_moment), inp_i)
+                loss = risk.mean_variance_actor_loss(q, w, run.lam[:, None])
+            else:
+                loss = -q
+            reg = jnp.stack([jnp.mean(o**2) for o in raw])
+            per = jnp.mean(loss, axis=-1) + c.logit_reg * reg
+            return per.sum(), (per, q.mean(-1))
+
+        (_, (actor_losses, q_mean)), g = jax.value_and_grad(actor_loss, has_aux=True)(run.actors)
+        g = tuple(_clip(gi, c.grad_clip, c.clip_mode, lead=0) for gi in g)
+        upd, actor_opt = self.actor_opt.update(g, run.actor_opt, run.actors)
+        actors = optax.apply_updates(run.actors, upd)
+
+        lam, pid = run.lam, run.pid
+        variance_s0 = jnp.zeros_like(lam)
+        if c.risk:
+            variance_s0 = self.start_state_variance(critics, actors, k_s0, c.start_states)
+            if c.multiplier == "pid":
+                lam, pid = risk.pid_lagrange_update(
+                    pid, variance_s0, self.delta, c.pid_kp, c.pid_ki, c.pid_kd, c.pid_ema, c.lambda_max
+                )
+            else:
+                step = c.lr_lambda if c.schedule == "constant" else self._rate(c.lr_lambda, 1.0)(run.n_updates)
+                lam = risk.lagrange_update(lam, variance_s0, self.delta, step, c.lambda_max)
+
+        soft = lambda tgt, src: jax.tree_util.tree_map(lambda t_, s_: (1 - c.tau) * t_ + c.tau * s_, tgt, src)  # noqa: E731
+        run = dataclasses.replace(
+            run,
+            actors=actors,
+            actors_target=soft(run.actors_target, actors),
+            critics=critics,
+            critics_target=soft(run.critics_target, critics),
+            actor_opt=actor_opt,
+            critic_opt=critic_opt,
+            lam=lam,
+            pid=pid,
+            n_updates=run.n_updates + 1,
+            key=key,
+        )
+        metrics = {
+            "critic_loss": critic_losses,
+            "actor_loss": actor_losses,
+            "q_mean": q_mean,
+            "lambda": lam,
+            "variance_s0": variance_s0,
+        }
+        return run, metrics
+
+    # ------------------------------------------------------------------ the program
+    def train_chunk(self, runs: RunState, frame: jax.Array, n_rounds: int):
+        """``n_rounds`` rounds for all seeds: collect, then update once warm (jit this)."""
+        vupdate = jax.vmap(self.update)
+        empty = jax.tree_util.tree_map(
+            lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(vupdate, runs)[1]
+        )
+
+        def round_fn(carry, _):
+            runs, frame = carry
+            runs, stats = jax.vmap(self.collect)(runs)
+            frame = frame + self.cfg.train_every
+            warm = frame >= self.cfg.warmup  # shared by all seeds, so a real branch under vmap
+            runs, metrics = jax.lax.cond(warm, vupdate, lambda r: (r, empty), runs)
+            return (runs, frame), {**stats, **metrics, "updated": warm, "frame": frame}
+
+        (runs, frame), out = jax.lax.scan(round_fn, (runs, frame), None, length=n_rounds)
+        return runs, frame, out
+
+    # ------------------------------------------------------------------ cost model
+    def update_flops(self) -> int:
+        """Matmul FLOPs of one update round of every agent (2 per multiply-add), exactly.
+
+        Counts forward passes, weight gradients where parameters are trained and input
+        gradients where something upstream is differentiated.
+        """
+        c = self.cfg
+        B, K, A, C = c.batch_size, c.variance_samples, c.n_agents, self.critic_kinds
+        actors = lambda batch, **kw: sum(mlp_flops(s, batch, **kw) for s in self.actor_sizes)  # noqa: E731
+        critic = lambda batch, **kw: mlp_flops(self.critic_sizes, batch, **kw)  # noqa: E731
+        total = actors(B) + C * A * critic(B)  # target actions and target critics
+        total += C * A * critic(B, weight_grad=True)  # critic regression
+        total += actors(B, weight_grad=True)  # actor forward + backward
+        used = 2 if (c.risk and c.constraint == "actor") else 1
+        total += used * A * critic(B, input_grad=True)  # critics inside the actor loss
+        if c.other_actions == "current":
+            total += actors(B)
+        if c.risk:
+            if C == 3:
+                total += K * (actors(B) + 2 * A * critic(B))  # Lambda(x) in the penalised target
+            total += K * (actors(c.start_states) + 2 * A * critic(c.start_states))  # Lambda_hat(s0)
+        return total
+
+    def flop_shapes(self) -> list[tuple[int, int, int]]:
+        """The (rows, in, out) matmul shapes that dominate an update, for a roofline measurement."""
+        B = self.cfg.batch_size
+        return [(B, a, b) for a, b in zip(self.critic_sizes[:-1], self.critic_sizes[1:])]
+
+
+def n_params(tree) -> int:
+    return sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(tree))

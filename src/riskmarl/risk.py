@@ -1,0 +1,91 @@
+"""The risk part of RC-MADDPG: moment critics, variance of return, Lagrange multiplier.
+
+Each function is one equation; its docstring names where it comes from. Conventions:
+rewards (MPE), not costs, so the penalty is subtracted where the paper adds it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+
+def q_target(r, q_next, gamma, mask):
+    """TD target of the first moment: y = r + gamma * Q'(x', a') (Algorithm 1 line 9, lambda = 0)."""
+    return r + gamma * mask * q_next
+
+
+def second_moment_target(r, q_next, w_next, gamma, mask):
+    """TD target of the second moment W ~ E[R^2 | x, a] (Sobel 1982; Tamar et al. 2016).
+
+    y^W = r^2 + 2 gamma r Q'(x', a') + gamma^2 W'(x', a'); ``mask`` is 0 where the
+    return ends (no bootstrap), 1 otherwise.
+    """
+    return r**2 + mask * (2.0 * gamma * r * q_next + gamma**2 * w_next)
+
+
+def variance_of_return(w, q):
+    """Lambda = U - V^2 (paper eq. 1), with W standing for U = E[R^2] and Q for V.
+
+    Inputs carry the sampled joint actions on axis 0: with stochastic policies the
+    state's variance is mean_k W(x, a_k) - (mean_k Q(x, a_k))^2. Not clamped: it can be
+    negative while the critics learn.
+    """
+    return jnp.mean(w, axis=0) - jnp.mean(q, axis=0) ** 2
+
+
+def penalised_reward(r, lam, variance, delta):
+    """Reward of the actor's critic in ``target`` mode (Algorithm 1 line 9, eq. 4).
+
+    The paper's cost c + lambda (Lambda(s) - delta) in reward convention.
+    """
+    return r - lam * (variance - delta)
+
+
+def mean_variance_actor_loss(q, w, lam):
+    """``actor`` mode: -Q + lambda (W - Q^2), the Lagrangian of eq. 4 at the replay state.
+
+    A heuristic gradient: it differentiates the per-action variance W - Q^2 at replay
+    states instead of Lambda(s0), and drops the 2 gamma r grad V(s') term.
+    """
+    return -q + lam * (w - q**2)
+
+
+def lagrange_update(lam, variance_s0, delta, step, lam_max):
+    """Projected gradient ascent on the multiplier (eq. 4; Algorithm 1 line 12).
+
+    lambda <- clip(lambda + b (Lambda_hat(s0) - delta), 0, lambda_max).
+    """
+    return jnp.clip(lam + step * (variance_s0 - delta), 0.0, lam_max)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class PIDState:
+    integral: jax.Array  # (A,)
+    error_ema: jax.Array  # (A,)
+    variance_ema: jax.Array  # (A,)
+    variance_history: jax.Array  # (delay, A) past values of variance_ema, oldest first
+
+
+def pid_init(n_agents: int, delay: int, dtype) -> PIDState:
+    z = jnp.zeros((n_agents,), dtype)
+    return PIDState(z, z, z, jnp.zeros((delay, n_agents), dtype))
+
+
+def pid_lagrange_update(pid: PIDState, variance_s0, delta, kp, ki, kd, ema, lam_max):
+    """PID Lagrangian (Stooke, Achiam, Abbeel, ICML 2020, Algorithm 2).
+
+    lambda = clip(Kp P + I + Kd D, 0, lambda_max) with I <- max(0, I + Ki err),
+    P = EMA of err, D = max(0, EMA(Lambda_hat) - its value ``delay`` updates ago).
+    """
+    err = variance_s0 - delta
+    integral = jnp.maximum(0.0, pid.integral + ki * err)
+    error_ema = (1.0 - ema) * pid.error_ema + ema * err
+    variance_ema = (1.0 - ema) * pid.variance_ema + ema * variance_s0
+    derivative = jnp.maximum(0.0, variance_ema - pid.variance_history[0])
+    history = jnp.concatenate([pid.variance_history[1:], variance_ema[None]], axis=0)
+    lam = jnp.clip(kp * error_ema + integral + kd * derivative, 0.0, lam_max)
+    return lam, PIDState(integral, error_ema, variance_ema, history)

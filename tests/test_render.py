@@ -1,0 +1,62 @@
+"""Frames and GIFs of Keep-Away episodes."""
+
+import jax
+import numpy as np
+import pytest
+from PIL import Image, ImageSequence
+
+from riskmarl.keepaway import ACTION_DIM, KeepAway
+from riskmarl.render import random_episode_gif, random_policy, render_frame, rollout_states, write_gif
+
+
+def test_render_frame():
+    env = KeepAway(2, 1)
+    state = env.reset_state(jax.random.PRNGKey(0))
+    frame = render_frame(env, state, step=0, rewards=np.zeros(3), title="t")
+    assert frame.shape == (400, 400, 3) and frame.dtype == np.uint8
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 20
+    # an agent far outside the reset box widens the view instead of vanishing
+    far = env.make_state([[3.0, 0.0], [0.0, 0.0], [0.5, 0.5]], state.landmark_pos, state.goal)
+    assert not np.array_equal(render_frame(env, far), render_frame(env, far, extent=1.2))
+
+
+@pytest.mark.parametrize("dynamics,action_form", [("classic", "vector"), ("mpe2", "vector"), ("mpe2", "discrete")])
+def test_random_policy_actions_are_valid(dynamics, action_form):
+    env = KeepAway(1, 2, dynamics=dynamics, action_form=action_form)
+    a = np.asarray(random_policy(env)(jax.random.PRNGKey(1), None))
+    assert a.shape == env.action_shape
+    if action_form == "discrete":
+        assert np.issubdtype(a.dtype, np.integer) and a.min() >= 0 and a.max() < ACTION_DIM
+    else:
+        assert a.min() >= 0 and a.max() <= 1
+    if dynamics == "classic":
+        np.testing.assert_allclose(a.sum(-1), 1.0, rtol=1e-6)
+
+
+def test_rollout_states():
+    env = KeepAway(1, 1, dynamics="mpe2", action_form="discrete")
+    states, rewards = rollout_states(env, random_policy(env), jax.random.PRNGKey(2), n_steps=5)
+    assert states.agent_pos.shape == (6, 2, 2) and rewards.shape == (5, 2)
+    np.testing.assert_array_equal(states.t, np.arange(6))
+    last = jax.tree_util.tree_map(lambda a: a[-1], states)
+    np.testing.assert_allclose(rewards[-1], env.rewards(last))
+
+
+def test_gif(tmp_path):
+    path = random_episode_gif(2, 2, "classic", "vector", tmp_path / "episode.gif", seed=0)
+    assert str(path).endswith("episode.gif")
+    assert list(tmp_path.iterdir()) == [tmp_path / "episode.gif"]  # no temp file left behind
+    with Image.open(path) as im:
+        assert im.format == "GIF" and im.is_animated and im.n_frames in (25, 26)
+        assert im.info.get("loop") == 0
+        frames = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(im)]
+    assert frames[0].shape == (400, 400, 3)
+    assert not np.array_equal(frames[0], frames[-1])
+    assert (tmp_path / "episode.gif").stat().st_size < 2_000_000
+
+
+def test_write_gif_checks_lengths(tmp_path):
+    env = KeepAway()
+    states = env.make_state(np.zeros((4, 2, 2)), np.zeros((4, 2, 2)), np.zeros(4, int))
+    with pytest.raises(ValueError):
+        write_gif(env, states, np.zeros((2, 2)), tmp_path / "x.gif")
