@@ -81,12 +81,12 @@ def measure_jax(
     def batch_step(carry, _):
         # one key per device and step, split into per-env reset keys: much cheaper on
         # XLA CPU than carrying and splitting one key per env
-        key, state, checksum = carry
-        n = checksum.shape[0]
+        key, state, checksum = carry  # key and checksum: one per device
+        n = state.t.shape[0]
         key, action_key, reset_key = jax.random.split(key[0], 3)
         step = jax.vmap(env.step)
         obs, state, rewards, done, _ = step(jax.random.split(reset_key, n), state, random_actions(action_key, n))
-        checksum = checksum + sum(o.sum(-1) for o in obs) + rewards.sum(-1) + done
+        checksum = checksum + sum(o.sum() for o in obs) + rewards.sum() + done.sum()
         return (key[None], state, checksum), None
 
     def run(carry):  # on each device: its share of the envs, `steps` steps
@@ -94,11 +94,11 @@ def measure_jax(
 
     mesh = jax.make_mesh((devices,), ("envs",), devices=jax.local_devices()[:devices])
     spec = PartitionSpec("envs")
-    run = jax.jit(jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec), donate_argnums=0)
+    run = jax.jit(jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec))
 
     key, state_key = jax.random.split(jax.random.key(0, impl=key_impl))
     state = jax.vmap(env.reset_state)(jax.random.split(state_key, n_envs))
-    carry = (jax.random.split(key, devices), state, jnp.zeros(n_envs))
+    carry = (jax.random.split(key, devices), state, jnp.zeros(devices))
     carry = jax.device_put(carry, jax.NamedSharding(mesh, spec))
     start = time.perf_counter()
     compiled = run.lower(carry).compile()
@@ -153,11 +153,12 @@ def machine() -> dict:
         "jax": jax.__version__,
         "jax_backend": jax.default_backend(),
         "jax_devices": jax.local_device_count(),
+        "load_average_1min": round(os.getloadavg()[0], 2),  # other work on the machine skews timings
     }
 
 
 def _configs(quick: bool) -> list[dict]:
-    sizes = [1, 64, 1024, 8192]
+    sizes = [1, 1024] if quick else [1, 64, 1024, 8192]
     configs = [dict(n_adversaries=n, n_good=m, n_envs=s) for n, m in [(1, 1), (2, 2)] for s in sizes]
     if not quick:  # what one core gives, and the cheaper RBG key
         for n, m in [(1, 1), (2, 2)]:
@@ -175,7 +176,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
 
     info = machine()
-    print("machine: " + ", ".join(f"{k}={v}" for k, v in info.items()))
+    print("machine: " + ", ".join(f"{k}={v}" for k, v in info.items()), flush=True)
     mpe2 = measure_mpe2(seconds=1.0 if args.quick else 5.0)
     rows = []
     for config in _configs(args.quick):

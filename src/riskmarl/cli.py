@@ -1,0 +1,236 @@
+"""The ``riskmarl`` command line: train, evaluate, render, demo.
+
+Every option of the training configuration is a flag (``riskmarl train --help``). Bad
+input never produces a traceback: one message on stderr and exit code 2; a diverged
+run (NaN/inf) exits with 3 and keeps its last good checkpoint.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Literal, Optional
+
+import tyro
+
+from riskmarl.checkpoint import CheckpointError
+from riskmarl.maddpg import Config, ConfigError
+from riskmarl.training import TrainingDiverged, UsageError
+
+EXIT_USAGE = 2
+EXIT_DIVERGED = 3
+
+
+def train(
+    config: Annotated[Config, tyro.conf.arg(name="")],
+    out: Path,
+    resume: bool = False,
+    chunk_episodes: int = 400,
+    checkpoint_minutes: float = 5.0,
+    quiet: bool = False,
+) -> None:
+    """Train MADDPG or RC-MADDPG on Keep-Away, all seeds in one program.
+
+    Args:
+        config: the algorithm and environment (every field is a flag).
+        out: run directory to create (config.json, checkpoint.npz, metrics.csv).
+        resume: continue the run in --out from its checkpoint (same options as before).
+        chunk_episodes: episodes per seed between two progress/metrics updates.
+        checkpoint_minutes: minimum time between two checkpoints (one is always written at the end).
+        quiet: no progress display.
+    """
+    from riskmarl.training import train as run_training
+
+    run_training(config, out, resume=resume, chunk_episodes=chunk_episodes,
+                 checkpoint_seconds=checkpoint_minutes * 60, quiet=quiet)
+    print(f"trained: {out}  (next: riskmarl evaluate {out})")
+
+
+def evaluate(
+    run_dir: tyro.conf.Positional[Path],
+    episodes: int = 1000,
+    start_states: int = 200,
+    rollouts: int = 32,
+    continuing_steps: int = 200,
+    actions: Literal["sample", "argmax"] = "sample",
+    seed: int = 12345,
+    force: bool = False,
+) -> None:
+    """Evaluate a trained run: returns, total variance and vor per agent and team, with 95% CIs.
+
+    Writes RUN_DIR/eval.json (summary) and RUN_DIR/eval_returns.npz (raw per-episode returns).
+
+    Args:
+        run_dir: a directory written by ``riskmarl train``.
+        episodes: independent episodes for return_mean and return_var_total.
+        start_states: start states S for vor (each with --rollouts rollouts).
+        rollouts: rollouts K per start state, each with independent policy noise.
+        continuing_steps: length of the rollouts of vor_continuing (no reset after step 25).
+        actions: ``sample`` the stochastic policy (reference) or take its ``argmax``.
+        seed: seed of the evaluation's randomness.
+        force: overwrite an existing eval.json.
+    """
+    import jax
+
+    from riskmarl.evaluate import evaluate_runs, write_eval
+    from riskmarl.training import load_run
+
+    for name, v in (("episodes", episodes), ("start-states", start_states), ("rollouts", rollouts),
+                    ("continuing-steps", continuing_steps)):
+        if v < 1:
+            raise UsageError(f"--{name} must be >= 1, got {v}")
+    if rollouts < 2:
+        raise UsageError("--rollouts must be >= 2 (a variance needs two samples)")
+    if (run_dir / "eval.json").exists() and not force:
+        raise UsageError(f"{run_dir / 'eval.json'} exists; pass --force to overwrite it")
+    trainer, runs, frame = load_run(run_dir)
+    summary, raw = evaluate_runs(trainer, runs, jax.random.PRNGKey(seed), episodes=episodes,
+                                 start_states=start_states, rollouts=rollouts,
+                                 continuing_steps=continuing_steps, actions=actions)
+    summary["trained_frames"] = frame
+    write_eval(run_dir, summary, raw)
+    _print_eval(summary)
+    print(f"wrote {run_dir / 'eval.json'} and {run_dir / 'eval_returns.npz'}")
+
+
+def _print_eval(summary: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="evaluation (mean over seeds, 95% bootstrap CI)")
+    table.add_column("agent")
+    metrics = [m for m in ("return_mean", "return_var_total", "vor", "vor_continuing", "vor_critic")
+               if m in summary["mean_ci"]]
+    for m in metrics:
+        table.add_column(m, justify="right")
+    names = list(summary["agents"]) + [f"team {t}" for t in summary["teams"]]
+    for i, name in enumerate(names):
+        cells = []
+        for m in metrics:
+            group = "agents" if i < len(summary["agents"]) else "teams"
+            j = i if group == "agents" else i - len(summary["agents"])
+            entries = summary["mean_ci"][m].get(group) or []
+            if j >= len(entries) or entries[j] is None:
+                cells.append("")
+                continue
+            e = entries[j]
+            lo, hi = e["ci95"]
+            cells.append(f"{e['mean']:.3f} [{lo:.3f}, {hi:.3f}]")
+        table.add_row(name, *cells)
+    Console().print(table)
+
+
+def render(
+    run_dir: tyro.conf.Positional[Optional[Path]] = None,
+    out: Optional[Path] = None,
+    run_index: int = 0,
+    adversaries: int = 1,
+    good: int = 1,
+    dynamics: Literal["classic", "mpe2"] = "classic",
+    action_form: Literal["vector", "discrete"] = "vector",
+    seed: int = 0,
+    fps: int = 10,
+) -> None:
+    """Animated GIF of one episode: of a trained run's policies (RUN_DIR), or random actions.
+
+    Args:
+        run_dir: a trained run; without it the episode uses random actions.
+        out: GIF to write (default RUN_DIR/episode.gif, or keepaway_random.gif).
+        run_index: which of the run's seeds to show (0-based).
+        adversaries: N, without RUN_DIR.
+        good: M, without RUN_DIR.
+        dynamics: environment physics, without RUN_DIR.
+        action_form: random action form, without RUN_DIR.
+        seed: seed of the episode.
+        fps: frames per second of the GIF.
+    """
+    import jax
+
+    from riskmarl import render as rd
+    from riskmarl.keepaway import KeepAway
+
+    key = jax.random.PRNGKey(seed)
+    if run_dir is None:
+        env = KeepAway(adversaries, good, dynamics, action_form)
+        policy, title = rd.random_policy(env), f"random actions, {dynamics}"
+        out = out or Path("keepaway_random.gif")
+    else:
+        from riskmarl.training import load_run
+
+        trainer, runs, _ = load_run(run_dir)
+        if not 0 <= run_index < trainer.cfg.seeds:
+            raise UsageError(f"--run-index must be in 0..{trainer.cfg.seeds - 1}, got {run_index}")
+        actors = jax.tree_util.tree_map(lambda x: x[run_index], runs.actors)
+        env = trainer.env
+
+        def policy(k, obs):
+            return trainer.policy(actors, obs, k, "sample")[0]
+
+        title = f"{trainer.cfg.algo}, seed {trainer.cfg.seed + run_index}"
+        out = out or Path(run_dir) / "episode.gif"
+    if out.exists():
+        raise UsageError(f"{out} exists; choose another --out")
+    states, rewards = rd.rollout_states(env, policy, key, env.max_steps)
+    rd.write_gif(env, states, rewards, out, fps=fps, title=title)
+    print(f"wrote {out}")
+
+
+def demo(out: Path = Path("runs/demo")) -> None:
+    """A short tour: a GIF of a random Keep-Away episode and the environment's throughput."""
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    from riskmarl import render as rd
+    from riskmarl.keepaway import KeepAway
+
+    out.mkdir(parents=True, exist_ok=True)
+    env = KeepAway(1, 1)
+    gif = out / "keepaway_random.gif"
+    states, rewards = rd.rollout_states(env, rd.random_policy(env), jax.random.PRNGKey(0), env.max_steps)
+    rd.write_gif(env, states, rewards, gif, title="random actions, classic")
+    print(f"wrote {gif}")
+    n_envs, T = 8192, 100
+
+    @jax.jit
+    def run(key):
+        keys = jax.random.split(key, n_envs)
+        _, state = jax.vmap(env.reset)(keys)
+
+        def body(state, k):
+            acts = jax.nn.softmax(jax.random.gumbel(k, (n_envs, env.n_agents, 5)), -1)
+            _, state, r, _, _ = jax.vmap(env.step)(jax.random.split(k, n_envs), state, acts)
+            return state, r.sum()
+
+        return jax.lax.scan(body, state, jax.random.split(key, T))[1]
+
+    jax.block_until_ready(run(jax.random.PRNGKey(1)))
+    t = time.perf_counter()
+    jax.block_until_ready(run(jax.random.PRNGKey(2)))
+    dt = time.perf_counter() - t
+    print(f"Keep-Away 1v1, {n_envs} envs x {T} steps: {n_envs * T / dt:,.0f} env-steps/s on {jax.default_backend()}")
+
+
+COMMANDS = {"train": train, "evaluate": evaluate, "render": render, "demo": demo}
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="riskmarl", args=argv,
+                                             description=__doc__.split("\n\n")[0])
+    except (UsageError, ConfigError, CheckpointError, ValueError) as e:
+        print(f"riskmarl: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except TrainingDiverged as e:
+        print(f"riskmarl: {e}", file=sys.stderr)
+        return EXIT_DIVERGED
+    except KeyboardInterrupt:
+        print("riskmarl: interrupted; a training run continues with the same command plus --resume",
+              file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

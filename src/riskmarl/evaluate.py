@@ -1,0 +1,411 @@
+"""Evaluation of trained policies: the metrics of SPEC.md section 4, for all seeds at once.
+
+Usage::
+
+    summary, raw = evaluate_runs(trainer, runs, jax.random.PRNGKey(0))
+    write_eval(out_dir, summary, raw)     # eval.json + eval_returns.npz
+    summary, raw = read_eval(out_dir)
+
+``runs`` is the stacked ``RunState`` of S seeds (leading seed axis on every leaf, as
+``Trainer.train_chunk`` keeps it); run s is seed ``cfg.seed + s``. The simulation is
+one jitted program vmapped over seeds x start states x rollouts, processed in chunks
+of start states (``lax.map``) so at most ``max_batch`` rollouts are in flight.
+
+What is simulated (returns are per agent, world order; R = sum_t gamma^t r_{t+1} with
+r_{t+1} the reward after step t, gamma = ``cfg.gamma``, as in the critics' TD target):
+
+- ``episodes`` independent 25-step episodes, each from its own random start state:
+  ``return_mean``, ``return_var_total``, ``return_var_total_undiscounted``.
+- ``start_states`` random start states s0, ``rollouts`` K rollouts from each with
+  independent policy noise, ``continuing_steps`` physics steps each, never reset
+  (``KeepAway.physics_step``). The first 25 steps of a rollout are its episode
+  (``vor``); the whole rollout gives ``vor_continuing``. Both therefore come from the
+  same rollouts, so their difference is measured with little noise.
+- ``vor_critic``: ``Trainer.state_variance`` at the same start states as ``vor``
+  (only for moment critics, ``trainer.critic_kinds >= 2``). It always uses the
+  trainer's own K = ``cfg.variance_samples`` sampled joint actions, whatever
+  ``actions`` is, because that is the estimate the multiplier sees in training.
+
+Actions: ``"sample"`` (default, the reference's evaluation: Gumbel-softmax samples;
+the Gaussian head's mean) or ``"argmax"`` (greedy), passed to ``Trainer.policy``.
+
+Variances use the unbiased estimator (ddof = 1) everywhere, so ``vor`` is unbiased for
+E_s0[Var(R | s0)] and ``return_var_total`` for Var(R); by the law of total variance
+E[vor] <= E[return_var_total]. Team figures (``adversaries`` = sum over the N
+adversaries, ``good`` = sum over the M good agents) are the same statistics of the
+team's summed return in each episode / rollout, not sums of per-agent statistics.
+
+Randomness: seed s uses ``fold_in(key, cfg.seed + s)``; within it start state i and
+rollout j get keys folded in by index, so a seed's numbers do not depend on how many
+seeds are evaluated together or on ``max_batch``.
+
+``eval.json`` schema (lists of agents are in world order; ``null`` stands for NaN):
+
+    {
+      "settings": {"episodes": 1000, "start_states": 200, "rollouts": 32,
+                   "continuing_steps": 200, "actions": "sample", "max_batch": 32768,
+                   "gamma": 0.95, "episode_steps": 25, "variance_ddof": 1,
+                   "critic_variance_samples": 4, "algo": "maddpg",
+                   "bootstrap_at_time_limit": true, "key": [0, 0], "n_seeds": 30},
+      "seeds": [0, 1, ...],
+      "agents": ["adversary_0", ..., "agent_0", ...],
+      "teams": ["adversaries", "good"],
+      "team_members": {"adversaries": [0, ..], "good": [N, ..]},   # agent indices
+      "per_seed":      {metric: [[value per agent] per seed]},
+      "per_seed_team": {metric: [[value per team] per seed]},
+      "mean_ci": {metric: {"agents": [{"mean": m, "ci95": [lo, hi]} per agent],
+                           "teams":  [{"mean": m, "ci95": [lo, hi]} per team]}},
+      # only with moment critics (rc-maddpg):
+      "vor_critic_compare_with": "vor_continuing" | "vor",
+      # only for rc-maddpg (cfg.risk):
+      "delta": [delta per agent],
+      "satisfied": [[vor <= delta per agent] per seed],
+      "satisfied_mean": [mean over seeds of vor <= delta, per agent]
+    }
+
+Metrics (keys of ``per_seed`` / ``mean_ci``): ``return_mean``, ``return_var_total``,
+``return_var_total_undiscounted``, ``vor``, ``vor_continuing`` (agents and teams);
+with moment critics also ``vor_critic`` and ``vor_critic_rel_error`` =
+(vor_critic - reference) / reference with the reference named by
+``vor_critic_compare_with`` (agents only: the critics estimate per-agent variances).
+CIs are 95% percentile bootstraps of the mean across seeds (``riskmarl.stats``).
+
+``eval_returns.npz`` (no pickled objects; ``np.load(..., allow_pickle=False)``):
+``returns_discounted`` and ``returns_undiscounted`` (S, episodes, A),
+``vor_returns`` and ``vor_continuing_returns`` (S, start_states, rollouts, A),
+both discounted, ``seeds`` (S,), and with moment critics ``vor_critic_states``
+(S, start_states, A), the critics' estimate at each start state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import pathlib
+import tempfile
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from riskmarl.maddpg import RunState, Trainer
+from riskmarl.stats import bootstrap_ci, json_float
+
+EVAL_JSON = "eval.json"
+EVAL_NPZ = "eval_returns.npz"
+TEAMS = ("adversaries", "good")
+VARIANCE_DDOF = 1
+
+# independent random streams of one seed (fold_in constants)
+_EPISODES, _VOR, _CRITIC = 0, 1, 2
+_STATE, _NOISE = 0, 1
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalSettings:
+    """How much to simulate; defaults are SPEC.md section 4's."""
+
+    episodes: int = 1000
+    start_states: int = 200
+    rollouts: int = 32
+    continuing_steps: int = 200
+    """Total length of a ``vor_continuing`` rollout (gamma^200 ~ 3e-5: the tail is negligible)."""
+    actions: Literal["sample", "argmax"] = "sample"
+    max_batch: int = 32_768
+    """Rollouts simulated at once (memory: about 1 KB per rollout and agent)."""
+
+    def validate(self, episode_steps: int) -> "EvalSettings":
+        for name in ("episodes", "rollouts"):  # a variance needs two samples
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 2:
+                raise ValueError(f"{name} must be an integer >= 2, got {v!r}")
+        for name in ("start_states", "max_batch"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if not isinstance(self.continuing_steps, int) or self.continuing_steps < episode_steps:
+            raise ValueError(f"continuing_steps must be an integer >= {episode_steps}, got {self.continuing_steps!r}")
+        if self.actions not in ("sample", "argmax"):
+            raise ValueError(f"actions must be 'sample' or 'argmax', got {self.actions!r}")
+        return self
+
+
+# ---------------------------------------------------------------------- simulation
+def _start_state(trainer: Trainer, population_key, i):
+    """Start state i of a population (the same for the rollouts and the critics)."""
+    return trainer.env.reset_state(jax.random.fold_in(jax.random.fold_in(population_key, _STATE), i))
+
+
+def _rollout(trainer: Trainer, actors, state, key, n_steps: int, mode: str):
+    """One rollout of ``n_steps`` steps without reset: (episode discounted, episode
+    undiscounted, whole-rollout discounted) returns, each (A,)."""
+    env, T = trainer.env, trainer.T
+    gamma = jnp.asarray(trainer.cfg.gamma, trainer.dtype)
+
+    def step(carry, t):
+        state, ep_disc, ep_undisc, cont_disc = carry
+        actions, _ = trainer.policy(actors, env.observations(state), jax.random.fold_in(key, t), mode)
+        state = env.physics_step(state, actions)
+        r = env.rewards(state)
+        r_disc = gamma**t * r
+        in_episode = t < T
+        carry = (
+            state,
+            ep_disc + jnp.where(in_episode, r_disc, 0.0),
+            ep_undisc + jnp.where(in_episode, r, 0.0),
+            cont_disc + r_disc,
+        )
+        return carry, None
+
+    zero = jnp.zeros((trainer.cfg.n_agents,), trainer.dtype)
+    (_, *returns), _ = jax.lax.scan(step, (state, zero, zero, zero), jnp.arange(n_steps))
+    return tuple(returns)
+
+
+def _simulate(trainer: Trainer, actors, population_keys, n_states: int, rollouts: int, n_steps: int, mode: str, chunk: int):
+    """Returns of ``rollouts`` rollouts from each of ``n_states`` start states, every seed.
+
+    ``actors`` and ``population_keys`` (S, key) carry the seed axis. Start states are
+    processed ``chunk`` at a time (all seeds and rollouts of a chunk in one batch) to
+    bound memory; the last chunk is padded and the padding dropped. Three arrays
+    (S, n_states, rollouts, A): see ``_rollout``.
+    """
+    n_chunks = -(-n_states // chunk)
+
+    def one_state(actors, key, i):
+        state = _start_state(trainer, key, i)
+        k_i = jax.random.fold_in(jax.random.fold_in(key, _NOISE), i)
+        run = lambda j: _rollout(trainer, actors, state, jax.random.fold_in(k_i, j), n_steps, mode)  # noqa: E731
+        return jax.vmap(run)(jnp.arange(rollouts))
+
+    def one_chunk(idx):
+        per_seed = lambda a, k: jax.vmap(lambda i: one_state(a, k, i))(idx)  # noqa: E731
+        return jax.vmap(per_seed)(actors, population_keys)  # (S, chunk, K, A) each
+
+    idx = jnp.arange(n_chunks * chunk).reshape(n_chunks, chunk)
+    out = jax.lax.map(one_chunk, idx)  # (n_chunks, S, chunk, K, A) each
+    S = population_keys.shape[0]
+    return tuple(o.swapaxes(0, 1).reshape((S, n_chunks * chunk) + o.shape[3:])[:, :n_states] for o in out)
+
+
+def _critic_states(trainer: Trainer, critics, actors, population_keys, critic_keys, n_states: int):
+    """``Trainer.state_variance`` at the ``vor`` start states of every seed: (S, n_states, A)."""
+
+    def one_seed(critics, actors, pop_key, k_critic):
+        states = jax.vmap(lambda i: _start_state(trainer, pop_key, i))(jnp.arange(n_states))
+        obs = jax.vmap(trainer.env.observations)(states)
+        return trainer.state_variance(critics, actors, obs, states.t, k_critic).T
+
+    return jax.vmap(one_seed)(critics, actors, population_keys, critic_keys)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _simulate_all(trainer: Trainer, settings: EvalSettings, actors, critics, seed_keys) -> dict:
+    """Everything random of one evaluation, in one program: the arrays of ``eval_returns.npz``."""
+    S, K, S0 = seed_keys.shape[0], settings.rollouts, settings.start_states
+    stream = lambda n: jax.vmap(lambda k: jax.random.fold_in(k, n))(seed_keys)  # noqa: E731
+    chunk = lambda n, k: min(n, max(1, settings.max_batch // (S * k)))  # noqa: E731
+    mode = settings.actions
+    ep_disc, ep_undisc, _ = _simulate(
+        trainer, actors, stream(_EPISODES), settings.episodes, 1, trainer.T, mode, chunk(settings.episodes, 1)
+    )
+    vor_disc, _, cont_disc = _simulate(
+        trainer, actors, stream(_VOR), S0, K, settings.continuing_steps, mode, chunk(S0, K)
+    )
+    out = {
+        "returns_discounted": ep_disc[:, :, 0],
+        "returns_undiscounted": ep_undisc[:, :, 0],
+        "vor_returns": vor_disc,
+        "vor_continuing_returns": cont_disc,
+    }
+    if trainer.critic_kinds >= 2:
+        out["vor_critic_states"] = _critic_states(trainer, critics, actors, stream(_VOR), stream(_CRITIC), S0)
+    return out
+
+
+# ---------------------------------------------------------------------- metrics
+def team_returns(returns, n_adversaries: int):
+    """Team returns (..., 2) from per-agent returns (..., A): [adversaries sum, good sum]."""
+    returns = np.asarray(returns)
+    return np.stack([returns[..., :n_adversaries].sum(-1), returns[..., n_adversaries:].sum(-1)], axis=-1)
+
+
+def return_mean(undiscounted):
+    """SPEC 4 ``return_mean``: mean undiscounted episode return, (S, E, U) -> (S, U)."""
+    return np.asarray(undiscounted, np.float64).mean(axis=1)
+
+
+def return_var_total(returns):
+    """SPEC 4 ``return_var_total`` (discounted returns) and ``return_var_total_undiscounted``
+    (undiscounted): variance across the episodes, random start states included, (S, E, U) -> (S, U)."""
+    return np.asarray(returns, np.float64).var(axis=1, ddof=VARIANCE_DDOF)
+
+
+def vor(returns):
+    """SPEC 4 ``vor`` (25-step returns) and ``vor_continuing`` (continuing returns):
+    E_s0[Var(R | s0)], the per-start-state variance across the K rollouts averaged over
+    the start states, (S, S0, K, U) -> (S, U)."""
+    return np.asarray(returns, np.float64).var(axis=2, ddof=VARIANCE_DDOF).mean(axis=1)
+
+
+def vor_critic(critic_states):
+    """SPEC 4 ``vor_critic``: the critics' Lambda_hat(s0) averaged over the ``vor`` start
+    states, (S, S0, A) -> (S, A)."""
+    return np.asarray(critic_states, np.float64).mean(axis=1)
+
+
+def relative_error(estimate, reference):
+    """(estimate - reference) / |reference|: how far ``vor_critic`` is from Monte Carlo."""
+    reference = np.asarray(reference, np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (np.asarray(estimate, np.float64) - reference) / np.abs(reference)
+
+
+def satisfied(vor_values, delta):
+    """SPEC 4 ``satisfied``: vor <= delta per agent (the bold entries of Table 1)."""
+    return np.asarray(vor_values) <= np.asarray(delta)
+
+
+# ---------------------------------------------------------------------- driver
+def _n_seeds(runs: RunState, n_agents: int) -> int:
+    shape = np.shape(runs.lam)
+    if len(shape) != 2 or shape[1] != n_agents:
+        raise ValueError(f"runs must be stacked over seeds (lam of shape (S, {n_agents})), got lam shape {shape}")
+    return shape[0]
+
+
+def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettings) -> dict[str, np.ndarray]:
+    """Every return (and critic estimate) the metrics need, as ``eval_returns.npz`` holds them."""
+    c = trainer.cfg
+    seeds = c.seed + np.arange(_n_seeds(runs, c.n_agents))
+    seed_keys = jax.vmap(lambda s: jax.random.fold_in(key, s))(jnp.asarray(seeds))
+    raw = {k: np.asarray(v) for k, v in _simulate_all(trainer, settings, runs.actors, runs.critics, seed_keys).items()}
+    raw["seeds"] = seeds
+    return raw
+
+
+def _nested(x) -> list:
+    """Nested lists of JSON floats (None for NaN/inf) or bools."""
+    x = np.asarray(x)
+    if x.dtype == bool:
+        return x.tolist()
+    return [_nested(v) for v in x] if x.ndim else json_float(x)
+
+
+def _key_list(key) -> list[int]:
+    """The PRNG key's raw words (typed or legacy uint32 key), to record in the settings."""
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    return np.asarray(key).ravel().tolist()
+
+
+def _mean_ci(per_seed) -> list[dict]:
+    """95% bootstrap CI across seeds of each column of (S, U)."""
+    mean, lo, hi = bootstrap_ci(per_seed)
+    return [{"mean": json_float(m), "ci95": [json_float(a), json_float(b)]} for m, a, b in zip(mean, lo, hi)]
+
+
+def summarise_returns(trainer: Trainer, raw: dict[str, np.ndarray], settings: EvalSettings, key=None) -> dict:
+    """The JSON summary (module docstring) from the raw returns of :func:`simulate_returns`."""
+    c = trainer.cfg
+    N = c.adversaries
+    agents_and_teams = {}  # metric -> (per agent (S, A), per team (S, 2) or None)
+    for name, fn, data in (
+        ("return_mean", return_mean, "returns_undiscounted"),
+        ("return_var_total", return_var_total, "returns_discounted"),
+        ("return_var_total_undiscounted", return_var_total, "returns_undiscounted"),
+        ("vor", vor, "vor_returns"),
+        ("vor_continuing", vor, "vor_continuing_returns"),
+    ):
+        agents_and_teams[name] = (fn(raw[data]), fn(team_returns(raw[data], N)))
+    extra = {}
+    if "vor_critic_states" in raw:
+        reference = "vor_continuing" if c.bootstrap_at_time_limit else "vor"
+        estimate = vor_critic(raw["vor_critic_states"])
+        agents_and_teams["vor_critic"] = (estimate, None)
+        agents_and_teams["vor_critic_rel_error"] = (relative_error(estimate, agents_and_teams[reference][0]), None)
+        extra["vor_critic_compare_with"] = reference
+    if c.risk:
+        delta = c.deltas()
+        vor_agents = agents_and_teams["vor"][0]
+        extra["delta"] = _nested(delta)
+        extra["satisfied"] = _nested(satisfied(vor_agents, delta))
+        extra["satisfied_mean"] = _nested(satisfied(vor_agents.mean(axis=0), delta))
+
+    summary = {
+        "settings": {
+            **dataclasses.asdict(settings),
+            "gamma": c.gamma,
+            "episode_steps": trainer.T,
+            "variance_ddof": VARIANCE_DDOF,
+            "critic_variance_samples": c.variance_samples,
+            "algo": c.algo,
+            "bootstrap_at_time_limit": c.bootstrap_at_time_limit,
+            "key": None if key is None else _key_list(key),
+            "n_seeds": int(len(raw["seeds"])),
+        },
+        "seeds": [int(s) for s in raw["seeds"]],
+        "agents": list(trainer.env.agent_names),
+        "teams": list(TEAMS),
+        "team_members": {"adversaries": list(range(N)), "good": list(range(N, c.n_agents))},
+        "per_seed": {k: _nested(a) for k, (a, _) in agents_and_teams.items()},
+        "per_seed_team": {k: _nested(t) for k, (_, t) in agents_and_teams.items() if t is not None},
+        "mean_ci": {
+            k: {"agents": _mean_ci(a)} | ({"teams": _mean_ci(t)} if t is not None else {})
+            for k, (a, t) in agents_and_teams.items()
+        },
+        **extra,
+    }
+    return summary
+
+
+def evaluate_runs(trainer: Trainer, runs: RunState, key, **settings) -> tuple[dict, dict[str, np.ndarray]]:
+    """Evaluate S stacked runs: ``(summary, raw)`` as described in the module docstring.
+
+    ``settings`` are the fields of :class:`EvalSettings` (episodes, start_states,
+    rollouts, continuing_steps, actions, max_batch).
+    """
+    s = EvalSettings(**settings).validate(trainer.T)
+    raw = simulate_returns(trainer, runs, key, s)
+    return summarise_returns(trainer, raw, s, key), raw
+
+
+# ---------------------------------------------------------------------- files
+def _atomic_write(path: pathlib.Path, write) -> None:
+    """Write through a temporary file in the same folder, then rename it into place."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def write_eval(out_dir, summary: dict, raw: dict[str, np.ndarray]) -> tuple[pathlib.Path, pathlib.Path]:
+    """Write ``eval.json`` (strict JSON) and ``eval_returns.npz`` atomically; returns their paths."""
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(summary, indent=1, allow_nan=False).encode()
+    arrays = {k: np.asarray(v) for k, v in raw.items()}
+    for k, v in arrays.items():
+        if v.dtype == object:
+            raise TypeError(f"raw[{k!r}] is an object array; eval_returns.npz holds numbers only")
+    _atomic_write(out / EVAL_JSON, lambda f: f.write(text))
+    _atomic_write(out / EVAL_NPZ, lambda f: np.savez(f, **arrays))
+    return out / EVAL_JSON, out / EVAL_NPZ
+
+
+def read_eval(out_dir) -> tuple[dict, dict[str, np.ndarray]]:
+    """``(summary, raw)`` as written by :func:`write_eval`."""
+    out = pathlib.Path(out_dir)
+    summary = json.loads((out / EVAL_JSON).read_text())
+    with np.load(out / EVAL_NPZ, allow_pickle=False) as data:
+        raw = {k: data[k] for k in data.files}
+    return summary, raw

@@ -1,0 +1,192 @@
+"""The trainer: it learns, it is deterministic, it survives SIGKILL, it refuses bad input."""
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from riskmarl.cli import main
+from riskmarl.maddpg import Config, Trainer
+
+TINY = dict(episodes=80, buffer_size=4000, warmup=500, batch_size=64, hidden=16)
+
+
+def _train_in_memory(cfg: Config, rounds: int | None = None):
+    tr = Trainer(cfg)
+    runs = jax.vmap(tr.init)(jnp.arange(cfg.seeds) + cfg.seed)
+    return tr, jax.jit(tr.train_chunk, static_argnums=2)(runs, jnp.int32(0), rounds or cfg.total_rounds)
+
+
+def test_learns_to_beat_a_random_policy():
+    """1v1 classic, short: the good agent ends far closer to its goal than the untrained policy."""
+    cfg = Config(episodes=600, buffer_size=20000, batch_size=256, warmup=2500, train_every=25, seeds=1)
+    _, (_, _, out) = _train_in_memory(cfg)
+    ret = np.asarray(out["return_sum"])[:, 0, :] / np.maximum(np.asarray(out["episodes"])[:, 0], 1)[:, None]
+    good = ret[:, 1]
+    before, after = good[:100].mean(), good[-100:].mean()  # 100 rounds = 100 episodes at train_every 25
+    assert before < -20, before  # an untrained (random) policy wanders off the goal
+    assert after > before + 10, (before, after)
+
+
+def test_same_seed_gives_bitwise_identical_parameters():
+    cfg = Config(**TINY, seeds=2, algo="rc-maddpg", delta=(0.1,))
+    (_, (a, _, _)), (_, (b, _, _)) = _train_in_memory(cfg), _train_in_memory(cfg)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # and different seeds differ
+    leaves = jax.tree_util.tree_leaves(a.actors)
+    assert not np.array_equal(np.asarray(leaves[0][0]), np.asarray(leaves[0][1]))
+
+
+def _cli(*args):
+    return [sys.executable, "-m", "riskmarl.cli", *map(str, args)]
+
+
+KILL_ARGS = ["train", "--episodes", "1600", "--buffer-size", "6000", "--warmup", "1000", "--batch-size", "512",
+             "--hidden", "32", "--seeds", "2", "--algo", "rc-maddpg", "--delta", "0.2", "--chunk-episodes", "80",
+             "--checkpoint-minutes", "0", "--quiet"]
+
+
+def _leaves(path: Path) -> list[np.ndarray]:
+    with np.load(path) as d:
+        return [d[k] for k in sorted(d.files) if k.startswith("leaf_")]
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    full = tmp_path / "full"
+    subprocess.run(_cli(*KILL_ARGS, "--out", full), check=True, env=env, capture_output=True)
+
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen(_cli(*KILL_ARGS, "--out", cut), env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        metrics = cut / "metrics.csv"
+        if (cut / "checkpoint.npz").exists() and metrics.exists() and len(metrics.read_text().splitlines()) > 1 + 2 * 2 * 3:
+            break
+        time.sleep(0.005)
+    assert proc.poll() is None, "training finished before it could be killed; make the run longer"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    with np.load(cut / "checkpoint.npz") as d:
+        import json
+
+        killed_at = json.loads(str(d["meta"]))["frame"]
+    assert 0 < killed_at < 1600 * 25
+
+    subprocess.run(_cli(*KILL_ARGS, "--out", cut, "--resume"), check=True, env=env, capture_output=True)
+    a, b = _leaves(full / "checkpoint.npz"), _leaves(cut / "checkpoint.npz")
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert (full / "metrics.csv").read_text() == (cut / "metrics.csv").read_text()
+
+
+def _snapshot(folder: Path) -> dict:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())}
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "r"
+    args = ["train", "--episodes", "40", "--buffer-size", "2000", "--warmup", "400", "--batch-size", "32",
+            "--hidden", "16", "--chunk-episodes", "20", "--quiet", "--out", str(out)]
+    assert main(args) == 0
+    return out, args
+
+
+@pytest.mark.parametrize(
+    "extra,message",
+    [
+        (["--seeds", "0"], "--seeds must be an integer >= 1"),
+        (["--adversaries", "0"], "--adversaries must be an integer >= 1"),
+        (["--algo", "rc-maddpg", "--delta", "-0.5"], "--delta must be >= 0"),
+        (["--algo", "rc-maddpg", "--delta", "0.1", "0.2", "0.3"], "--delta needs 1 value or 2"),
+        (["--algo", "rc-maddpg"], "--delta needs 1 value or 2"),
+        (["--algo", "rc-maddpg", "--delta", "0.1", "--lambda-max", "0"], "--lambda-max must be > 0"),
+        (["--episodes", "7"], "must be a multiple of --train-every"),
+    ],
+)
+def test_bad_values_exit_2_with_a_message(tmp_path, capsys, extra, message):
+    out = tmp_path / "new"
+    assert main(["train", "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_unknown_option_exits_2(tmp_path):
+    r = subprocess.run(_cli("train", "--out", tmp_path / "x", "--bogus", "1"), capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "--bogus" in (r.stderr + r.stdout)
+    assert not (tmp_path / "x").exists()
+
+
+def test_existing_out_without_resume_is_refused(trained_run, capsys):
+    out, args = trained_run
+    before = _snapshot(out)
+    assert main(args) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert _snapshot(out) == before
+
+
+def test_resume_with_other_config_is_refused(trained_run, capsys):
+    out, args = trained_run
+    before = _snapshot(out)
+    assert main(args + ["--resume", "--gamma", "0.9"]) == 2
+    err = capsys.readouterr().err
+    assert "different configuration" in err and "gamma" in err
+    assert _snapshot(out) == before
+
+
+def test_resume_of_finished_run_changes_nothing(trained_run):
+    out, args = trained_run
+    before = _snapshot(out)
+    assert main(args + ["--resume"]) == 0
+    assert _snapshot(out) == before
+
+
+def test_resume_missing_or_corrupt_checkpoint(tmp_path, trained_run, capsys):
+    out, args = trained_run
+    assert main(args[:-1] + [str(tmp_path / "nothing"), "--resume"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for name in ("config.json", "metrics.csv"):
+        (broken / name).write_bytes((out / name).read_bytes())
+    assert main(args[:-1] + [str(broken), "--resume"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+
+    (broken / "checkpoint.npz").write_bytes((out / "checkpoint.npz").read_bytes()[:5000])
+    before = _snapshot(broken)
+    assert main(args[:-1] + [str(broken), "--resume"]) == 2
+    assert "corrupt" in capsys.readouterr().err
+    assert _snapshot(broken) == before
+
+
+def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path, capsys):
+    out = tmp_path / "nan"
+    # the first update (frame 1000, second chunk) blows up: the chunk before it is the last good one
+    args = ["train", "--episodes", "400", "--buffer-size", "4000", "--warmup", "1000", "--batch-size", "32",
+            "--hidden", "16", "--chunk-episodes", "20", "--checkpoint-minutes", "0", "--quiet",
+            "--lr-critic", "1e30", "--grad-clip", "0", "--out", str(out)]
+    assert main(args) == 3
+    err = capsys.readouterr().err
+    assert "NaN/inf in training: seed 0 at frame 1000 (episode 40)" in err
+    assert "the last good checkpoint (frame 500) is kept" in err
+    with np.load(out / "checkpoint.npz") as d:
+        import json
+
+        frame = json.loads(str(d["meta"]))["frame"]
+        assert all(np.isfinite(d[k]).all() for k in d.files if k.startswith("leaf_") and d[k].dtype.kind == "f")
+    assert frame == 500
