@@ -11,7 +11,7 @@ single thread, so one device uses only one core.
 mpe2: ``simple_push_v3.parallel_env(max_cycles=25)`` (1 adversary, 1 good agent,
 its only layout) stepped with ``action_space.sample()`` actions, reset when done.
 
-    python benchmarks/env_throughput.py [--quick] [--json PATH]
+    python benchmarks/env_throughput.py [--quick] [--json PATH] [--actions uniform|gumbel]
 """
 
 from __future__ import annotations
@@ -71,16 +71,19 @@ def measure_jax(
         raise ValueError(f"n_envs={n_envs} is not divisible by devices={devices}")
 
     def random_actions(key, n):
+        # drawn flat, then reshaped: on CPU, JAX's threefry is a rolled loop whose
+        # unfused passes cost 2-3x more on arrays with tiny minor axes like (n, A, 5)
         shape = (n,) + env.action_shape
+        size = int(np.prod(shape))
         if env.action_form == "discrete":
-            return jax.random.randint(key, shape, 0, 5)
+            return jax.random.randint(key, (size,), 0, 5).reshape(shape)
         if actions == "gumbel":
-            return jax.nn.softmax(jax.random.gumbel(key, shape), axis=-1)
-        return jax.random.uniform(key, shape)
+            return jax.nn.softmax(jax.random.gumbel(key, (size,)).reshape(shape), axis=-1)
+        return jax.random.uniform(key, (size,)).reshape(shape)
 
     def batch_step(carry, _):
-        # one key per device and step, split into per-env reset keys: much cheaper on
-        # XLA CPU than carrying and splitting one key per env
+        # one key per device, as a trainer holding one key would: split into the
+        # step's action key and per-env reset keys
         key, state, checksum = carry  # key and checksum: one per device
         n = state.t.shape[0]
         key, action_key, reset_key = jax.random.split(key[0], 3)
@@ -104,11 +107,12 @@ def measure_jax(
     compiled = run.lower(carry).compile()
     compile_s = time.perf_counter() - start
     carry = jax.block_until_ready(compiled(carry))  # warm-up
-    times = []
+    times, cpu_times = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         carry = jax.block_until_ready(compiled(carry))
         times.append(time.perf_counter() - start)
+        cpu_times.append(time.process_time() - cpu_start)
     if not np.isfinite(np.asarray(carry[2])).all():
         raise RuntimeError("non-finite observations or rewards")
     work = n_envs * steps
@@ -122,6 +126,7 @@ def measure_jax(
         "repeats": repeats,
         "steps_per_s_best": work / min(times),
         "steps_per_s_median": work / statistics.median(times),
+        "steps_per_cpu_s": work / min(cpu_times),
         "compile_s": compile_s,
     }
 
@@ -135,14 +140,16 @@ def measure_mpe2(seconds: float = 3.0, seed: int = 0) -> dict:
     for i, agent in enumerate(env.possible_agents):
         env.action_space(agent).seed(seed + i)
     steps = 0
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     while (elapsed := time.perf_counter() - start) < seconds:
         env.step({a: env.action_space(a).sample() for a in env.agents})
         steps += 1
         if not env.agents:
             env.reset()
+    cpu = time.process_time() - cpu_start
     env.close()
-    return {"scenario": "1v1 mpe2 simple_push_v3", "steps": steps, "seconds": elapsed, "steps_per_s": steps / elapsed}
+    return {"scenario": "1v1 mpe2 simple_push_v3", "steps": steps, "seconds": elapsed,
+            "steps_per_s": steps / elapsed, "steps_per_cpu_s": steps / cpu}
 
 
 def machine() -> dict:
@@ -184,17 +191,19 @@ def main(argv=None) -> None:
         print(f"  {rows[-1]['scenario']}, {rows[-1]['n_envs']} envs: {rows[-1]['steps_per_s_best']:,.0f} steps/s",
               file=sys.stderr, flush=True)
 
-    header = f"{'scenario':<22} {'n_envs':>6} {'dev':>3} {'key':>12} {'T':>5} {'steps/s best':>14} " \
-             f"{'median':>14} {'x mpe2':>8}"
-    print(header)
-    print("-" * len(header))
-    print(f"{mpe2['scenario']:<22} {1:>6} {'-':>3} {'-':>12} {'-':>5} {mpe2['steps_per_s']:>14,.0f} {'':>14} {1:>8.1f}")
+    print(f"{'scenario':<24} {'n_envs':>6} {'dev':>3} {'key':>12} {'T':>5} {'steps/s best':>13} "
+          f"{'median':>11} {'x mpe2':>7} {'steps/cpu-s':>12} {'x mpe2':>7}")
+    print(f"{mpe2['scenario']:<24} {1:>6} {'-':>3} {'-':>12} {'-':>5} {mpe2['steps_per_s']:>13,.0f} {'':>11} "
+          f"{1:>7.0f} {mpe2['steps_per_cpu_s']:>12,.0f} {1:>7.0f}")
     for r in rows:
-        ratio = r["steps_per_s_best"] / mpe2["steps_per_s"]
-        print(f"{r['scenario']:<22} {r['n_envs']:>6} {r['devices']:>3} {r['key_impl']:>12} {r['steps_per_call']:>5} "
-              f"{r['steps_per_s_best']:>14,.0f} {r['steps_per_s_median']:>14,.0f} {ratio:>8.1f}")
-    print(f"best and median of {rows[0]['repeats']} timed calls after a warm-up; compile time excluded; "
-          f"actions: {args.actions}; 'x mpe2' compares with mpe2's 1v1 for every scenario (it has no other)")
+        print(f"{r['scenario']:<24} {r['n_envs']:>6} {r['devices']:>3} {r['key_impl']:>12} {r['steps_per_call']:>5} "
+              f"{r['steps_per_s_best']:>13,.0f} {r['steps_per_s_median']:>11,.0f} "
+              f"{r['steps_per_s_best'] / mpe2['steps_per_s']:>7.0f} {r['steps_per_cpu_s']:>12,.0f} "
+              f"{r['steps_per_cpu_s'] / mpe2['steps_per_cpu_s']:>7.0f}")
+    print(f"steps/s: wall clock, best and median of {rows[0]['repeats']} timed calls after a warm-up (compile "
+          f"excluded); steps/cpu-s: per second of this process's CPU time (best call), robust to other load; "
+          f"actions: {args.actions}; 'x mpe2' is against mpe2's 1v1 for every scenario (it has no other)")
+    print(f"load average at the end: {os.getloadavg()[0]:.2f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"machine": info, "mpe2": mpe2, "jax": rows}, f, indent=2)

@@ -175,44 +175,96 @@ def render(
     print(f"wrote {out}")
 
 
+def reproduce(
+    preset: Literal["paper", "demo", "tiny"],
+    out: Path,
+    scenarios: Annotated[Optional[tuple[str, ...]], tyro.conf.DisallowNone] = None,
+    seeds: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    episodes: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    constraint: Annotated[Optional[Literal["target", "actor", "both"]], tyro.conf.DisallowNone] = None,
+    bootstrap_at_time_limit: Annotated[Optional[bool], tyro.conf.DisallowNone] = None,
+    critic_sees_time: Annotated[Optional[bool], tyro.conf.DisallowNone] = None,
+    buffer_size: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    warmup: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    batch_size: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    hidden: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    train_every: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    eval_episodes: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    eval_start_states: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    eval_rollouts: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    eval_continuing_steps: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    backend: Literal["local", "ray"] = "local",
+    ray_address: Optional[str] = None,
+    memory_gb: Annotated[Optional[float], tyro.conf.DisallowNone] = None,
+    quiet: bool = False,
+) -> None:
+    """The paper's protocol end to end (SPEC.md section 5): MADDPG, delta, RC-MADDPG, Table 1.
+
+    Resumable: rerun the same command to continue or skip finished work. Every setting
+    is recorded in OUT/protocol.json; another setting on the same OUT is refused.
+    Presets: ``paper`` = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, constraint both,
+    evaluation 1000 episodes and S=200 x K=32; ``demo`` = 1,1 x 3 seeds, short (minutes);
+    ``tiny`` = seconds, for tests. Both presets bootstrap at the time limit (the
+    reference's choice) and keep the time out of the critics' input.
+
+    Args:
+        preset: the protocol's base settings, which the other options override.
+        out: the reproduction's directory (created, or continued).
+        scenarios: N,M pairs (adversaries,good agents), e.g. --scenarios 1,1 2,2.
+        seeds: training seeds per scenario and algorithm.
+        episodes: training episodes per seed (both algorithms).
+        constraint: RC-MADDPG's constraint mode; ``both`` trains one of each.
+        bootstrap_at_time_limit: bootstrap through the 25-step time limit (both algorithms).
+        critic_sees_time: the critics see t/25 (both algorithms).
+        buffer_size: replay capacity.
+        warmup: frames before the first update.
+        batch_size: transitions per update.
+        hidden: hidden layer width of every network.
+        train_every: frames between two updates.
+        eval_episodes: evaluation episodes per seed (reward, total variance).
+        eval_start_states: start states S of vor.
+        eval_rollouts: rollouts K per start state of vor.
+        eval_continuing_steps: length of the vor_continuing rollouts.
+        backend: ``local`` (jobs one after another in this process) or ``ray`` (one Ray task per job).
+        ray_address: the Ray cluster for --backend ray (default: start a local Ray).
+        memory_gb: memory budget of one job, which decides how the seeds are split into jobs
+            when OUT is created (default: 60% of this machine's RAM).
+        quiet: no progress output (the table is still printed).
+    """
+    # every protocol setting given on the command line (None = the preset's); first line, so locals() is the arguments
+    overrides = {k: v for k, v in locals().items() if k not in ("preset", "out", "backend", "ray_address", "memory_gb", "quiet")}
+    from riskmarl.report import print_report
+    from riskmarl.reproduce import reproduce as run_protocol
+
+    report = run_protocol(out, preset, overrides, backend=backend, ray_address=ray_address,
+                          memory_gb=memory_gb, quiet=quiet)
+    print_report(report)
+
+
+def report(out: tyro.conf.Positional[Path]) -> None:
+    """Rebuild OUT's Table 1 (table1.md, table1.csv) and plots from its saved results alone.
+
+    Args:
+        out: a directory written by ``riskmarl reproduce``.
+    """
+    from riskmarl.report import print_report, write_report
+
+    print_report(write_report(out))
+
+
 def demo(out: Path = Path("runs/demo")) -> None:
-    """A short tour: a GIF of a random Keep-Away episode and the environment's throughput."""
-    import time
+    """The protocol on 1v1 in minutes (``reproduce --preset demo``): Table 1 and its plots.
 
-    import jax
-    import jax.numpy as jnp
+    Resumable: run it again to continue or just show the results.
 
-    from riskmarl import render as rd
-    from riskmarl.keepaway import KeepAway
-
-    out.mkdir(parents=True, exist_ok=True)
-    env = KeepAway(1, 1)
-    gif = out / "keepaway_random.gif"
-    states, rewards = rd.rollout_states(env, rd.random_policy(env), jax.random.PRNGKey(0), env.max_steps)
-    rd.write_gif(env, states, rewards, gif, title="random actions, classic")
-    print(f"wrote {gif}")
-    n_envs, T = 8192, 100
-
-    @jax.jit
-    def run(key):
-        keys = jax.random.split(key, n_envs)
-        _, state = jax.vmap(env.reset)(keys)
-
-        def body(state, k):
-            acts = jax.nn.softmax(jax.random.gumbel(k, (n_envs, env.n_agents, 5)), -1)
-            _, state, r, _, _ = jax.vmap(env.step)(jax.random.split(k, n_envs), state, acts)
-            return state, r.sum()
-
-        return jax.lax.scan(body, state, jax.random.split(key, T))[1]
-
-    jax.block_until_ready(run(jax.random.PRNGKey(1)))
-    t = time.perf_counter()
-    jax.block_until_ready(run(jax.random.PRNGKey(2)))
-    dt = time.perf_counter() - t
-    print(f"Keep-Away 1v1, {n_envs} envs x {T} steps: {n_envs * T / dt:,.0f} env-steps/s on {jax.default_backend()}")
+    Args:
+        out: the reproduction's directory.
+    """
+    reproduce("demo", out)
 
 
-COMMANDS = {"train": train, "evaluate": evaluate, "render": render, "demo": demo}
+COMMANDS = {"train": train, "evaluate": evaluate, "render": render, "reproduce": reproduce,
+            "report": report, "demo": demo}
 
 
 def main(argv: list[str] | None = None) -> int:

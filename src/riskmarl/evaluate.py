@@ -7,9 +7,9 @@ Usage::
     summary, raw = read_eval(out_dir)
 
 ``runs`` is the stacked ``RunState`` of S seeds (leading seed axis on every leaf, as
-``Trainer.train_chunk`` keeps it); run s is seed ``cfg.seed + s``. The simulation is
-one jitted program vmapped over seeds x start states x rollouts, processed in chunks
-of start states (``lax.map``) so at most ``max_batch`` rollouts are in flight.
+``Trainer.train_chunk`` keeps it); run s is seed ``cfg.seed + s``. The rollouts are
+jitted and vmapped over seeds x start states x rollouts, processed in chunks of start
+states (``lax.map``) so that at most ``max_batch`` rollouts are in flight.
 
 What is simulated (returns are per agent, world order; R = sum_t gamma^t r_{t+1} with
 r_{t+1} the reward after step t, gamma = ``cfg.gamma``, as in the critics' TD target):
@@ -27,7 +27,9 @@ r_{t+1} the reward after step t, gamma = ``cfg.gamma``, as in the critics' TD ta
   ``actions`` is, because that is the estimate the multiplier sees in training.
 
 Actions: ``"sample"`` (default, the reference's evaluation: Gumbel-softmax samples;
-the Gaussian head's mean) or ``"argmax"`` (greedy), passed to ``Trainer.policy``.
+for the Gaussian head, its mean) or ``"argmax"`` (greedy), passed to ``Trainer.policy``.
+A deterministic policy makes every rollout from a start state the same (the
+environment has no noise), so ``vor`` is 0; ``vmap`` then computes them only once.
 
 Variances use the unbiased estimator (ddof = 1) everywhere, so ``vor`` is unbiased for
 E_s0[Var(R | s0)] and ``return_var_total`` for Var(R); by the law of total variance
@@ -35,9 +37,10 @@ E[vor] <= E[return_var_total]. Team figures (``adversaries`` = sum over the N
 adversaries, ``good`` = sum over the M good agents) are the same statistics of the
 team's summed return in each episode / rollout, not sums of per-agent statistics.
 
-Randomness: seed s uses ``fold_in(key, cfg.seed + s)``; within it start state i and
-rollout j get keys folded in by index, so a seed's numbers do not depend on how many
-seeds are evaluated together or on ``max_batch``.
+Randomness: seed s uses ``fold_in(key, cfg.seed + s)``; from it one split draws every
+start state and one split a key per rollout, before the rollouts are chunked, so a
+seed's numbers do not depend on how many seeds are evaluated together or on
+``max_batch``.
 
 ``eval.json`` schema (lists of agents are in world order; ``null`` stands for NaN):
 
@@ -74,7 +77,8 @@ CIs are 95% percentile bootstraps of the mean across seeds (``riskmarl.stats``).
 ``returns_discounted`` and ``returns_undiscounted`` (S, episodes, A),
 ``vor_returns`` and ``vor_continuing_returns`` (S, start_states, rollouts, A),
 both discounted, ``seeds`` (S,), and with moment critics ``vor_critic_states``
-(S, start_states, A), the critics' estimate at each start state.
+(S, start_states, A), the critics' estimate at each start state. Returns are in the
+trainer's float dtype (float32; float64 under ``jax_enable_x64``).
 """
 
 from __future__ import annotations
@@ -98,10 +102,6 @@ EVAL_JSON = "eval.json"
 EVAL_NPZ = "eval_returns.npz"
 TEAMS = ("adversaries", "good")
 VARIANCE_DDOF = 1
-
-# independent random streams of one seed (fold_in constants)
-_EPISODES, _VOR, _CRITIC = 0, 1, 2
-_STATE, _NOISE = 0, 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,9 +134,10 @@ class EvalSettings:
 
 
 # ---------------------------------------------------------------------- simulation
-def _start_state(trainer: Trainer, population_key, i):
-    """Start state i of a population (the same for the rollouts and the critics)."""
-    return trainer.env.reset_state(jax.random.fold_in(jax.random.fold_in(population_key, _STATE), i))
+# Three jitted functions: the draws and the critics' estimate do not depend on the
+# action mode, so evaluating a second mode compiles only the rollouts again. Random
+# draws are few and batched (one split per stream): on XLA:CPU every vectorised random
+# call site costs about a second of compile time.
 
 
 def _rollout(trainer: Trainer, actors, state, key, n_steps: int, mode: str):
@@ -165,71 +166,60 @@ def _rollout(trainer: Trainer, actors, state, key, n_steps: int, mode: str):
     return tuple(returns)
 
 
-def _simulate(trainer: Trainer, actors, population_keys, n_states: int, rollouts: int, n_steps: int, mode: str, chunk: int):
-    """Returns of ``rollouts`` rollouts from each of ``n_states`` start states, every seed.
+@functools.partial(jax.jit, static_argnums=(0, 4, 5, 6))
+def _rollouts(trainer: Trainer, actors, states, keys, n_steps: int, mode: str, chunk: int):
+    """K rollouts from each of n start states, every seed: three arrays (S, n, K, A).
 
-    ``actors`` and ``population_keys`` (S, key) carry the seed axis. Start states are
-    processed ``chunk`` at a time (all seeds and rollouts of a chunk in one batch) to
-    bound memory; the last chunk is padded and the padding dropped. Three arrays
-    (S, n_states, rollouts, A): see ``_rollout``.
+    ``actors`` carry the seed axis, ``states`` (S, n), ``keys`` (S, n, K) one per
+    rollout. Start states go ``chunk`` at a time (all seeds and rollouts of a chunk in
+    one batch) to bound memory; the last chunk is padded and the padding dropped.
     """
-    n_chunks = -(-n_states // chunk)
+    S, n = keys.shape[:2]
+    n_chunks = -(-n // chunk)
+    idx = jnp.arange(n_chunks * chunk) % n
 
-    def one_state(actors, key, i):
-        state = _start_state(trainer, key, i)
-        k_i = jax.random.fold_in(jax.random.fold_in(key, _NOISE), i)
-        run = lambda j: _rollout(trainer, actors, state, jax.random.fold_in(k_i, j), n_steps, mode)  # noqa: E731
-        return jax.vmap(run)(jnp.arange(rollouts))
+    def chunked(x):  # (S, n, ...) -> (n_chunks, S, chunk, ...)
+        x = jnp.take(x, idx, axis=1)
+        return x.reshape((S, n_chunks, chunk) + x.shape[2:]).swapaxes(0, 1)
 
-    def one_chunk(idx):
-        per_seed = lambda a, k: jax.vmap(lambda i: one_state(a, k, i))(idx)  # noqa: E731
-        return jax.vmap(per_seed)(actors, population_keys)  # (S, chunk, K, A) each
+    def one_chunk(xs):
+        def per_state(a, state, ks):
+            return jax.vmap(lambda k: _rollout(trainer, a, state, k, n_steps, mode))(ks)
 
-    idx = jnp.arange(n_chunks * chunk).reshape(n_chunks, chunk)
-    out = jax.lax.map(one_chunk, idx)  # (n_chunks, S, chunk, K, A) each
-    S = population_keys.shape[0]
-    return tuple(o.swapaxes(0, 1).reshape((S, n_chunks * chunk) + o.shape[3:])[:, :n_states] for o in out)
+        return jax.vmap(jax.vmap(per_state, in_axes=(None, 0, 0)))(actors, *xs)
+
+    out = jax.lax.map(one_chunk, jax.tree_util.tree_map(chunked, (states, keys)))
+    return tuple(o.swapaxes(0, 1).reshape((S, n_chunks * chunk) + o.shape[3:])[:, :n] for o in out)
 
 
-def _critic_states(trainer: Trainer, critics, actors, population_keys, critic_keys, n_states: int):
-    """``Trainer.state_variance`` at the ``vor`` start states of every seed: (S, n_states, A)."""
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _draws(trainer: Trainer, episodes: int, start_states: int, rollouts: int, seed_keys):
+    """Per seed: the start states of the episodes then of ``vor`` (S, E + S0), one key per
+    episode then per ``vor`` rollout (S, E + S0 * K), and the critics' key (S,)."""
 
-    def one_seed(critics, actors, pop_key, k_critic):
-        states = jax.vmap(lambda i: _start_state(trainer, pop_key, i))(jnp.arange(n_states))
+    def one_seed(seed_key):
+        k_states, k_noise, k_critic = jax.random.split(seed_key, 3)
+        states = jax.vmap(trainer.env.reset_state)(jax.random.split(k_states, episodes + start_states))
+        return states, jax.random.split(k_noise, episodes + start_states * rollouts), k_critic
+
+    return jax.vmap(one_seed)(seed_keys)
+
+
+@functools.partial(jax.jit, static_argnums=(0,))
+def _critic_states(trainer: Trainer, critics, actors, states, keys):
+    """``Trainer.state_variance`` at each seed's start states: (S, n, A)."""
+
+    def one_seed(critics, actors, states, key):
         obs = jax.vmap(trainer.env.observations)(states)
-        return trainer.state_variance(critics, actors, obs, states.t, k_critic).T
+        return trainer.state_variance(critics, actors, obs, states.t, key).T
 
-    return jax.vmap(one_seed)(critics, actors, population_keys, critic_keys)
-
-
-@functools.partial(jax.jit, static_argnums=(0, 1))
-def _simulate_all(trainer: Trainer, settings: EvalSettings, actors, critics, seed_keys) -> dict:
-    """Everything random of one evaluation, in one program: the arrays of ``eval_returns.npz``."""
-    S, K, S0 = seed_keys.shape[0], settings.rollouts, settings.start_states
-    stream = lambda n: jax.vmap(lambda k: jax.random.fold_in(k, n))(seed_keys)  # noqa: E731
-    chunk = lambda n, k: min(n, max(1, settings.max_batch // (S * k)))  # noqa: E731
-    mode = settings.actions
-    ep_disc, ep_undisc, _ = _simulate(
-        trainer, actors, stream(_EPISODES), settings.episodes, 1, trainer.T, mode, chunk(settings.episodes, 1)
-    )
-    vor_disc, _, cont_disc = _simulate(
-        trainer, actors, stream(_VOR), S0, K, settings.continuing_steps, mode, chunk(S0, K)
-    )
-    out = {
-        "returns_discounted": ep_disc[:, :, 0],
-        "returns_undiscounted": ep_undisc[:, :, 0],
-        "vor_returns": vor_disc,
-        "vor_continuing_returns": cont_disc,
-    }
-    if trainer.critic_kinds >= 2:
-        out["vor_critic_states"] = _critic_states(trainer, critics, actors, stream(_VOR), stream(_CRITIC), S0)
-    return out
+    return jax.vmap(one_seed)(critics, actors, states, keys)
 
 
 # ---------------------------------------------------------------------- metrics
 def team_returns(returns, n_adversaries: int):
     """Team returns (..., 2) from per-agent returns (..., A): [adversaries sum, good sum]."""
-    returns = np.asarray(returns)
+    returns = np.asarray(returns, np.float64)
     return np.stack([returns[..., :n_adversaries].sum(-1), returns[..., n_adversaries:].sum(-1)], axis=-1)
 
 
@@ -280,9 +270,30 @@ def _n_seeds(runs: RunState, n_agents: int) -> int:
 def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettings) -> dict[str, np.ndarray]:
     """Every return (and critic estimate) the metrics need, as ``eval_returns.npz`` holds them."""
     c = trainer.cfg
-    seeds = c.seed + np.arange(_n_seeds(runs, c.n_agents))
+    S, E, S0, K = _n_seeds(runs, c.n_agents), settings.episodes, settings.start_states, settings.rollouts
+    seeds = c.seed + np.arange(S)
     seed_keys = jax.vmap(lambda s: jax.random.fold_in(key, s))(jnp.asarray(seeds))
-    raw = {k: np.asarray(v) for k, v in _simulate_all(trainer, settings, runs.actors, runs.critics, seed_keys).items()}
+    states, noise, k_critic = _draws(trainer, E, S0, K, seed_keys)
+    cut = lambda a, b: jax.tree_util.tree_map(lambda x: x[:, a:b], states)  # noqa: E731
+    ep_states, vor_states = cut(0, E), cut(E, E + S0)
+    ep_keys = noise[:, :E].reshape((S, E, 1) + noise.shape[2:])
+    vor_keys = noise[:, E:].reshape((S, S0, K) + noise.shape[2:])
+    chunk = lambda n, k: min(n, max(1, settings.max_batch // (S * k)))  # noqa: E731
+    mode = settings.actions
+
+    ep_disc, ep_undisc, _ = _rollouts(trainer, runs.actors, ep_states, ep_keys, trainer.T, mode, chunk(E, 1))
+    vor_disc, _, cont_disc = _rollouts(
+        trainer, runs.actors, vor_states, vor_keys, settings.continuing_steps, mode, chunk(S0, K)
+    )
+    raw = {
+        "returns_discounted": ep_disc[:, :, 0],
+        "returns_undiscounted": ep_undisc[:, :, 0],
+        "vor_returns": vor_disc,
+        "vor_continuing_returns": cont_disc,
+    }
+    if trainer.critic_kinds >= 2:
+        raw["vor_critic_states"] = _critic_states(trainer, runs.critics, runs.actors, vor_states, k_critic)
+    raw = {k: np.asarray(v) for k, v in raw.items()}
     raw["seeds"] = seeds
     return raw
 

@@ -229,14 +229,22 @@ class KeepAway:
         Two agents at exactly the same point (d == 0) have no defined direction: the
         references produce NaN there; here that pair exerts no force.
         """
-        delta = agent_pos[:, None, :] - agent_pos[None, :, :]  # (A, A, 2): p_a - p_b
-        dist2 = jnp.sum(delta**2, axis=-1)
-        apart = dist2 > 0  # also masks the diagonal a == b
-        dist = jnp.sqrt(jnp.where(apart, dist2, 1.0))
+        n = agent_pos.shape[0]
         k = CONTACT_MARGIN
-        pen = k * jnp.logaddexp(0.0, -(dist - 2 * ENTITY_SIZE) / k)
-        f = CONTACT_FORCE * delta / dist[..., None] * pen[..., None]
-        return jnp.sum(jnp.where(apart[..., None], f, 0.0), axis=1)
+        force = [jnp.zeros_like(agent_pos[0])] * n
+        # one pair at a time, in the reference's order: XLA CPU computes (A, A, 2)
+        # tensors with size-2 minor axes and their reductions an order of magnitude slower
+        for a in range(n):
+            for b in range(a + 1, n):
+                delta = agent_pos[a] - agent_pos[b]
+                dist2 = delta[0] ** 2 + delta[1] ** 2
+                apart = dist2 > 0
+                dist = jnp.sqrt(jnp.where(apart, dist2, 1.0))
+                pen = k * jnp.logaddexp(0.0, -(dist - 2 * ENTITY_SIZE) / k)
+                f = jnp.where(apart, CONTACT_FORCE * delta / dist * pen, 0.0)
+                force[a] = force[a] + f
+                force[b] = force[b] - f
+        return jnp.stack(force)
 
     def physics_step(self, state: EnvState, actions: jax.Array) -> EnvState:
         """Advance the physics by one step, no reset; ``t`` increases by one."""
@@ -253,8 +261,9 @@ class KeepAway:
     # ---------------------------------------------------------------- readout
     def rewards(self, state: EnvState) -> jax.Array:
         """Rewards of the state, shape (A,): good -|p_j - goal|; adversary min_j d_j - |p_i - goal|."""
-        goal_pos = state.landmark_pos[state.goal]
-        d_goal = jnp.sqrt(jnp.sum((state.agent_pos - goal_pos) ** 2, axis=-1))
+        goal_pos = jnp.where(state.goal == 0, state.landmark_pos[0], state.landmark_pos[1])
+        rel = goal_pos - state.agent_pos
+        d_goal = jnp.sqrt(rel[:, 0] ** 2 + rel[:, 1] ** 2)
         n = self.n_adversaries
         good = -d_goal[n:]
         adversary = jnp.min(d_goal[n:]) - d_goal[:n]
@@ -270,7 +279,7 @@ class KeepAway:
         dtype = state.agent_pos.dtype
         pos, vel = state.agent_pos, state.agent_vel
         landmark_rel = state.landmark_pos[None, :, :] - pos[:, None, :]  # (A, 2, 2)
-        goal_rel = state.landmark_pos[state.goal][None, :] - pos  # (A, 2)
+        goal_rel = jnp.where(state.goal == 0, state.landmark_pos[0], state.landmark_pos[1])[None, :] - pos
         colors = jnp.asarray(LANDMARK_COLORS, dtype).reshape(-1)
         own_color = self.good_color(state.goal)
         out = []

@@ -269,7 +269,7 @@ class Trainer:
             actor_opt=self.actor_opt.init(actors),
             critic_opt=self.critic_opt.init(critics),
             lam=jnp.full((c.n_agents,), c.lambda_init, self.dtype),
-            pid=risk.pid_init(c.n_agents, c.pid_delay, self.dtype),
+            pid=risk.pid_init(c.n_agents, c.pid_delay, self.dtype, c.lambda_init),
             env_state=env_state,
             episode_return=jnp.zeros((c.n_agents,), self.dtype),
             replay=replay_init(env_state, (c.n_agents, ACTION_DIM), c.buffer_size, self.dtype),

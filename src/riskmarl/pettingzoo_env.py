@@ -68,7 +68,7 @@ class KeepAwayParallelEnv(ParallelEnv):
         return self.action_spaces[agent]
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        del options  # no options
+        del options  # Keep-Away has no reset options
         if seed is not None:
             self._key = jax.random.PRNGKey(seed)
         elif self._key is None:

@@ -68,11 +68,14 @@ class PIDState:
     error_ema: jax.Array  # (A,)
     variance_ema: jax.Array  # (A,)
     variance_history: jax.Array  # (delay, A) past values of variance_ema, oldest first
+    count: jax.Array  # () int32, updates so far
 
 
-def pid_init(n_agents: int, delay: int, dtype) -> PIDState:
+def pid_init(n_agents: int, delay: int, dtype, lam_init: float = 0.0) -> PIDState:
+    """The integral starts at the initial multiplier (as in Stooke et al.'s code)."""
     z = jnp.zeros((n_agents,), dtype)
-    return PIDState(z, z, z, jnp.zeros((delay, n_agents), dtype))
+    return PIDState(jnp.full((n_agents,), lam_init, dtype), z, z, jnp.zeros((delay, n_agents), dtype),
+                    jnp.zeros((), jnp.int32))
 
 
 def pid_lagrange_update(pid: PIDState, variance_s0, delta, kp, ki, kd, ema, lam_max):
@@ -84,8 +87,11 @@ def pid_lagrange_update(pid: PIDState, variance_s0, delta, kp, ki, kd, ema, lam_
     err = variance_s0 - delta
     integral = jnp.maximum(0.0, pid.integral + ki * err)
     error_ema = (1.0 - ema) * pid.error_ema + ema * err
-    variance_ema = (1.0 - ema) * pid.variance_ema + ema * variance_s0
-    derivative = jnp.maximum(0.0, variance_ema - pid.variance_history[0])
-    history = jnp.concatenate([pid.variance_history[1:], variance_ema[None]], axis=0)
+    # the first estimate seeds the EMA and its history, so a constant estimate has no derivative
+    first = pid.count == 0
+    variance_ema = jnp.where(first, variance_s0, (1.0 - ema) * pid.variance_ema + ema * variance_s0)
+    past = jnp.where(first, jnp.broadcast_to(variance_ema, pid.variance_history.shape), pid.variance_history)
+    derivative = jnp.maximum(0.0, variance_ema - past[0])
+    history = jnp.concatenate([past[1:], variance_ema[None]], axis=0)
     lam = jnp.clip(kp * error_ema + integral + kd * derivative, 0.0, lam_max)
-    return lam, PIDState(integral, error_ema, variance_ema, history)
+    return lam, PIDState(integral, error_ema, variance_ema, history, pid.count + 1)

@@ -19,8 +19,8 @@ def bootstrap_ci(values, confidence: float = 0.95, n_resamples: int = 10_000, se
     each trailing entry gets its own interval, from the same resamples of the seeds.
     Deterministic given ``seed``. With one seed every resample is that seed, so the
     interval degenerates to ``lo = hi = mean``: zero width, which says nothing about
-    the spread (report the number of seeds next to it). NaN in a column gives NaN.
-    Scalars come back for 1-D input, arrays of the trailing shape otherwise.
+    the spread (report the number of seeds next to it). A column holding NaN or inf
+    gets a NaN interval (and its plain mean). Scalars come back for 1-D input, arrays of the trailing shape otherwise.
     """
     x = np.asarray(values, np.float64)
     if x.ndim == 0 or x.shape[0] == 0:
@@ -34,13 +34,14 @@ def bootstrap_ci(values, confidence: float = 0.95, n_resamples: int = 10_000, se
     # drawing n seeds with replacement = multinomial counts; one matmul gives every resample's mean
     counts = rng.multinomial(n, np.full(n, 1.0 / n), size=n_resamples)  # (R, n)
     flat = x.reshape(n, -1)
-    means = counts @ flat / n  # (R, M)
+    finite = np.isfinite(flat).all(axis=0)
+    # a column with NaN or inf has no interval; zero it for the matmul, then mark it NaN
+    means = counts @ np.where(finite, flat, 0.0) / n  # (R, M)
     alpha = 1.0 - confidence
     lo, hi = np.percentile(means, [100 * alpha / 2, 100 * (1 - alpha / 2)], axis=0)
-    mean = flat.mean(axis=0)
-    if np.isnan(flat).any():  # matmul and percentile spread NaN unevenly; make it whole-column
-        bad = np.isnan(flat).any(axis=0)
-        lo, hi = np.where(bad, np.nan, lo), np.where(bad, np.nan, hi)
+    lo, hi = np.where(finite, lo, np.nan), np.where(finite, hi, np.nan)
+    with np.errstate(invalid="ignore"):  # inf - inf in a non-finite column: NaN is the answer
+        mean = flat.mean(axis=0)
     shape = x.shape[1:]
     if not shape:
         return float(mean[0]), float(lo[0]), float(hi[0])

@@ -1,0 +1,134 @@
+"""Training throughput at the reference cadence (SPEC.md section 6).
+
+For (1,1) and (2,2) with 1, 8 and 30 seeds: frames/s per seed and in total, the
+exact matmul FLOPs of one update round (from the network shapes), the GFLOP/s that
+achieves, the machine's float32 matmul rate at the same shapes measured in the same
+run, the ratio of a round's cost to its FLOP floor, and peak memory (each
+configuration runs in its own process so its peak RSS is its own).
+
+    python benchmarks/train_throughput.py            # full table
+    python benchmarks/train_throughput.py --quick    # smoke run
+    python benchmarks/train_throughput.py --json out.json
+
+Targets on the 2-core development machine: with >= 8 seeds a round costs at most
+1.25x its FLOP floor; per seed at least 4x BenchMARL's MADDPG (about 2,000-2,650
+frames/s on this machine for one seed); 30 seeds of (2,2) under 8 GB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import subprocess
+import sys
+import time
+
+BENCHMARL_FPS = (2000, 2650)
+
+
+def matmul_rate(shapes: list[tuple[int, int, int]], batch: int, reps: int = 200) -> float:
+    """float32 GFLOP/s of ``batch`` independent (rows x k) @ (k x n) products at these shapes."""
+    import jax
+    import jax.numpy as jnp
+
+    total_flops, total_time = 0.0, 0.0
+    for rows, k, n in shapes:
+        x = jax.random.normal(jax.random.PRNGKey(0), (batch, rows, k))
+        w = jax.random.normal(jax.random.PRNGKey(1), (batch, k, n)) * 0.01
+
+        @jax.jit
+        def loop(x, w):
+            def body(acc, _):
+                return acc + jnp.einsum("brk,bkn->brn", x + acc[:, :1, :1], w), None
+
+            return jax.lax.scan(body, jnp.zeros((batch, rows, n)), None, length=reps)[0]
+
+        loop(x, w).block_until_ready()
+        best = float("inf")
+        for _ in range(3):
+            t = time.perf_counter()
+            loop(x, w).block_until_ready()
+            best = min(best, time.perf_counter() - t)
+        total_flops += 2.0 * batch * rows * k * n * reps
+        total_time += best
+    return total_flops / total_time / 1e9
+
+
+def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: int) -> dict:
+    """Steady-state cost of update rounds (collect 100 frames + one update of every agent)."""
+    import jax
+    import jax.numpy as jnp
+
+    from riskmarl.maddpg import Config, Trainer
+
+    cfg = Config(adversaries=adversaries, good=good, seeds=seeds, buffer_size=buffer_size, warmup=1024)
+    tr = Trainer(cfg)
+    runs = jax.jit(jax.vmap(tr.init))(jnp.arange(seeds))
+    step = jax.jit(tr.train_chunk, static_argnums=2, donate_argnums=0)
+    frame = jnp.int32(0)
+    runs, frame, _ = step(runs, frame, 11)  # fills past warm-up and compiles
+    jax.block_until_ready(runs)
+    runs, frame, _ = step(runs, frame, rounds)  # compiles the timed length
+    jax.block_until_ready(runs)
+    best = float("inf")
+    for _ in range(2):
+        t = time.perf_counter()
+        runs, frame, _ = step(runs, frame, rounds)
+        jax.block_until_ready(runs)
+        best = min(best, time.perf_counter() - t)
+    per_round = best / rounds  # all seeds
+    flops = tr.update_flops()
+    rate = matmul_rate(tr.flop_shapes(), seeds)
+    floor = flops * seeds / (rate * 1e9)
+    fps_seed = cfg.train_every / per_round
+    return {
+        "scenario": f"{adversaries}v{good}", "seeds": seeds, "frames_per_s_per_seed": fps_seed,
+        "frames_per_s_total": fps_seed * seeds, "ms_per_round": per_round * 1e3,
+        "gflop_per_round_per_seed": flops / 1e9, "achieved_gflops": flops * seeds / per_round / 1e9,
+        "matmul_gflops": rate, "cost_over_floor": per_round / floor,
+        "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="small smoke run (1 and 2 seeds, few rounds)")
+    p.add_argument("--json", help="also write the results to this JSON file")
+    p.add_argument("--one", nargs=5, type=int, metavar=("N", "M", "SEEDS", "ROUNDS", "BUFFER"), help=argparse.SUPPRESS)
+    a = p.parse_args()
+    if a.one:
+        print(json.dumps(measure(*a.one)))
+        return
+    seeds_list = (1, 2) if a.quick else (1, 8, 30)
+    rounds = 5 if a.quick else 50
+    buffer = 20_000 if a.quick else 1_000_000
+    results = []
+    for n, m in ((1, 1), (2, 2)):
+        for s in seeds_list:
+            r = subprocess.run([sys.executable, __file__, "--one", str(n), str(m), str(s), str(rounds), str(buffer)],
+                               capture_output=True, text=True, check=True)
+            results.append(json.loads(r.stdout.strip().splitlines()[-1]))
+            x = results[-1]
+            print(f"{x['scenario']} seeds={x['seeds']:>2}: {x['frames_per_s_per_seed']:>8,.0f} frames/s/seed "
+                  f"{x['frames_per_s_total']:>8,.0f} total  {x['ms_per_round']:7.2f} ms/round  "
+                  f"{x['gflop_per_round_per_seed']:.3f} GFLOP/round/seed  achieved {x['achieved_gflops']:5.1f} GFLOP/s  "
+                  f"matmul {x['matmul_gflops']:5.1f} GFLOP/s  cost/floor {x['cost_over_floor']:.2f}  "
+                  f"peak {x['peak_rss_gb']:.2f} GB", flush=True)
+    import jax
+
+    print(f"\nmachine: {platform.machine()} {platform.processor() or ''}, {__import__('os').cpu_count()} CPUs, "
+          f"jax {jax.__version__} ({jax.default_backend()}); buffer {buffer:,} transitions per seed")
+    lo, hi = BENCHMARL_FPS
+    for x in results:
+        speed = x["frames_per_s_total"] / lo, x["frames_per_s_total"] / hi
+        print(f"{x['scenario']} seeds={x['seeds']:>2}: total frames/s = {speed[1]:.1f}-{speed[0]:.1f}x BenchMARL's "
+              f"one-seed {lo:,}-{hi:,}; round cost {x['cost_over_floor']:.2f}x its FLOP floor")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"results": results, "jax": jax.__version__, "cpus": __import__("os").cpu_count()}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

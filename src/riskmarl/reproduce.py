@@ -1,0 +1,478 @@
+"""The paper's protocol (SPEC.md section 5) end to end: resumable, on this machine or on Ray.
+
+For every scenario (N adversaries, M good agents):
+
+1. train MADDPG for every seed and evaluate it (SPEC.md section 4);
+2. delta_i = 0.5 * (MADDPG's ``vor`` of agent i, mean over seeds);
+3. train RC-MADDPG with those deltas, once per constraint mode, and evaluate it the same way;
+
+then write Table 1 and the plots (:mod:`riskmarl.report`). Layout of ``DIR``::
+
+    protocol.json                      the preset, the overrides, every resolved setting and the
+                                       job split; written once, checked on every rerun
+    1v1/maddpg/seeds_0-14/             one job: a train run dir (config.json, checkpoint.npz,
+                                       metrics.csv) and its evaluation (eval.json, eval_returns.npz)
+    1v1/maddpg/eval.json               the evaluation of all seeds (the jobs' raw returns merged)
+    1v1/delta.json                     the deltas and the MADDPG vor they come from
+    1v1/rc-maddpg-target/...           as maddpg/, one folder per constraint mode
+    table1.md, table1.csv, plots/      riskmarl.report
+
+Resumability: a job's training is finished when its checkpoint is at the final frame,
+its evaluation when its eval.json exists; finished work is skipped, unfinished training
+continues from its last checkpoint (``training.train(resume=True)``). Rerunning with
+another setting on the same ``DIR`` raises :class:`UsageError` naming the setting.
+
+Scale: the seeds of one (scenario, algorithm) are vmapped in one program, split into
+jobs of contiguous seeds as the memory budget needs (:func:`seed_bytes`). The split is
+decided when ``DIR`` is made and recorded, so every later run, on either backend, runs
+exactly the same programs. ``local`` runs the jobs one after another in this process
+(JAX starts once); ``ray`` sends each job to a Ray task (``DIR`` must then be on a file
+system every Ray node sees, and riskmarl installed on every node). Each seed's
+numbers depend only on its seed, so both backends give the same results bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any, Literal
+
+import jax
+import numpy as np
+
+from riskmarl import __version__
+from riskmarl.checkpoint import write_json
+from riskmarl.evaluate import EVAL_JSON, EvalSettings, evaluate_runs, read_eval, summarise_returns, write_eval
+from riskmarl.maddpg import Config, ConfigError, Trainer
+from riskmarl.training import config_from_dict, config_to_dict, load_run, run_template, train, UsageError
+
+PROTOCOL_JSON = "protocol.json"
+DELTA_JSON = "delta.json"
+CONSTRAINT_MODES = ("target", "actor")
+Constraint = Literal["target", "actor", "both"]
+
+# Memory model of one job (see seed_bytes); checked against measured peak RSS.
+PROCESS_BYTES = 512 << 20  # JAX runtime and compiled programs
+SEED_WORK_BYTES = 64 << 20  # a seed's batch activations, gradients and optimiser temporaries
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """Every setting that decides a reproduction's numbers (``protocol.json``'s ``settings``)."""
+
+    scenarios: tuple[tuple[int, int], ...]
+    """(N adversaries, M good agents) of every scenario."""
+    seeds: int
+    """Training seeds 0..seeds-1 per scenario and algorithm (RC-MADDPG uses the same seeds)."""
+    episodes: int
+    """Training episodes per seed, for MADDPG and RC-MADDPG alike."""
+    constraint: Constraint
+    """RC-MADDPG's constraint mode: ``target``, ``actor`` or ``both`` (one run of each)."""
+    bootstrap_at_time_limit: bool
+    """Config.bootstrap_at_time_limit of both algorithms."""
+    critic_sees_time: bool
+    """Config.critic_sees_time of both algorithms."""
+    training: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Further Config fields of both algorithms (the rest are Config's defaults: the paper's)."""
+    eval_episodes: int = 1000
+    """Evaluation episodes per seed (return_mean, return_var_total)."""
+    eval_start_states: int = 200
+    """Start states S of ``vor``."""
+    eval_rollouts: int = 32
+    """Rollouts K per start state of ``vor``."""
+    eval_continuing_steps: int = 200
+    """Length of the ``vor_continuing`` rollouts."""
+    eval_seed: int = 12345
+    """Seed of the evaluation key (the same for every algorithm: common start states)."""
+    chunk_episodes: int = 400
+    """Episodes per metrics row (the resolution of the learning curves)."""
+
+    @property
+    def modes(self) -> tuple[str, ...]:
+        return CONSTRAINT_MODES if self.constraint == "both" else (self.constraint,)
+
+    def config(self, scenario: tuple[int, int], algo: str, mode: str = "target", delta=()) -> Config:
+        """The Config of all seeds of one (scenario, algorithm)."""
+        n, m = scenario
+        return Config(
+            algo=algo, adversaries=n, good=m, episodes=self.episodes, seed=0, seeds=self.seeds,
+            bootstrap_at_time_limit=self.bootstrap_at_time_limit, critic_sees_time=self.critic_sees_time,
+            constraint=mode, delta=tuple(delta), **self.training,
+        )
+
+    def eval_settings(self) -> dict:
+        """Keyword arguments of ``evaluate_runs`` (the fields of EvalSettings)."""
+        return {"episodes": self.eval_episodes, "start_states": self.eval_start_states,
+                "rollouts": self.eval_rollouts, "continuing_steps": self.eval_continuing_steps}
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["scenarios"] = [list(s) for s in self.scenarios]
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Protocol":
+        return cls(**{**d, "scenarios": tuple(tuple(s) for s in d["scenarios"])})
+
+    def validate(self) -> "Protocol":
+        """Raise UsageError for a bad setting, before anything is written."""
+        if not self.scenarios:
+            raise UsageError("--scenarios needs at least one N,M")
+        unknown = set(self.training) - {f.name for f in dataclasses.fields(Config)}
+        if unknown:
+            raise UsageError(f"unknown training settings: {', '.join(sorted(unknown))}")
+        if self.constraint not in CONSTRAINT_MODES + ("both",):
+            raise UsageError(f"--constraint must be target, actor or both, got {self.constraint!r}")
+        try:
+            for s in self.scenarios:
+                self.config(s, "maddpg").validate()
+                for mode in self.modes:
+                    self.config(s, "rc-maddpg", mode, (0.0,)).validate()
+            EvalSettings(**self.eval_settings()).validate(25)
+        except (ConfigError, ValueError) as e:
+            raise UsageError(str(e)) from None
+        if self.chunk_episodes < 1 or (self.chunk_episodes * 25) % self.config(self.scenarios[0], "maddpg").train_every:
+            raise UsageError(f"chunk_episodes x 25 must be a positive multiple of train_every, got {self.chunk_episodes}")
+        return self
+
+
+PRESETS: dict[str, Protocol] = {
+    # SPEC.md section 5 as written; the reference's time-limit bootstrap (SPEC.md section 1).
+    "paper": Protocol(
+        scenarios=((1, 1), (1, 2), (2, 1), (2, 2)), seeds=30, episodes=60_000, constraint="both",
+        bootstrap_at_time_limit=True, critic_sees_time=False,
+    ),
+    # 1v1 in about 6 minutes on the 2-core machine (measured; see the README): the paper's
+    # networks and optimiser, an update every 25 frames instead of 100 (4x the updates per
+    # frame, so policies and critics learn in 1/10 of the paper's episodes), and a faster
+    # multiplier so that lambda reaches the level that enforces delta within the run.
+    "demo": Protocol(
+        scenarios=((1, 1),), seeds=3, episodes=3000, constraint="target",
+        bootstrap_at_time_limit=True, critic_sees_time=False,
+        training={"train_every": 25, "batch_size": 256, "warmup": 5000, "buffer_size": 100_000},
+        eval_episodes=1000, eval_start_states=100, eval_rollouts=32, chunk_episodes=100,
+    ),
+    # For tests and smoke runs: seconds, not learning.
+    "tiny": Protocol(
+        scenarios=((1, 1),), seeds=2, episodes=60, constraint="target",
+        bootstrap_at_time_limit=True, critic_sees_time=False,
+        training={"buffer_size": 2000, "warmup": 400, "batch_size": 32, "hidden": 16, "train_every": 25},
+        eval_episodes=8, eval_start_states=4, eval_rollouts=4, eval_continuing_steps=50, chunk_episodes=20,
+    ),
+}
+
+# Overrides that go into Protocol.training rather than a Protocol field of their own.
+TRAINING_OVERRIDES = ("buffer_size", "warmup", "batch_size", "hidden", "train_every")
+
+
+def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
+    """The preset with the given overrides (None = keep the preset's value) applied."""
+    if preset not in PRESETS:
+        raise UsageError(f"unknown preset {preset!r}; allowed: {', '.join(PRESETS)}")
+    base = PRESETS[preset]
+    given = {k: v for k, v in overrides.items() if v is not None}
+    training = {**base.training, **{k: given.pop(k) for k in TRAINING_OVERRIDES if k in given}}
+    if "scenarios" in given:
+        given["scenarios"] = tuple(parse_scenario(s) for s in given["scenarios"])
+    fields = {f.name for f in dataclasses.fields(Protocol)}
+    unknown = set(given) - fields
+    if unknown:
+        raise UsageError(f"unknown settings: {', '.join(sorted(unknown))}")
+    return dataclasses.replace(base, training=training, **given).validate()
+
+
+def parse_scenario(text) -> tuple[int, int]:
+    """``"2,1"`` (or a pair) -> (2, 1): N adversaries, M good agents."""
+    parts = text.split(",") if isinstance(text, str) else list(text)
+    try:
+        n, m = (int(p) for p in parts)
+    except ValueError:
+        raise UsageError(f"a scenario is N,M (adversaries,good agents), e.g. 1,2; got {text!r}") from None
+    if n < 1 or m < 1:
+        raise UsageError(f"a scenario needs N >= 1 and M >= 1, got {text!r}")
+    return n, m
+
+
+# ---------------------------------------------------------------------- layout
+def scenario_name(scenario) -> str:
+    return f"{scenario[0]}v{scenario[1]}"
+
+
+def stage_name(algo: str, mode: str | None = None) -> str:
+    """``maddpg`` or ``rc-maddpg-<mode>``: the folder of one algorithm in a scenario."""
+    return algo if algo == "maddpg" else f"{algo}-{mode}"
+
+
+def stages(protocol: Protocol) -> list[tuple[str, str | None]]:
+    """(algo, mode) of every algorithm the protocol trains, MADDPG first."""
+    return [("maddpg", None)] + [("rc-maddpg", m) for m in protocol.modes]
+
+
+def group_name(first: int, last: int) -> str:
+    return f"seeds_{first}-{last}"
+
+
+# ---------------------------------------------------------------------- memory and jobs
+def seed_bytes(cfg: Config) -> int:
+    """Memory one seed of ``cfg`` needs: its whole run state (replay buffer: the compact
+    states and actions times buffer_size; networks; optimiser states) twice, because a
+    checkpoint copies it to the host, plus working memory."""
+    one = run_template(Trainer(dataclasses.replace(cfg, seed=0, seeds=1)))
+    state = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(one))
+    return 2 * state + SEED_WORK_BYTES
+
+
+def split_seeds(n_seeds: int, per_job: int) -> list[list[int]]:
+    """Contiguous [first, last] seed groups of at most ``per_job`` seeds, sizes as equal as possible."""
+    n_jobs = -(-n_seeds // max(1, per_job))
+    bounds = [round(i * n_seeds / n_jobs) for i in range(n_jobs + 1)]
+    return [[a, b - 1] for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def plan_jobs(protocol: Protocol, memory_bytes: float) -> dict[str, list[list[int]]]:
+    """The seed groups of every (scenario, algorithm): ``{"1v1/maddpg": [[0, 14], [15, 29]], ...}``."""
+    plan = {}
+    for s in protocol.scenarios:
+        for algo, mode in stages(protocol):
+            per_seed = seed_bytes(protocol.config(s, algo, mode or "target", (0.0,) if mode else ()))
+            per_job = int((memory_bytes - PROCESS_BYTES) // per_seed)
+            if per_job < 1:
+                raise UsageError(
+                    f"--memory-gb {memory_bytes / 2**30:.2f} is too small: one seed of {scenario_name(s)} "
+                    f"{stage_name(algo, mode)} needs about {(PROCESS_BYTES + per_seed) / 2**30:.2f} GB"
+                )
+            plan[f"{scenario_name(s)}/{stage_name(algo, mode)}"] = split_seeds(protocol.seeds, per_job)
+    return plan
+
+
+def default_memory_gb() -> float:
+    """60% of this machine's RAM."""
+    return 0.6 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One train run dir over a contiguous group of seeds, and its evaluation (plain data: Ray ships it)."""
+
+    run_dir: str
+    config: dict  # config_to_dict of the group's Config
+    eval_settings: dict
+    eval_seed: int
+    chunk_episodes: int
+    memory_bytes: int  # what the job declares to Ray's scheduler
+
+    @property
+    def label(self) -> str:
+        return "/".join(Path(self.run_dir).parts[-3:])
+
+
+def _checkpoint_frame(run_dir: Path) -> int | None:
+    """The frame of a run dir's checkpoint (its metadata only), None without one."""
+    path = run_dir / "checkpoint.npz"
+    if not path.exists():
+        return None
+    with np.load(path, allow_pickle=False) as data:
+        return int(json.loads(str(data["meta"]))["frame"])
+
+
+def run_job(job: Job, quiet: bool = False) -> str:
+    """Train (or continue, or skip) one job, then evaluate it unless eval.json exists."""
+    cfg = config_from_dict(job.config)
+    run_dir = Path(job.run_dir)
+    frame = _checkpoint_frame(run_dir)
+    if frame != cfg.episodes * 25:
+        if frame is None and run_dir.exists():  # killed before its first checkpoint: start again
+            for name in ("config.json", "metrics.csv"):
+                (run_dir / name).unlink(missing_ok=True)
+            run_dir.rmdir()
+        _say(quiet, f"[{job.label}] {'continuing from frame ' + str(frame) if frame else 'training'}"
+                    f" ({cfg.seeds} seeds x {cfg.episodes} episodes)")
+        train(cfg, run_dir, resume=frame is not None, chunk_episodes=job.chunk_episodes, quiet=quiet)
+    if not (run_dir / EVAL_JSON).exists():
+        _say(quiet, f"[{job.label}] evaluating")
+        trainer, runs, frame = load_run(run_dir)
+        summary, raw = evaluate_runs(trainer, runs, jax.random.PRNGKey(job.eval_seed), **job.eval_settings)
+        summary["trained_frames"] = frame
+        write_eval(run_dir, summary, raw)
+    return job.run_dir
+
+
+def _say(quiet: bool, text: str) -> None:
+    if not quiet:
+        print(text, file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------- backends
+def _import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise UsageError("--backend ray needs Ray: pip install 'riskmarl[ray]'") from None
+    return ray
+
+
+def run_jobs(jobs: list[Job], backend: str, ray_address: str | None, quiet: bool) -> None:
+    """Run every job: in this process one after another (``local``), or as Ray tasks (``ray``)."""
+    todo = [j for j in jobs if not _job_done(j)]
+    for j in jobs:
+        if j not in todo:
+            _say(quiet, f"[{j.label}] done, skipped")
+    if not todo:
+        return
+    if backend == "local":
+        for j in todo:
+            run_job(j, quiet)
+        return
+    ray = _import_ray()
+    if not ray.is_initialized():
+        ray.init(address=ray_address)
+    # Ray schedules by the memory a job declares, so jobs on one node never exceed it together
+    task = ray.remote(run_job)
+    refs = [task.options(memory=j.memory_bytes, name=j.label).remote(j, True) for j in todo]
+    for done in ray.get(refs):
+        _say(quiet, f"[{'/'.join(Path(done).parts[-3:])}] finished on Ray")
+
+
+def _job_done(job: Job) -> bool:
+    run_dir = Path(job.run_dir)
+    return (run_dir / EVAL_JSON).exists() and _checkpoint_frame(run_dir) == job.config["episodes"] * 25
+
+
+# ---------------------------------------------------------------------- the protocol
+def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory_gb: float | None) -> dict:
+    """protocol.json of ``out``: written for a new ``out``, checked against this command otherwise."""
+    path = out / PROTOCOL_JSON
+    if path.exists():
+        saved = json.loads(path.read_text())
+        diffs = []
+        if saved["preset"] != preset:
+            diffs.append(f"preset: {out} was made with {saved['preset']!r}, this command gives {preset!r}")
+        diffs += _diff(saved["settings"], protocol.to_json())
+        if diffs:
+            raise UsageError(f"{out} holds a reproduction with other settings (use another --out):\n  "
+                             + "\n  ".join(diffs))
+        return saved
+    if out.exists() and any(out.iterdir()):
+        raise UsageError(f"{out} exists and is not a reproduction (no {PROTOCOL_JSON}); choose another --out")
+    memory_gb = default_memory_gb() if memory_gb is None else memory_gb
+    record = {
+        "preset": preset,
+        "overrides": {k: v for k, v in overrides.items() if v is not None},
+        "settings": protocol.to_json(),
+        "memory_gb": memory_gb,
+        "jobs": plan_jobs(protocol, memory_gb * 2**30),
+        "riskmarl_version": __version__,
+    }
+    write_json(path, record)
+    return record
+
+
+def _diff(saved: dict, given: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(saved) | set(given)):
+        a, b = saved.get(k), given.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _diff(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: saved {a!r}, this command gives {b!r}")
+    return out
+
+
+def stage_jobs(out: Path, record: dict, protocol: Protocol, scenario, algo: str, mode, delta=()) -> list[Job]:
+    """The jobs of one (scenario, algorithm), with their seed groups from protocol.json."""
+    key = f"{scenario_name(scenario)}/{stage_name(algo, mode)}"
+    cfg = protocol.config(scenario, algo, mode or "target", delta)
+    per_seed = seed_bytes(cfg)
+    return [
+        Job(
+            run_dir=str(out / key / group_name(a, b)),
+            config=config_to_dict(dataclasses.replace(cfg, seed=a, seeds=b - a + 1)),
+            eval_settings=protocol.eval_settings(),
+            eval_seed=protocol.eval_seed,
+            chunk_episodes=protocol.chunk_episodes,
+            memory_bytes=PROCESS_BYTES + per_seed * (b - a + 1),
+        )
+        for a, b in record["jobs"][key]
+    ]
+
+
+def merge_evaluations(stage_dir: Path, jobs: list[Job], protocol: Protocol) -> dict:
+    """The stage's eval.json over all its seeds, from its jobs' raw returns (written once)."""
+    if (stage_dir / EVAL_JSON).exists():
+        return read_eval(stage_dir)[0]
+    parts = [read_eval(j.run_dir) for j in jobs]
+    raw = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
+    cfg = dataclasses.replace(config_from_dict(jobs[0].config), seeds=protocol.seeds)
+    settings = EvalSettings(**protocol.eval_settings())
+    summary = summarise_returns(Trainer(cfg), raw, settings, jax.random.PRNGKey(protocol.eval_seed))
+    summary["trained_frames"] = parts[0][0]["trained_frames"]
+    summary["jobs"] = [Path(j.run_dir).name for j in jobs]
+    write_eval(stage_dir, summary, raw)
+    return summary
+
+
+def deltas_from(maddpg_summary: dict) -> list[float]:
+    """SPEC.md section 5 step 2: delta_i = 0.5 * (vor of agent i, mean over seeds)."""
+    vor = [a["mean"] for a in maddpg_summary["mean_ci"]["vor"]["agents"]]
+    if any(v is None for v in vor):
+        raise RuntimeError(f"MADDPG's vor is not finite ({vor}); no delta can be derived")
+    return [0.5 * v for v in vor]
+
+
+def write_deltas(scenario_dir: Path, maddpg_summary: dict) -> list[float]:
+    """delta.json (written once; a rerun must derive the same deltas)."""
+    delta = deltas_from(maddpg_summary)
+    path = scenario_dir / DELTA_JSON
+    if path.exists():
+        saved = json.loads(path.read_text())["delta"]
+        if saved != delta:
+            raise UsageError(f"{path} holds deltas {saved} but maddpg/eval.json gives {delta}; "
+                             "it was changed by hand: remove the RC-MADDPG folders and delta.json to redo them")
+        return saved
+    write_json(path, {
+        "rule": "delta_i = 0.5 * mean over seeds of MADDPG's vor_i (SPEC.md section 5)",
+        "agents": maddpg_summary["agents"],
+        "maddpg_vor_mean": [a["mean"] for a in maddpg_summary["mean_ci"]["vor"]["agents"]],
+        "delta": delta,
+        "source": f"{scenario_dir.name}/maddpg/{EVAL_JSON}",
+    })
+    return delta
+
+
+def reproduce(
+    out: Path,
+    preset: str,
+    overrides: dict[str, Any] | None = None,
+    backend: Literal["local", "ray"] = "local",
+    ray_address: str | None = None,
+    memory_gb: float | None = None,
+    quiet: bool = False,
+):
+    """Run (or continue) the protocol into ``out``, then write the report; returns the Report."""
+    from riskmarl.report import write_report
+
+    out = Path(out)
+    overrides = dict(overrides or {})
+    protocol = resolve(preset, overrides)
+    if backend not in ("local", "ray"):
+        raise UsageError(f"--backend must be local or ray, got {backend!r}")
+    if backend == "ray":
+        _import_ray()
+    if memory_gb is not None and memory_gb <= 0:
+        raise UsageError(f"--memory-gb must be > 0, got {memory_gb}")
+    record = open_dir(out, preset, protocol, overrides, memory_gb)
+
+    def run_stage(specs):
+        """The jobs of these (scenario, algo, mode, delta) together (one Ray batch), then each one's merge."""
+        jobs = {spec: stage_jobs(out, record, protocol, *spec) for spec in specs}
+        run_jobs([j for js in jobs.values() for j in js], backend, ray_address, quiet)
+        return {spec[0]: merge_evaluations(out / scenario_name(spec[0]) / stage_name(*spec[1:3]), js, protocol)
+                for spec, js in jobs.items()}
+
+    maddpg = run_stage([(s, "maddpg", None) for s in protocol.scenarios])
+    deltas = {s: write_deltas(out / scenario_name(s), maddpg[s]) for s in protocol.scenarios}
+    run_stage([(s, "rc-maddpg", m, tuple(deltas[s])) for s in protocol.scenarios for m in protocol.modes])
+    return write_report(out)

@@ -1,0 +1,524 @@
+"""The risk part of RC-MADDPG (SPEC.md section 3): moment critics, variance, multiplier.
+
+1. The second-moment TD target (Sobel 1982) learns the true variance of return on a
+   small MDP whose moments are solved exactly; broken targets do not (the test has teeth).
+2. The Lagrange multiplier: projected gradient ascent and the PID Lagrangian.
+3. The same through the trainer (tiny rc-maddpg runs) and Config.validate's errors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+import pytest
+
+import jax
+import jax.numpy as jnp
+
+from riskmarl import risk
+from riskmarl.maddpg import Config, ConfigError, Trainer
+
+GAMMA = 0.95
+
+# ====================================================================================
+# 1. A small MDP with exactly known moments of the discounted return
+# ====================================================================================
+
+N_S, N_A = 5, 2  # non-terminal states 0..4; state N_S is terminal and absorbing
+TERMINAL = N_S
+# Table entries at the terminal state: garbage, so a target that bootstraps through a
+# terminal transition (ignores ``mask``) is caught.
+TERMINAL_Q, TERMINAL_W = 50.0, 1e3
+
+
+@dataclasses.dataclass(frozen=True)
+class MDP:
+    """P[s, a, s'] (s' may be terminal), rewards r(s, a, s') ~ N(mu, sigma^2).
+
+    The policy is uniform over the N_A actions, so a state's value is the plain mean
+    over actions and risk.variance_of_return over the action axis is exact.
+    """
+
+    P: np.ndarray  # (N_S, N_A, N_S + 1)
+    mu: np.ndarray  # (N_S, N_A, N_S + 1)
+    sigma: np.ndarray  # (N_S, N_A, N_S + 1)
+
+
+def make_mdp(seed: int = 0) -> MDP:
+    rng = np.random.default_rng(seed)
+    P = rng.dirichlet(np.ones(N_S + 1), size=(N_S, N_A))
+    P[..., TERMINAL] += 0.15  # episodes end (mean length ~4-5 steps)
+    P /= P.sum(-1, keepdims=True)
+    mu = rng.uniform(-1.0, 2.0, P.shape)  # mostly positive: the cross term 2 gamma r V' matters
+    sigma = rng.uniform(0.2, 1.5, P.shape)  # stochastic rewards
+    return MDP(P, mu, sigma)
+
+
+def exact_moments(m: MDP):
+    """Q, W = E[R | s, a], E[R^2 | s, a] and V, U of the states, by linear solves.
+
+    Q(s,a) = sum_s' P (mu + gamma V(s')),                 V(s) = mean_a Q(s, a)
+    W(s,a) = sum_s' P (E[r^2] + 2 gamma mu V(s') + gamma^2 U(s')),  U(s) = mean_a W(s, a)
+    (Sobel 1982; r given (s, a, s') is independent of the return from s'.)
+    """
+    SA = N_S * N_A
+    P_next = m.P[..., :N_S].reshape(SA, N_S)  # to non-terminal states only
+    Pi = np.kron(np.eye(N_S), np.full((1, N_A), 1.0 / N_A))  # (N_S, SA) uniform policy
+    M = P_next @ Pi
+    Q = np.linalg.solve(np.eye(SA) - GAMMA * M, (m.P * m.mu).sum(-1).reshape(SA))
+    V = Pi @ Q
+    V_ext = np.append(V, 0.0)  # V(terminal) = 0
+    r2 = m.mu**2 + m.sigma**2
+    W = np.linalg.solve(np.eye(SA) - GAMMA**2 * M, (m.P * (r2 + 2 * GAMMA * m.mu * V_ext)).sum(-1).reshape(SA))
+    U = Pi @ W
+    return Q.reshape(N_S, N_A), W.reshape(N_S, N_A), V, U
+
+
+def monte_carlo_returns(m: MDP, n: int, seed: int, max_steps: int = 400) -> np.ndarray:
+    """Discounted returns of n episodes from each start state, (N_S, n)."""
+    rng = np.random.default_rng(seed)
+    cum = m.P.cumsum(-1)
+    out = np.zeros((N_S, n))
+    for s0 in range(N_S):
+        s = np.full(n, s0)
+        G, disc, alive = np.zeros(n), np.ones(n), np.ones(n, bool)
+        for _ in range(max_steps):
+            a = rng.integers(0, N_A, n)
+            s_next = np.minimum((rng.random(n)[:, None] > cum[s, a]).sum(-1), TERMINAL)
+            r = m.mu[s, a, s_next] + m.sigma[s, a, s_next] * rng.standard_normal(n)
+            G += np.where(alive, disc * r, 0.0)
+            disc *= GAMMA
+            alive &= s_next != TERMINAL
+            if not alive.any():
+                break
+            s = np.where(alive, s_next, 0)
+        assert not alive.any()
+        out[s0] = G
+    return out
+
+
+# Second-moment targets: the project's and deliberately broken ones (for the teeth test).
+def w_target_no_cross_term(r, q_next, w_next, gamma, mask):
+    return r**2 + mask * gamma**2 * w_next
+
+
+def w_target_gamma_not_squared(r, q_next, w_next, gamma, mask):
+    return r**2 + mask * (2.0 * gamma * r * q_next + gamma * w_next)
+
+
+def w_target_ignores_mask(r, q_next, w_next, gamma, mask):
+    return r**2 + 2.0 * gamma * r * q_next + gamma**2 * w_next
+
+
+W_TARGETS = {
+    "project": risk.second_moment_target,
+    "no_cross_term": w_target_no_cross_term,
+    "gamma_not_squared": w_target_gamma_not_squared,
+    "ignores_mask": w_target_ignores_mask,
+}
+
+
+@functools.partial(jax.jit, static_argnames=("names", "n_iter", "batch"))
+def td_moments(key, P, mu, sigma, names, n_iter: int, batch: int):
+    """Tabular TD of Q and W from sampled transitions, one table pair per W target.
+
+    Every iteration samples ``batch`` transitions (s', r, a' ~ policy) from every (s, a);
+    all target variants see the same samples. Targets use the current tables
+    (semi-gradient TD); step size a_n = 1 / (1 + n / 50) (Robbins-Monro).
+    """
+    f32 = jnp.float32
+    cum = jnp.asarray(np.cumsum(P, -1)[..., :-1], f32)  # inverse-CDF sampling of s'
+    mu, sigma = jnp.asarray(mu, f32), jnp.asarray(sigma, f32)
+    s_idx, a_idx = jnp.arange(N_S)[:, None, None], jnp.arange(N_A)[None, :, None]
+    nv = len(names)
+    Q0 = jnp.zeros((nv, N_S + 1, N_A), f32).at[:, TERMINAL].set(TERMINAL_Q)
+    W0 = jnp.zeros((nv, N_S + 1, N_A), f32).at[:, TERMINAL].set(TERMINAL_W)
+
+    def step(carry, x):
+        Q, W = carry
+        k, n = x
+        k1, k2, k3 = jax.random.split(k, 3)
+        u = jax.random.uniform(k1, (N_S, N_A, batch), f32)
+        s_next = jnp.sum(u[..., None] > cum[:, :, None, :], axis=-1)  # (N_S, N_A, batch)
+        r = mu[s_idx, a_idx, s_next] + sigma[s_idx, a_idx, s_next] * jax.random.normal(k2, u.shape, f32)
+        a_next = jax.random.randint(k3, u.shape, 0, N_A)
+        mask = (s_next != TERMINAL).astype(f32)
+        alpha = 1.0 / (1.0 + n / 50.0)
+        Qs, Ws = [], []
+        for i, name in enumerate(names):
+            q_next, w_next = Q[i][s_next, a_next], W[i][s_next, a_next]
+            y_q = risk.q_target(r, q_next, GAMMA, mask)
+            y_w = W_TARGETS[name](r, q_next, w_next, GAMMA, mask)
+            Qs.append(Q[i].at[:N_S].add(alpha * (y_q.mean(-1) - Q[i][:N_S])))
+            Ws.append(W[i].at[:N_S].add(alpha * (y_w.mean(-1) - W[i][:N_S])))
+        return (jnp.stack(Qs), jnp.stack(Ws)), None
+
+    xs = (jax.random.split(key, n_iter), jnp.arange(n_iter, dtype=f32))
+    (Q, W), _ = jax.lax.scan(step, (Q0, W0), xs)
+    return Q[:, :N_S], W[:, :N_S]
+
+
+@pytest.fixture(scope="module")
+def mdp():
+    m = make_mdp(0)
+    return m, exact_moments(m)
+
+
+@pytest.fixture(scope="module")
+def learned(mdp):
+    """{target name: (Q, W)} learned by TD on the same sampled transitions."""
+    m, _ = mdp
+    names = tuple(W_TARGETS)
+    Q, W = td_moments(jax.random.PRNGKey(0), m.P, m.mu, m.sigma, names, n_iter=2000, batch=128)
+    return {name: (np.asarray(Q[i]), np.asarray(W[i])) for i, name in enumerate(names)}
+
+
+def _state_variance(Q, W):
+    """Var(s) = mean_a W(s,a) - (mean_a Q(s,a))^2: sampled actions on axis 0."""
+    return np.asarray(risk.variance_of_return(jnp.asarray(W.T), jnp.asarray(Q.T)))
+
+
+def _pair_variance(Q, W):
+    """Var(s,a) = W(s,a) - Q(s,a)^2 with a singleton sample axis."""
+    return np.asarray(risk.variance_of_return(jnp.asarray(W)[None], jnp.asarray(Q)[None]))
+
+
+def test_exact_moments_match_monte_carlo(mdp):
+    """Sanity check of the linear solve: mean and variance of sampled returns."""
+    m, (Q, W, V, U) = mdp
+    var = U - V**2
+    assert np.all(var > 1.0)  # a problem with real, state-dependent risk
+    assert var.max() / var.min() > 1.2
+    n = 30_000
+    G = monte_carlo_returns(m, n, seed=1)
+    mean, sample_var = G.mean(1), G.var(1, ddof=1)
+    se_mean = G.std(1) / np.sqrt(n)
+    fourth = np.mean((G - mean[:, None]) ** 4, axis=1)
+    se_var = np.sqrt((fourth - sample_var**2) / n)
+    assert np.all(np.abs(mean - V) < 5 * se_mean), (mean, V)
+    assert np.all(np.abs(sample_var - var) < 5 * se_var), (sample_var, var)
+    assert np.all(np.abs(sample_var / var - 1) < 0.05), (sample_var, var)
+
+
+def test_second_moment_critic_learns_exact_variance(mdp, learned):
+    """TD with risk.q_target / risk.second_moment_target: W - V^2 is the variance of return."""
+    _, (Q, W, V, U) = mdp
+    Ql, Wl = learned["project"]
+    np.testing.assert_allclose(Ql, Q, rtol=0.05)
+    np.testing.assert_allclose(Wl, W, rtol=0.05)
+    var_s, var_s_learned = U - V**2, _state_variance(Ql, Wl)
+    rel = np.abs(var_s_learned / var_s - 1)
+    assert rel.max() < 0.10, f"state variance relative error {rel.round(3)}"
+    var_sa, var_sa_learned = W - Q**2, _pair_variance(Ql, Wl)
+    rel = np.abs(var_sa_learned / var_sa - 1)
+    assert rel.max() < 0.10, f"(s, a) variance relative error {rel.round(3)}"
+
+
+@pytest.mark.parametrize("name", [n for n in W_TARGETS if n != "project"])
+def test_broken_second_moment_target_is_caught(mdp, learned, name):
+    """The same procedure with a wrong W target misses the variance by > 10% somewhere."""
+    _, (Q, W, V, U) = mdp
+    Ql, Wl = learned[name]
+    rel = np.abs(_state_variance(Ql, Wl) / (U - V**2) - 1)
+    assert rel.max() > 0.10, f"{name}: a broken target went unnoticed, errors {rel.round(3)}"
+
+
+def test_moment_equations_elementwise():
+    """The equations of risk.py, one by one, on (agents, batch) arrays."""
+    rng = np.random.default_rng(3)
+    r, q, w = (rng.normal(size=(2, 7)).astype(np.float32) for _ in range(3))
+    mask = (rng.random(7) > 0.5).astype(np.float32)
+    g = 0.9
+    np.testing.assert_allclose(risk.q_target(r, q, g, mask), r + g * mask * q, rtol=1e-6)
+    np.testing.assert_allclose(
+        risk.second_moment_target(r, q, w, g, mask), r**2 + mask * (2 * g * r * q + g**2 * w), rtol=1e-5, atol=1e-6
+    )
+    # at a true terminal state there is no bootstrap: y = r, y^W = r^2
+    zero = np.zeros(7, np.float32)
+    np.testing.assert_array_equal(risk.q_target(r, q, g, zero), r)
+    np.testing.assert_allclose(risk.second_moment_target(r, q, w, g, zero), r**2, rtol=1e-6)
+    # K sampled joint actions on axis 0; not clamped (negative while critics learn)
+    wk, qk = rng.normal(size=(4, 2, 7)), rng.normal(size=(4, 2, 7)) + 3.0
+    var = np.asarray(risk.variance_of_return(wk, qk))
+    np.testing.assert_allclose(var, wk.mean(0) - qk.mean(0) ** 2, rtol=1e-6)
+    assert var.shape == (2, 7) and np.all(var < 0)
+    lam = np.float32(0.3)
+    np.testing.assert_allclose(risk.penalised_reward(r, lam, w, 0.5), r - lam * (w - 0.5), rtol=1e-6)
+    np.testing.assert_array_equal(risk.penalised_reward(r, 0.0, w, 0.5), r)
+    np.testing.assert_allclose(risk.mean_variance_actor_loss(q, w, lam), -q + lam * (w - q**2), rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(risk.mean_variance_actor_loss(q, w, 0.0), -q)
+
+
+# ====================================================================================
+# 2. The Lagrange multiplier
+# ====================================================================================
+
+_lagrange = jax.jit(risk.lagrange_update)
+
+
+def _lagrange_run(lam0, estimates, delta, step, lam_max):
+    lam, out = jnp.asarray(lam0, jnp.float32), []
+    for v in estimates:
+        lam = _lagrange(lam, jnp.float32(v), jnp.float32(delta), jnp.float32(step), jnp.float32(lam_max))
+        out.append(float(lam))
+    return np.array(out)
+
+
+def test_lagrange_satisfied_constraint_keeps_lambda_zero():
+    rng = np.random.default_rng(0)
+    est = rng.uniform(-2.0, 0.99, 500)  # always below delta = 1 (negative estimates too)
+    lams = _lagrange_run(0.0, est, 1.0, 0.1, 100.0)
+    assert np.all(lams == 0.0)
+
+
+def test_lagrange_violated_constraint_raises_lambda_by_step_times_excess():
+    rng = np.random.default_rng(1)
+    est = rng.uniform(1.5, 3.0, 200)
+    step, delta = 1e-2, 1.0
+    lams = _lagrange_run(0.0, est, delta, step, 100.0)
+    inc = np.diff(np.concatenate([[0.0], lams]))
+    assert np.all(inc > 0)
+    np.testing.assert_allclose(inc, step * (est - delta), rtol=1e-3)
+
+
+def test_lagrange_projection_onto_0_lambda_max():
+    # clipped exactly at lambda_max, and stays there while violated
+    lams = _lagrange_run(0.0, np.full(50, 2.0), 1.0, 0.3, 1.0)
+    np.testing.assert_allclose(lams[:3], [0.3, 0.6, 0.9], rtol=1e-6)
+    assert np.all(lams[3:] == np.float32(1.0)) and lams.max() == np.float32(1.0)
+    # from lambda_max, a satisfied constraint brings it down to exactly 0, never below
+    lams = _lagrange_run(1.0, np.full(50, 0.0), 1.0, 0.3, 1.0)
+    np.testing.assert_allclose(lams[:3], [0.7, 0.4, 0.1], rtol=1e-5)
+    assert np.all(lams[3:] == 0.0) and lams.min() == 0.0
+    # one jump far beyond either end is projected, per agent
+    lam = risk.lagrange_update(jnp.array([0.5, 0.5, 0.5]), jnp.array([1e4, -1e4, 1.0]), 1.0, 1.0, 2.0)
+    np.testing.assert_array_equal(np.asarray(lam), np.float32([2.0, 0.0, 0.5]))
+
+
+def test_lagrange_zero_step_keeps_lambda_constant():
+    est = np.random.default_rng(2).uniform(-5, 5, 100)
+    assert np.all(_lagrange_run(0.37, est, 1.0, 0.0, 1.0) == np.float32(0.37))
+
+
+@functools.partial(jax.jit, static_argnames=("delay",))
+def _pid_scan(estimates, delta, kp, ki, kd, ema, lam_max, delay: int):
+    def step(pid, v):
+        lam, pid = risk.pid_lagrange_update(pid, v, delta, kp, ki, kd, ema, lam_max)
+        return pid, (lam, pid.integral)
+
+    pid0 = risk.pid_init(estimates.shape[1], delay, jnp.float32)
+    pid, (lams, integral) = jax.lax.scan(step, pid0, estimates)
+    return lams, integral, pid
+
+
+def _pid_run(estimates, delta, kp, ki, kd, ema, lam_max, delay: int):
+    """PID multiplier over a sequence of estimates (T, A): lambdas (T, A), integrals, final state."""
+    lams, integral, pid = _pid_scan(jnp.asarray(estimates, jnp.float32), delta, kp, ki, kd, ema, lam_max, delay=delay)
+    return np.asarray(lams), np.asarray(integral), pid
+
+
+PID_DEFAULTS = dict(kp=1.0, ki=1e-3, kd=1.0, ema=0.05, delay=10)  # Config's defaults
+
+
+def test_pid_satisfied_constraint_keeps_lambda_zero():
+    rng = np.random.default_rng(0)
+    # constant, noisy and negative estimates, all well inside the bound delta = 1
+    est = np.stack([np.full(300, 0.3), rng.uniform(-1.0, 0.4, 300), np.full(300, -2.0)], 1).astype(np.float32)
+    lams, integral, _ = _pid_run(jnp.asarray(est), 1.0, lam_max=100.0, **PID_DEFAULTS)
+    assert np.all(lams == 0.0)
+    assert np.all(integral == 0.0)
+
+
+def test_pid_constant_satisfied_estimate_has_no_derivative_kick():
+    est = jnp.full((300, 1), 0.8, jnp.float32)  # constant, satisfied: delta = 1
+    lams, _, _ = _pid_run(est, 1.0, lam_max=100.0, **PID_DEFAULTS)
+    assert np.all(lams == 0.0), f"lambda > 0 at {np.flatnonzero(lams[:, 0] > 0)[:5]}... max {lams.max():.3g}"
+
+
+def test_pid_persistent_violation_grows_lambda_through_the_integral():
+    excess, ki = 0.5, 0.01
+    est = jnp.full((400, 1), 1.0 + excess, jnp.float32)
+    # integral only: lambda_n = n ki excess, then clipped at lambda_max
+    lams, integral, _ = _pid_run(est, 1.0, kp=0.0, ki=ki, kd=0.0, ema=0.05, lam_max=1.5, delay=10)
+    n = np.arange(1, 401)
+    np.testing.assert_allclose(integral[:, 0], n * ki * excess, rtol=1e-4)
+    np.testing.assert_allclose(lams[:, 0], np.minimum(n * ki * excess, 1.5), rtol=1e-4)
+    assert np.all(np.diff(lams[:300, 0]) > 0) and lams.max() == np.float32(1.5)
+    # default gains: after the P term has settled at Kp * excess, lambda keeps rising with I
+    lams, integral, _ = _pid_run(est, 1.0, lam_max=100.0, **PID_DEFAULTS)
+    assert np.all(np.diff(lams[200:, 0]) > 0)
+    np.testing.assert_allclose(lams[-1, 0], 1.0 * excess + integral[-1, 0], rtol=1e-3)
+    assert integral[-1, 0] > 0.1
+
+
+def test_pid_integral_is_never_negative_and_unwinds_to_zero():
+    est = np.concatenate([np.full(100, 2.0), np.full(300, 0.0), np.full(5, 2.0)]).astype(np.float32)[:, None]
+    lams, integral, _ = _pid_run(jnp.asarray(est), 1.0, kp=0.0, ki=0.01, kd=0.0, ema=0.05, lam_max=10.0, delay=10)
+    assert integral.min() == 0.0
+    np.testing.assert_allclose(integral[99, 0], 1.0, rtol=1e-4)
+    assert np.all(integral[200:400] == 0.0)  # no negative wind-up during the satisfied stretch
+    np.testing.assert_allclose(integral[400:, 0], 0.01 * np.arange(1, 6), rtol=1e-4)  # reacts at once
+
+
+def test_pid_derivative_reacts_to_rising_estimate_only():
+    delay, slope = 3, 0.1
+    flat = np.full(20, 1.0)
+    rising = 1.0 + slope * np.arange(1, 21)
+    falling = rising[-1] - slope * np.arange(1, 21)
+    est = np.concatenate([flat, rising, falling]).astype(np.float32)[:, None]
+    # derivative only, no smoothing (ema = 1): D_n = max(0, v_n - v_{n - delay})
+    lams, _, _ = _pid_run(jnp.asarray(est), 100.0, kp=0.0, ki=0.0, kd=1.0, ema=1.0, lam_max=100.0, delay=delay)
+    lam = lams[:, 0]
+    assert np.all(lam[delay:20] == 0.0)  # flat estimate (after the history has filled)
+    np.testing.assert_allclose(lam[20 + delay : 40], slope * delay, rtol=1e-4)  # rising: Kd * (v_n - v_{n-d})
+    assert np.all(lam[20:40] > 0)
+    assert np.all(lam[40 + delay :] == 0.0)  # falling: D = 0
+    # D is clamped at 0 itself (not only the output): with a P term present, a falling
+    # estimate gives lambda = Kp * err exactly, not Kp * err - Kd * (drop)
+    lams, _, _ = _pid_run(jnp.asarray(est), 0.0, kp=1.0, ki=0.0, kd=1.0, ema=1.0, lam_max=100.0, delay=delay)
+    np.testing.assert_allclose(lams[40 + delay :, 0], est[40 + delay :, 0], rtol=1e-5)
+    np.testing.assert_allclose(lams[20 + delay : 40, 0], est[20 + delay : 40, 0] + slope * delay, rtol=1e-5)
+    # with smoothing the derivative still reacts (positive) to a rise and not to a fall
+    lams, _, _ = _pid_run(jnp.asarray(est), 100.0, kp=0.0, ki=0.0, kd=2.0, ema=0.5, lam_max=100.0, delay=delay)
+    assert np.all(lams[25:40, 0] > 0.1) and np.all(lams[48:, 0] == 0.0)
+
+
+def test_pid_output_projected_onto_0_lambda_max():
+    est = jnp.asarray(np.array([[5.0, -5.0]] * 30, np.float32))
+    lams, _, _ = _pid_run(est, 1.0, kp=10.0, ki=0.5, kd=10.0, ema=0.5, lam_max=0.25, delay=2)
+    assert np.all(lams[:, 0] == np.float32(0.25))  # huge positive PID output -> lambda_max
+    assert np.all(lams[:, 1] == 0.0)  # negative PID output -> 0
+
+
+# ====================================================================================
+# 3. Through the trainer
+# ====================================================================================
+
+# XLA's CPU compiler at its default settings spends 20-40 s of CPU on one tiny run
+# (init + train_chunk); at optimisation level 0 without the new fusion emitters it takes
+# ~5 s. Neither changes what these tests look at.
+_FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
+
+TINY = dict(
+    algo="rc-maddpg", episodes=80, warmup=200, batch_size=64, buffer_size=2000, seeds=2, hidden=16,
+    start_states=16, variance_samples=2,
+)
+# the adversary (agent 0) is constrained to zero variance, the good agent's bound is huge
+DELTA = (0.0, 1e6)
+
+
+def _train(cfg: Config):
+    """A whole tiny run in one program: init every seed, then train_chunk over all rounds."""
+    tr = Trainer(cfg)
+
+    def program(seeds):
+        return tr.train_chunk(jax.vmap(tr.init)(seeds), jnp.int32(0), cfg.total_rounds)
+
+    runs, frame, out = jax.jit(program, compiler_options=_FAST_COMPILE)(jnp.arange(cfg.seeds))
+    out = {k: np.asarray(v) for k, v in out.items()}
+    assert int(frame) == cfg.episodes * 25
+    upd = out["updated"]
+    assert upd.sum() == cfg.total_rounds - cfg.warmup // cfg.train_every + 1
+    return tr, runs, {k: v[upd] for k, v in out.items()}  # the rounds with an update
+
+
+def _check_multiplier_basics(cfg, lam, v):
+    """Shapes, the huge bound's lambda exactly 0, the zero bound's lambda > 0, projection."""
+    assert lam.shape == v.shape == (len(lam), cfg.seeds, cfg.n_agents)
+    assert np.all(np.isfinite(v)) and np.any(v != 0)
+    assert np.all(lam[:, :, 1] == 0.0), "huge delta: the multiplier must never leave 0"
+    assert np.all(lam >= 0) and np.all(lam <= lam.dtype.type(cfg.lambda_max))
+    assert np.all(lam[:, :, 0].max(0) > 0), f"delta = 0: lambda never rose\n{lam[:, :, 0]}"
+    assert np.any(lam[:, :, 0] == lam.dtype.type(cfg.lambda_max)), f"never clipped at lambda_max\n{lam[:, :, 0]}"
+
+
+@pytest.fixture(scope="module")
+def gradient_runs():
+    """{constraint mode: (trainer, final runs, metrics of the updated rounds)}."""
+    return {
+        mode: _train(Config(**TINY, constraint=mode, delta=DELTA, lambda_max=1e-3, lr_lambda=1e-3))
+        for mode in ("target", "actor")
+    }
+
+
+@pytest.mark.parametrize("mode", ["target", "actor"])
+def test_trainer_gradient_multiplier(gradient_runs, mode):
+    tr, runs, out = gradient_runs[mode]
+    c = tr.cfg
+    lam, v = out["lambda"], out["variance_s0"]  # (updates, seeds, A)
+    _check_multiplier_basics(c, lam, v)
+    # every step is Algorithm 1 line 12 on the estimate the trainer reported
+    prev = np.full((c.seeds, c.n_agents), c.lambda_init, np.float32)
+    for k in range(len(lam)):
+        want = np.clip(prev + np.float32(c.lr_lambda) * (v[k] - np.float32(c.deltas())), 0.0, c.lambda_max)
+        np.testing.assert_allclose(lam[k], want, rtol=1e-5, atol=1e-9, err_msg=f"update {k}")
+        prev = lam[k]
+    np.testing.assert_array_equal(np.asarray(runs.lam), lam[-1])
+    # critic kinds per agent: Q_pen, Q, W (target mode) or Q, W (actor mode)
+    kinds = 3 if mode == "target" else 2
+    assert out["critic_loss"].shape == (len(lam), c.seeds, kinds, c.n_agents)
+    assert np.all(np.isfinite(out["critic_loss"]))
+
+
+def test_trainer_pid_multiplier():
+    cfg = Config(**TINY, constraint="target", delta=DELTA, multiplier="pid", lambda_max=0.05,
+                 pid_kp=0.1, pid_ki=0.01, pid_kd=0.5, pid_ema=0.3, pid_delay=3)
+    tr, runs, out = _train(cfg)
+    lam, v = out["lambda"], out["variance_s0"]
+    _check_multiplier_basics(cfg, lam, v)
+    assert np.any((lam[:, :, 0] > 0) & (lam[:, :, 0] < lam.dtype.type(cfg.lambda_max)))  # not only clipped values
+    # the trainer's lambdas are the PID recursion (gains in the right places) on its estimates
+    for s in range(cfg.seeds):
+        want, integral, pid = _pid_run(v[:, s], jnp.asarray(tr.delta), cfg.pid_kp, cfg.pid_ki, cfg.pid_kd,
+                                       cfg.pid_ema, cfg.lambda_max, delay=cfg.pid_delay)
+        np.testing.assert_allclose(lam[:, s], want, rtol=1e-5, atol=1e-8)
+        np.testing.assert_allclose(np.asarray(runs.pid.integral[s]), integral[-1], rtol=1e-5, atol=1e-8)
+        np.testing.assert_allclose(np.asarray(runs.pid.variance_history[s]), np.asarray(pid.variance_history),
+                                   rtol=1e-5, atol=1e-8)
+
+
+# ------------------------------------------------------------------ Config.validate
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(algo="rc-maddpg", delta=(-0.1,)), "--delta must be >= 0"),
+        (dict(algo="rc-maddpg", delta=(1.0, -2.0)), "--delta must be >= 0"),
+        (dict(algo="rc-maddpg", delta=(float("nan"),)), "--delta must be >= 0"),
+        (dict(algo="rc-maddpg", delta=(1.0, 2.0, 3.0)), "--delta needs 1 value or 2"),
+        (dict(algo="rc-maddpg", adversaries=2, good=2, delta=(1.0, 2.0)), "--delta needs 1 value or 4"),
+        (dict(algo="rc-maddpg", delta=()), "--delta needs 1 value or 2 .*got 0"),
+        (dict(algo="maddpg", delta=(1.0,)), "--delta is only used with --algo rc-maddpg"),
+        (dict(algo="rc-maddpg", delta=(1.0,), lambda_max=0.0), "--lambda-max must be > 0"),
+        (dict(algo="rc-maddpg", delta=(1.0,), lambda_max=-1.0), "--lambda-max must be > 0"),
+        (dict(algo="rc-maddpg", delta=(1.0,), lambda_max=1.0, lambda_init=2.0), "--lambda-init must be in"),
+        (dict(algo="rc-maddpg", delta=(1.0,), lambda_init=-0.1), "--lambda-init must be in"),
+        (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=0.0), r"--pid-ema must be in \(0, 1\]"),
+        (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=1.5), r"--pid-ema must be in \(0, 1\]"),
+        (dict(algo="rc-maddpg", delta=(1.0,), lr_lambda=0.0), "--lr-lambda must be > 0"),
+    ],
+)
+def test_config_validate_rejects(kwargs, message):
+    with pytest.raises(ConfigError, match=message):
+        Config(**kwargs).validate()
+    with pytest.raises(ConfigError, match=message):
+        Trainer(Config(**kwargs))  # the trainer validates its configuration
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(algo="maddpg"),
+        dict(algo="rc-maddpg", delta=(0.0,)),
+        dict(algo="rc-maddpg", delta=(1.0, 2.0)),
+        dict(algo="rc-maddpg", adversaries=2, good=1, delta=(1.0, 2.0, 3.0)),
+        dict(algo="rc-maddpg", delta=(1.0,), lambda_init=1.0, lambda_max=1.0, pid_ema=1.0),
+    ],
+)
+def test_config_validate_accepts(kwargs):
+    cfg = Config(**kwargs)
+    assert cfg.validate() is cfg
+    if cfg.risk:
+        assert cfg.deltas().shape == (cfg.n_agents,)
