@@ -89,6 +89,10 @@ class Config:
     constraint: Literal["target", "actor"] = "target"
     """Where the variance constraint acts (rc-maddpg): ``target`` = Algorithm 1 line 9, penalty in
     the actor's critic target; ``actor`` = mean-variance term in the actor loss (a heuristic)."""
+    variance_critic: Literal["second-moment", "direct"] = "second-moment"
+    """``second-moment``: a critic of W = E[R^2 | x, a], variance W - Q^2 (the paper, Sobel's
+    equation). ``direct``: a critic of Var[R | x, a] trained on the squared TD error
+    (Sherstan et al. 2018; beyond the paper), which avoids the cancellation in W - Q^2."""
     delta: tuple[float, ...] = ()
     """Variance bound delta_i: one value for every agent, or one per agent in world order."""
     lr_lambda: float = 1e-3
@@ -331,6 +335,8 @@ class Trainer:
         inp = jax.vmap(lambda a: self.critic_input(obs, a, t))(acts)
         pair = jax.tree_util.tree_map(lambda p: p[self.q_moment :], critics)  # the (Q, W) moment critics
         moments = jax.vmap(lambda x: self.critics_apply(pair, x))(inp)  # (K, 2, A, *batch)
+        if self.cfg.variance_critic == "direct":
+            return risk.direct_state_variance(moments[:, 1], moments[:, 0])
         return risk.variance_of_return(moments[:, 1], moments[:, 0])
 
     def start_state_variance(self, critics, actors, key, n_states: int):
@@ -382,11 +388,14 @@ class Trainer:
             variance = self.state_variance(run.critics, run.actors, obs, s.t, k_var)
             r_pen = risk.penalised_reward(r, run.lam[:, None], variance, self.delta[:, None])
             targets.insert(0, risk.q_target(r_pen, nxt[0], c.gamma, mask))
-        if self.critic_kinds >= 2:
+        inp = self.critic_input(obs, a, s.t)
+        if self.critic_kinds >= 2 and c.variance_critic == "direct":
+            moment_q = jax.tree_util.tree_map(lambda p: p[self.q_moment : self.q_moment + 1], run.critics)
+            q_now = self.critics_apply(moment_q, inp)[0]
+            targets.append(risk.direct_variance_target(r, q_now, q_next, w_next, c.gamma, mask))
+        elif self.critic_kinds >= 2:
             targets.append(risk.second_moment_target(r, q_next, w_next, c.gamma, mask))
         y = jax.lax.stop_gradient(jnp.stack(targets))  # (kinds, A, B)
-
-        inp = self.critic_input(obs, a, s.t)
 
         def critic_loss(critics):
             per = jnp.mean((self.critics_apply(critics, inp) - y) ** 2, axis=-1)  # (kinds, A)
@@ -413,7 +422,8 @@ class Trainer:
             q = per_agent(self.critic_kind(critics, 0), inp_i)  # (A, B)
             if c.risk and c.constraint == "actor":
                 w = per_agent(self.critic_kind(critics, self.w_moment), inp_i)
-                loss = risk.mean_variance_actor_loss(q, w, run.lam[:, None])
+                variance = w if c.variance_critic == "direct" else w - q**2
+                loss = risk.mean_variance_actor_loss(q, variance, run.lam[:, None])
             else:
                 loss = -q
             reg = jnp.stack([jnp.mean(o**2) for o in raw])
@@ -498,6 +508,8 @@ class Trainer:
         if c.other_actions == "current":
             total += actors(B)
         if c.risk:
+            if c.variance_critic == "direct":
+                total += A * critic(B)  # Q(x, a) in the TD error
             if C == 3:
                 total += K * (actors(B) + 2 * A * critic(B))  # Lambda(x) in the penalised target
             total += K * (actors(c.start_states) + 2 * A * critic(c.start_states))  # Lambda_hat(s0)

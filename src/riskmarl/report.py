@@ -137,21 +137,20 @@ def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
 
 
 # ---------------------------------------------------------------------- tables
-def _ci(x, digits: int = 3, bold: bool = False, mark=("**", "**")) -> str:
+def _ci(x, digits: int = 3, bold: bool = False, mark=("**", "**"), sep: str = " ") -> str:
     if x is None or not np.isfinite(x[0]):
         return "n/a"
     m, lo, hi = x
     head = f"{m:.{digits}f}"
     if bold:
         head = f"{mark[0]}{head}{mark[1]}"
-    return f"{head} [{lo:.{digits}f}, {hi:.{digits}f}]"
+    return f"{head}{sep}[{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 def _num(v, digits: int = 3, bold: bool = False, mark=("**", "**")) -> str:
     if v is None:
         return "n/a"
-    text = f"{v:.{digits}f}".rstrip("0").rstrip(".") if digits > 3 else f"{v:.{digits}f}"
-    return f"{mark[0]}{text}{mark[1]}" if bold else text
+    return f"{mark[0]}{v:.{digits}f}{mark[1]}" if bold else f"{v:.{digits}f}"
 
 
 def _sat_text(row) -> str:
@@ -164,20 +163,22 @@ TABLE1_HEADER = ["N,M", "constraint", "uncon. vor", "paper", "uncon. reward", "p
                  "con. vor", "paper", "satisfied", "con. reward", "paper"]
 
 
-def table1_cells(row: dict, mark=("**", "**")) -> list[str]:
-    """One row of Table 1 as text; ``mark`` wraps the satisfied (bold) entries."""
+def table1_cells(row: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
+    """One row of Table 1 as text, ours and the paper's alternating; ``mark`` wraps the
+    satisfied (bold) entries, ``sep`` separates a mean from its CI."""
     p = row["paper"] or {}
     ok = bool(row["satisfied"] and row["satisfied"][2])
     paper_ok = bool(p) and p["con_vor"] <= p["delta"]
-    get = lambda k: p.get(k)  # noqa: E731
+    ci = lambda key, digits=3, bold=False: _ci(row[key], digits, bold, mark, sep)  # noqa: E731
+    num = lambda key, digits=3, bold=False: _num(p.get(key), digits, bold, mark)  # noqa: E731
     return [
         f"{row['scenario'][0]},{row['scenario'][1]}", row["constraint"],
-        _ci(row["uncon_vor_good"]), _num(get("uncon_vor")),
-        _ci(row["uncon_reward_good"]), _num(get("uncon_reward")),
-        _num(row["delta_good"]), _num(get("delta")),
-        _ci(row["con_vor_good"], bold=ok, mark=mark), _num(get("con_vor"), bold=paper_ok, mark=mark),
+        ci("uncon_vor_good"), num("uncon_vor"),
+        ci("uncon_reward_good", 2), num("uncon_reward", 2),
+        _num(row["delta_good"]), num("delta"),
+        ci("con_vor_good", bold=ok), num("con_vor", bold=paper_ok),
         _sat_text(row),
-        _ci(row["con_reward_good"]), _num(get("con_reward")),
+        ci("con_reward_good", 2), num("con_reward", 2),
     ]
 
 
@@ -328,7 +329,7 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
         x, ret = curves["episode"], curves["return_mean"]
         for j, (team, members) in enumerate((("good team", slice(n, A)), ("adversary team", slice(0, n)))):
             _band(axes[0, j], x, ret[:, :, members].sum(axis=2), label, color)
-            axes[0, j].set_title(f"{team}: summed episode return")
+            axes[0, j].set_title(f"{team}: summed episode return", fontsize=10)
         if name == "maddpg":
             continue
         for i, agent in enumerate(curves["agents"]):
@@ -336,8 +337,8 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
             _band(axes[2, i], x, curves["lambda"][:, :, i], label, color)
             delta = np.nanmean(curves["delta"][:, :, i])
             axes[1, i].axhline(delta, color="black", ls="--", lw=1.2, label="delta" if name == stage_dirs[1] else None)
-            axes[1, i].set_title(f"{agent}: variance_s0 (critics)")
-            axes[2, i].set_title(f"{agent}: lambda")
+            axes[1, i].set_title(f"{agent}: variance_s0\n(critics' estimate at start states)", fontsize=10)
+            axes[2, i].set_title(f"{agent}: lambda (multiplier)", fontsize=10)
     for j in range(2, cols):
         axes[0, j].axis("off")
     for i in range(A, cols):
@@ -349,8 +350,8 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
             ax.grid(alpha=0.3)
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(fontsize=8)
-    fig.suptitle(f"Keep-Away {n},{m}: training curves (mean over {protocol.seeds} seeds, band: 95% bootstrap CI); "
-                 "variance_s0 = the critics' estimate at fresh start states", fontsize=10)
+    fig.suptitle(f"Keep-Away {n},{m}: training curves\nmean over {protocol.seeds} seeds, band: 95% bootstrap CI",
+                 fontsize=11)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -422,12 +423,14 @@ def print_report(report: Report, console=None) -> None:
     from rich.table import Table
 
     console = console or Console()
-    table = Table(title=f"Table 1 (preset {report.preset}): ours = mean [95% CI] over {report.protocol.seeds} seeds; "
-                        "bold = vor <= delta", title_justify="left")
-    for i, h in enumerate(TABLE1_HEADER):
-        table.add_column(h, justify="left" if i < 2 else "right", style="dim" if h == "paper" else None)
+    table = Table(title=f"Table 1 (preset {report.preset}): ours = mean [95% CI] over {report.protocol.seeds} seeds, "
+                        "paper's below; bold = vor <= delta", title_justify="left")
+    for h in TABLE1_HEADER[:2] + TABLE1_HEADER[2::2]:
+        table.add_column(h, justify="left" if h in ("N,M", "constraint") else "right")
     for r in report.rows:
-        table.add_row(*table1_cells(r, mark=("[bold]", "[/bold]")))
+        cells = table1_cells(r, mark=("[bold]", "[/bold]"), sep="\n")
+        ours, paper = cells[2::2], cells[3::2] + [""]
+        table.add_row(*cells[:2], *(f"{o}\n[dim]paper {q}[/dim]" if q else o for o, q in zip(ours, paper)))
     console.print(table)
     console.print("reward = good team's summed undiscounted episode return; vor = per-agent vor summed over "
                   f"the good agents; notes in {report.out / TABLE_MD}")

@@ -16,6 +16,7 @@ then write Table 1 and the plots (:mod:`riskmarl.report`). Layout of ``DIR``::
     1v1/delta.json                     the deltas and the MADDPG vor they come from
     1v1/rc-maddpg-target/...           as maddpg/, one folder per constraint mode
     table1.md, table1.csv, plots/      riskmarl.report
+    .jax_cache/                        compiled programs (JAX's persistent cache; safe to delete)
 
 Resumability: a job's training is finished when its checkpoint is at the final frame,
 its evaluation when its eval.json exists; finished work is skipped, unfinished training
@@ -29,6 +30,9 @@ exactly the same programs. ``local`` runs the jobs one after another in this pro
 (JAX starts once); ``ray`` sends each job to a Ray task (``DIR`` must then be on a file
 system every Ray node sees, and riskmarl installed on every node). Each seed's
 numbers depend only on its seed, so both backends give the same results bit for bit.
+Compiled programs are cached in ``DIR/.jax_cache`` unless JAX already has a cache
+directory (``JAX_COMPILATION_CACHE_DIR``): the jobs of one (scenario, algorithm) run
+the same program, and a resumed run compiles nothing it compiled before.
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ from riskmarl.training import config_from_dict, config_to_dict, load_run, run_te
 
 PROTOCOL_JSON = "protocol.json"
 DELTA_JSON = "delta.json"
+CACHE_DIR = ".jax_cache"
 CONSTRAINT_MODES = ("target", "actor")
 Constraint = Literal["target", "actor", "both"]
 
@@ -263,6 +268,7 @@ class Job:
     eval_seed: int
     chunk_episodes: int
     memory_bytes: int  # what the job declares to Ray's scheduler
+    cache_dir: str  # JAX's persistent compilation cache, shared by all jobs
 
     @property
     def label(self) -> str:
@@ -278,8 +284,16 @@ def _checkpoint_frame(run_dir: Path) -> int | None:
         return int(json.loads(str(data["meta"]))["frame"])
 
 
+def use_compilation_cache(path) -> None:
+    """Cache compiled programs in ``path`` unless JAX has a cache directory already
+    (it only takes effect before the process's first compilation)."""
+    if not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", str(path))
+
+
 def run_job(job: Job, quiet: bool = False) -> str:
     """Train (or continue, or skip) one job, then evaluate it unless eval.json exists."""
+    use_compilation_cache(job.cache_dir)
     cfg = config_from_dict(job.config)
     run_dir = Path(job.run_dir)
     frame = _checkpoint_frame(run_dir)
@@ -394,6 +408,7 @@ def stage_jobs(out: Path, record: dict, protocol: Protocol, scenario, algo: str,
             eval_seed=protocol.eval_seed,
             chunk_episodes=protocol.chunk_episodes,
             memory_bytes=PROCESS_BYTES + per_seed * (b - a + 1),
+            cache_dir=str(out / CACHE_DIR),
         )
         for a, b in record["jobs"][key]
     ]

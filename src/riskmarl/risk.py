@@ -36,6 +36,23 @@ def variance_of_return(w, q):
     return jnp.mean(w, axis=0) - jnp.mean(q, axis=0) ** 2
 
 
+def direct_variance_target(r, q, q_next, var_next, gamma, mask):
+    """TD target of a critic of Var[R | x, a] itself (Sherstan et al. 2018), beyond the paper.
+
+    y^Var = delta^2 + gamma^2 Var'(x', a') with the TD error delta = r + gamma Q'(x', a') - Q(x, a).
+    It learns the variance directly instead of as W - Q^2, a small difference of two
+    large, separately learned numbers when |Q| is large and the variance is small.
+    """
+    td = r + gamma * mask * q_next - q
+    return td**2 + mask * gamma**2 * var_next
+
+
+def direct_state_variance(var, q):
+    """Lambda(x) from a direct variance critic (law of total variance over K sampled joint
+    actions on axis 0): mean_k Var(x, a_k) + variance over k of Q(x, a_k)."""
+    return jnp.mean(var, axis=0) + jnp.var(q, axis=0)
+
+
 def penalised_reward(r, lam, variance, delta):
     """Reward of the actor's critic in ``target`` mode (Algorithm 1 line 9, eq. 4).
 
@@ -44,13 +61,14 @@ def penalised_reward(r, lam, variance, delta):
     return r - lam * (variance - delta)
 
 
-def mean_variance_actor_loss(q, w, lam):
-    """``actor`` mode: -Q + lambda (W - Q^2), the Lagrangian of eq. 4 at the replay state.
+def mean_variance_actor_loss(q, variance, lam):
+    """``actor`` mode: -Q + lambda Lambda(x, a), the Lagrangian of eq. 4 at the replay state,
+    with Lambda(x, a) = W - Q^2 (second-moment critic) or the direct variance critic.
 
     A heuristic gradient: it differentiates the per-action variance W - Q^2 at replay
     states instead of Lambda(s0), and drops the 2 gamma r grad V(s') term.
     """
-    return -q + lam * (w - q**2)
+    return -q + lam * variance
 
 
 def lagrange_update(lam, variance_s0, delta, step, lam_max):

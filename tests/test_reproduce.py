@@ -1,0 +1,176 @@
+"""riskmarl reproduce / report on the tiny preset: end to end, resumable, strict about its
+settings, and the Ray backend equal to the local one bit for bit.
+
+One reproduction (2 seeds split into 2 jobs) is made once per module in a fresh process
+and shared. Its processes compile with JAX's most expensive optimisations off
+(about 3x faster to compile; both backends are compared under the same flags) and share
+one persistent compilation cache, so equal programs compile once.
+"""
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from riskmarl.cli import main
+from riskmarl.evaluate import read_eval
+from riskmarl.reproduce import plan_jobs, resolve, seed_bytes, split_seeds
+
+pytestmark = pytest.mark.xdist_group("reproduce")  # one worker: the module's runs share a fixture
+
+MEMORY_GB = "0.6"  # one tiny seed per job: exercises the split and the merge
+TINY = ["reproduce", "--preset", "tiny", "--memory-gb", MEMORY_GB]
+
+
+@pytest.fixture(scope="module")
+def jax_env(tmp_path_factory):
+    return {"JAX_PLATFORMS": "cpu", "JAX_DISABLE_MOST_OPTIMIZATIONS": "1",
+            "JAX_COMPILATION_CACHE_DIR": str(tmp_path_factory.mktemp("jax_cache"))}
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory, jax_env):
+    out = tmp_path_factory.mktemp("local") / "repro"
+    t = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "riskmarl.cli", *TINY, "--out", str(out)],
+                       env={**os.environ, **jax_env}, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return out, r.stdout, time.monotonic() - t
+
+
+def _snapshot(out: Path) -> dict[str, str]:
+    """sha256 of every file under out (the compilation cache aside)."""
+    return {str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(out.rglob("*")) if p.is_file() and ".jax_cache" not in p.parts}
+
+
+def _leaves(path: Path) -> list[np.ndarray]:
+    with np.load(path) as d:
+        return [d[k] for k in sorted(d.files) if k.startswith("leaf_")]
+
+
+def test_writes_table_plots_and_protocol(local_run):
+    out, stdout, _ = local_run
+    for name in ("protocol.json", "table1.md", "table1.csv", "plots/learning_1v1.png", "plots/reward_vs_vor.png",
+                 "1v1/delta.json", "1v1/maddpg/eval.json", "1v1/rc-maddpg-target/eval.json"):
+        assert (out / name).is_file(), name
+    protocol = json.loads((out / "protocol.json").read_text())
+    assert protocol["preset"] == "tiny" and protocol["settings"]["seeds"] == 2
+    assert protocol["jobs"] == {"1v1/maddpg": [[0, 0], [1, 1]], "1v1/rc-maddpg-target": [[0, 0], [1, 1]]}
+    for stage in ("maddpg", "rc-maddpg-target"):
+        for job in ("seeds_0-0", "seeds_1-1"):
+            assert (out / "1v1" / stage / job / "checkpoint.npz").is_file()
+    table = (out / "table1.md").read_text()
+    assert "| 1,1 | target |" in table and "0.653" in table  # ours beside the paper's
+    assert "Table 1" in stdout and "table1.md" in stdout  # the terminal gets the table and the paths
+    rows = (out / "table1.csv").read_text().splitlines()
+    assert len(rows) == 2 and rows[0].startswith("scenario,N,M,constraint")
+
+
+def test_merged_evaluation_is_the_jobs_evaluations(local_run):
+    out, _, _ = local_run
+    merged, raw = read_eval(out / "1v1" / "maddpg")
+    parts = [read_eval(out / "1v1" / "maddpg" / f"seeds_{s}-{s}") for s in (0, 1)]
+    assert merged["seeds"] == [0, 1]
+    assert merged["per_seed"]["vor"] == [p[0]["per_seed"]["vor"][0] for p in parts]
+    np.testing.assert_array_equal(raw["vor_returns"], np.concatenate([p[1]["vor_returns"] for p in parts]))
+
+
+def test_deltas_are_half_the_maddpg_vor(local_run):
+    out, _, _ = local_run
+    maddpg, _ = read_eval(out / "1v1" / "maddpg")
+    vor = [a["mean"] for a in maddpg["mean_ci"]["vor"]["agents"]]
+    delta = json.loads((out / "1v1" / "delta.json").read_text())["delta"]
+    assert delta == [0.5 * v for v in vor]
+    for job in ("seeds_0-0", "seeds_1-1"):
+        cfg = json.loads((out / "1v1" / "rc-maddpg-target" / job / "config.json").read_text())["config"]
+        assert cfg["delta"] == delta and cfg["algo"] == "rc-maddpg" and cfg["constraint"] == "target"
+    rc, _ = read_eval(out / "1v1" / "rc-maddpg-target")
+    assert rc["delta"] == delta
+
+
+def test_rerun_skips_everything_and_changes_nothing(local_run, capsys):
+    out, _, first = local_run
+    before = _snapshot(out)
+    t = time.monotonic()
+    assert main([*TINY, "--out", str(out)]) == 0
+    took = time.monotonic() - t
+    assert _snapshot(out) == before
+    assert "skipped" in capsys.readouterr().err
+    assert took < min(20.0, first / 2), (took, first)
+
+
+def test_report_rebuilds_identical_tables(local_run):
+    out, _, _ = local_run
+    saved = {name: (out / name).read_bytes() for name in ("table1.md", "table1.csv")}
+    for name in saved:
+        (out / name).unlink()
+    for png in (out / "plots").glob("*.png"):
+        png.unlink()
+    assert main(["report", str(out)]) == 0
+    assert {name: (out / name).read_bytes() for name in saved} == saved
+    assert sorted(p.name for p in (out / "plots").glob("*.png")) == ["learning_1v1.png", "reward_vs_vor.png"]
+
+
+def test_other_settings_on_the_same_dir_are_refused(local_run, capsys):
+    out, _, _ = local_run
+    before = _snapshot(out)
+    assert main([*TINY, "--out", str(out), "--seeds", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "seeds: saved 2, this command gives 3" in err
+    assert main(["reproduce", "--preset", "demo", "--out", str(out)]) == 2
+    assert "preset" in capsys.readouterr().err
+    assert main([*TINY, "--out", str(out), "--no-bootstrap-at-time-limit"]) == 2
+    assert "bootstrap_at_time_limit" in capsys.readouterr().err
+    assert _snapshot(out) == before
+
+
+def test_bad_input_exits_2_before_writing(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "x"
+    assert main([*TINY, "--out", str(out), "--scenarios", "1"]) == 2
+    assert "N,M" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    assert main([*TINY, "--out", str(out), "--backend", "ray"]) == 2
+    assert "pip install 'riskmarl[ray]'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_job_split_follows_the_memory_budget():
+    assert split_seeds(30, 14) == [[0, 9], [10, 19], [20, 29]]
+    assert split_seeds(30, 30) == [[0, 29]]
+    assert split_seeds(2, 1) == [[0, 0], [1, 1]]
+    paper = resolve("paper", {})
+    cfg = paper.config((2, 2), "maddpg")
+    # the replay buffer dominates: 1e6 transitions of (2+2+1 positions and velocities ... actions) floats
+    assert 2 * 1_000_000 * 4 * (4 * 2 * 2 + 2 * 2 + 1 + 1 + 4 * 5) <= seed_bytes(cfg) < 2 * 300e6 + 2**27
+    plan = plan_jobs(paper, 4 * 2**30)
+    assert len(plan) == 4 * 3 and all(g[0][0] == 0 and g[-1][1] == 29 for g in plan.values())
+    assert len(plan["2v2/maddpg"]) > len(plan["1v1/maddpg"]) > 1  # bigger scenario, smaller jobs
+
+
+@pytest.mark.slow
+def test_ray_backend_equals_local_bit_for_bit(local_run, jax_env, tmp_path):
+    ray = pytest.importorskip("ray")
+    from riskmarl.reproduce import reproduce
+
+    out, _, _ = local_run
+    ray_out = tmp_path / "ray"
+    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": jax_env})
+    try:
+        reproduce(ray_out, "tiny", backend="ray", memory_gb=float(MEMORY_GB), quiet=True)
+    finally:
+        ray.shutdown()
+    for stage in ("maddpg", "rc-maddpg-target"):
+        for job in ("seeds_0-0", "seeds_1-1"):
+            a, b = out / "1v1" / stage / job, ray_out / "1v1" / stage / job
+            for x, y in zip(_leaves(a / "checkpoint.npz"), _leaves(b / "checkpoint.npz"), strict=True):
+                np.testing.assert_array_equal(x, y)
+            assert read_eval(a)[0]["per_seed"] == read_eval(b)[0]["per_seed"]
+        assert read_eval(out / "1v1" / stage)[0]["mean_ci"] == read_eval(ray_out / "1v1" / stage)[0]["mean_ci"]
+    assert (ray_out / "table1.md").read_text() == (out / "table1.md").read_text()
