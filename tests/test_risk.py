@@ -225,6 +225,53 @@ def test_broken_second_moment_target_is_caught(mdp, learned, name):
     assert rel.max() > 0.10, f"{name}: a broken target went unnoticed, errors {rel.round(3)}"
 
 
+@functools.partial(jax.jit, static_argnames=("n_iter", "batch"))
+def td_direct_variance(key, P, mu, sigma, n_iter: int, batch: int):
+    """Tabular TD of Q and of Var[R | s, a] with risk.direct_variance_target (same sampling
+    and step sizes as td_moments)."""
+    f32 = jnp.float32
+    cum = jnp.asarray(np.cumsum(P, -1)[..., :-1], f32)
+    mu, sigma = jnp.asarray(mu, f32), jnp.asarray(sigma, f32)
+    s_idx, a_idx = jnp.arange(N_S)[:, None, None], jnp.arange(N_A)[None, :, None]
+    Q0 = jnp.zeros((N_S + 1, N_A), f32).at[TERMINAL].set(TERMINAL_Q)
+    V0 = jnp.zeros((N_S + 1, N_A), f32).at[TERMINAL].set(TERMINAL_W)
+
+    def step(carry, x):
+        Q, Var = carry
+        k, n = x
+        k1, k2, k3 = jax.random.split(k, 3)
+        u = jax.random.uniform(k1, (N_S, N_A, batch), f32)
+        s_next = jnp.sum(u[..., None] > cum[:, :, None, :], axis=-1)
+        r = mu[s_idx, a_idx, s_next] + sigma[s_idx, a_idx, s_next] * jax.random.normal(k2, u.shape, f32)
+        a_next = jax.random.randint(k3, u.shape, 0, N_A)
+        mask = (s_next != TERMINAL).astype(f32)
+        alpha = 1.0 / (1.0 + n / 50.0)
+        q_now = Q[:N_S][:, :, None]
+        y_q = risk.q_target(r, Q[s_next, a_next], GAMMA, mask)
+        y_v = risk.direct_variance_target(r, q_now, Q[s_next, a_next], Var[s_next, a_next], GAMMA, mask)
+        Q = Q.at[:N_S].add(alpha * (y_q.mean(-1) - Q[:N_S]))
+        Var = Var.at[:N_S].add(alpha * (y_v.mean(-1) - Var[:N_S]))
+        return (Q, Var), None
+
+    xs = (jax.random.split(key, n_iter), jnp.arange(n_iter, dtype=f32))
+    (Q, Var), _ = jax.lax.scan(step, (Q0, V0), xs)
+    return Q[:N_S], Var[:N_S]
+
+
+def test_direct_variance_critic_learns_exact_variance(mdp):
+    """The option beyond the paper: TD on the squared TD error learns Var[R | s, a] and,
+    with the variance of Q over actions, the state's variance of return."""
+    m, (Q, W, V, U) = mdp
+    Ql, Varl = (np.asarray(x) for x in td_direct_variance(jax.random.PRNGKey(0), m.P, m.mu, m.sigma, 2000, 128))
+    rel_sa = np.abs(Varl / (W - Q**2) - 1)
+    assert rel_sa.max() < 0.10, f"(s, a) variance relative error {rel_sa.round(3)}"
+    state = np.asarray(risk.direct_state_variance(jnp.asarray(Varl.T), jnp.asarray(Ql.T)))
+    rel = np.abs(state / (U - V**2) - 1)
+    assert rel.max() < 0.10, f"state variance relative error {rel.round(3)}"
+    # and it is not the second moment: reading it as W would be far off
+    assert np.abs(_state_variance(Ql, Varl) / (U - V**2) - 1).max() > 0.10
+
+
 def test_moment_equations_elementwise():
     """The equations of risk.py, one by one, on (agents, batch) arrays."""
     rng = np.random.default_rng(3)

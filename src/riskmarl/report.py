@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from riskmarl.checkpoint import write_text
-from riskmarl.evaluate import EVAL_JSON, read_eval
-from riskmarl.reproduce import DELTA_JSON, PROTOCOL_JSON, Protocol, scenario_name, stage_name
+from riskmarl.evaluate import read_eval
+from riskmarl.reproduce import DELTA_JSON, PROTOCOL_JSON, Protocol, evaluated, scenario_name, stage_name
 from riskmarl.stats import bootstrap_ci
 from riskmarl.training import UsageError
 
@@ -103,7 +103,7 @@ def _satisfied(summary: dict | None):
 
 
 def _read_summary(stage_dir: Path) -> dict | None:
-    return read_eval(stage_dir)[0] if (stage_dir / EVAL_JSON).exists() else None
+    return read_eval(stage_dir)[0] if evaluated(stage_dir) else None
 
 
 def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
@@ -159,7 +159,7 @@ def _sat_text(row) -> str:
     return f"{round(row['satisfied'][0] * row['seeds'])}/{row['seeds']}"
 
 
-TABLE1_HEADER = ["N,M", "constraint", "uncon. vor", "paper", "uncon. reward", "paper", "delta", "paper",
+TABLE1_HEADER = ["N,M", "mode", "uncon. vor", "paper", "uncon. reward", "paper", "delta", "paper",
                  "con. vor", "paper", "satisfied", "con. reward", "paper"]
 
 
@@ -222,6 +222,7 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
         "summed over the good agents (for one good agent: that agent's). The paper does not say whether "
         "its VOR is per agent or per team; it scales with M, and its VOR-delta is exactly half its VOR, "
         "as this sum is. The adversaries are constrained too (their deltas are in delta.json and table1.csv).",
+        "- **mode** = RC-MADDPG's constraint mode (Config.constraint; MADDPG's columns repeat per mode).",
         "- **delta** = the sum over the good agents of delta_i = 0.5 x (MADDPG's vor_i, mean over seeds).",
         "- **bold**: every good agent's mean vor is <= its delta (the paper bolds VOR <= delta). "
         "**satisfied** = the seeds whose good agents all have vor_i <= delta_i.",
@@ -231,14 +232,14 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
         "(`return_var_total`), the same of the undiscounted return, both summed over the good agents, "
         "and the vor of the good team's summed return (`vor`, team `good`):",
         "",
-        _md_table(["N,M", "constraint", "uncon. var total", "uncon. var total undisc.", "uncon. team vor",
+        _md_table(["N,M", "mode", "uncon. var total", "uncon. var total undisc.", "uncon. team vor",
                    "con. var total", "con. var total undisc.", "con. team vor"], other),
         "",
         "RC-MADDPG's critics' own estimate of the good agents' vor at the evaluation start states "
         "(`vor_critic`), against the Monte Carlo figure that matches how they were trained "
         "(`vor_continuing` when they bootstrap through the time limit, else `vor`):",
         "",
-        _md_table(["N,M", "constraint", "compared with", "vor_critic", "Monte Carlo"], critic),
+        _md_table(["N,M", "mode", "compared with", "vor_critic", "Monte Carlo"], critic),
         "",
     ])
 
@@ -425,12 +426,13 @@ def print_report(report: Report, console=None) -> None:
     console = console or Console()
     table = Table(title=f"Table 1 (preset {report.preset}): ours = mean [95% CI] over {report.protocol.seeds} seeds, "
                         "paper's below; bold = vor <= delta", title_justify="left")
-    for h in TABLE1_HEADER[:2] + TABLE1_HEADER[2::2]:
-        table.add_column(h, justify="left" if h in ("N,M", "constraint") else "right")
+    ours = [i for i, h in enumerate(TABLE1_HEADER) if h != "paper"]  # each "paper" column goes under ours
+    for i in ours:
+        table.add_column(TABLE1_HEADER[i], justify="left" if i < 2 else "right")
     for r in report.rows:
         cells = table1_cells(r, mark=("[bold]", "[/bold]"), sep="\n")
-        ours, paper = cells[2::2], cells[3::2] + [""]
-        table.add_row(*cells[:2], *(f"{o}\n[dim]paper {q}[/dim]" if q else o for o, q in zip(ours, paper)))
+        paper = lambda i: f"\n[dim]paper {cells[i + 1]}[/dim]" if TABLE1_HEADER[i + 1:i + 2] == ["paper"] else ""  # noqa: E731
+        table.add_row(*(cells[i] + paper(i) for i in ours))
     console.print(table)
     console.print("reward = good team's summed undiscounted episode return; vor = per-agent vor summed over "
                   f"the good agents; notes in {report.out / TABLE_MD}")

@@ -49,7 +49,7 @@ import numpy as np
 
 from riskmarl import __version__
 from riskmarl.checkpoint import write_json
-from riskmarl.evaluate import EVAL_JSON, EvalSettings, evaluate_runs, read_eval, summarise_returns, write_eval
+from riskmarl.evaluate import EVAL_JSON, EVAL_NPZ, EvalSettings, evaluate_runs, read_eval, summarise_returns, write_eval
 from riskmarl.maddpg import Config, ConfigError, Trainer
 from riskmarl.training import config_from_dict, config_to_dict, load_run, run_template, train, UsageError
 
@@ -150,15 +150,10 @@ PRESETS: dict[str, Protocol] = {
         scenarios=((1, 1), (1, 2), (2, 1), (2, 2)), seeds=30, episodes=60_000, constraint="both",
         bootstrap_at_time_limit=True, critic_sees_time=False,
     ),
-    # 1v1 in about 6 minutes on the 2-core machine (measured; see the README): the paper's
-    # networks and optimiser, an update every 25 frames instead of 100 (4x the updates per
-    # frame, so policies and critics learn in 1/10 of the paper's episodes), and a faster
-    # multiplier so that lambda reaches the level that enforces delta within the run.
+    # 1v1 with the paper's settings, 1/10 of its training: minutes on the 2-core machine.
     "demo": Protocol(
-        scenarios=((1, 1),), seeds=3, episodes=3000, constraint="target",
-        bootstrap_at_time_limit=True, critic_sees_time=False,
-        training={"train_every": 25, "batch_size": 256, "warmup": 5000, "buffer_size": 100_000},
-        eval_episodes=1000, eval_start_states=100, eval_rollouts=32, chunk_episodes=100,
+        scenarios=((1, 1),), seeds=3, episodes=6000, constraint="target",
+        bootstrap_at_time_limit=True, critic_sees_time=False, chunk_episodes=200,
     ),
     # For tests and smoke runs: seconds, not learning.
     "tiny": Protocol(
@@ -305,7 +300,7 @@ def run_job(job: Job, quiet: bool = False) -> str:
         _say(quiet, f"[{job.label}] {'continuing from frame ' + str(frame) if frame else 'training'}"
                     f" ({cfg.seeds} seeds x {cfg.episodes} episodes)")
         train(cfg, run_dir, resume=frame is not None, chunk_episodes=job.chunk_episodes, quiet=quiet)
-    if not (run_dir / EVAL_JSON).exists():
+    if not evaluated(run_dir):
         _say(quiet, f"[{job.label}] evaluating")
         trainer, runs, frame = load_run(run_dir)
         summary, raw = evaluate_runs(trainer, runs, jax.random.PRNGKey(job.eval_seed), **job.eval_settings)
@@ -350,14 +345,23 @@ def run_jobs(jobs: list[Job], backend: str, ray_address: str | None, quiet: bool
         _say(quiet, f"[{'/'.join(Path(done).parts[-3:])}] finished on Ray")
 
 
+def evaluated(path: Path) -> bool:
+    """A finished evaluation: eval.json and its raw returns are both there."""
+    return (Path(path) / EVAL_JSON).exists() and (Path(path) / EVAL_NPZ).exists()
+
+
 def _job_done(job: Job) -> bool:
-    run_dir = Path(job.run_dir)
-    return (run_dir / EVAL_JSON).exists() and _checkpoint_frame(run_dir) == job.config["episodes"] * 25
+    return evaluated(job.run_dir) and _checkpoint_frame(Path(job.run_dir)) == job.config["episodes"] * 25
 
 
 # ---------------------------------------------------------------------- the protocol
-def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory_gb: float | None) -> dict:
-    """protocol.json of ``out``: written for a new ``out``, checked against this command otherwise."""
+def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory_gb: float | None,
+             quiet: bool = False) -> dict:
+    """protocol.json of ``out``: written for a new ``out``, checked against this command otherwise.
+
+    The job split is made once, for the memory budget of the first run; later runs keep it
+    (a different split could change the last bits of the results).
+    """
     path = out / PROTOCOL_JSON
     if path.exists():
         saved = json.loads(path.read_text())
@@ -368,6 +372,8 @@ def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory
         if diffs:
             raise UsageError(f"{out} holds a reproduction with other settings (use another --out):\n  "
                              + "\n  ".join(diffs))
+        if memory_gb is not None and memory_gb != saved["memory_gb"]:
+            _say(quiet, f"keeping the job split of {path} (made for --memory-gb {saved['memory_gb']:.2f})")
         return saved
     if out.exists() and any(out.iterdir()):
         raise UsageError(f"{out} exists and is not a reproduction (no {PROTOCOL_JSON}); choose another --out")
@@ -416,7 +422,7 @@ def stage_jobs(out: Path, record: dict, protocol: Protocol, scenario, algo: str,
 
 def merge_evaluations(stage_dir: Path, jobs: list[Job], protocol: Protocol) -> dict:
     """The stage's eval.json over all its seeds, from its jobs' raw returns (written once)."""
-    if (stage_dir / EVAL_JSON).exists():
+    if evaluated(stage_dir):
         return read_eval(stage_dir)[0]
     parts = [read_eval(j.run_dir) for j in jobs]
     raw = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
@@ -478,7 +484,7 @@ def reproduce(
         _import_ray()
     if memory_gb is not None and memory_gb <= 0:
         raise UsageError(f"--memory-gb must be > 0, got {memory_gb}")
-    record = open_dir(out, preset, protocol, overrides, memory_gb)
+    record = open_dir(out, preset, protocol, overrides, memory_gb, quiet)
 
     def run_stage(specs):
         """The jobs of these (scenario, algo, mode, delta) together (one Ray batch), then each one's merge."""
