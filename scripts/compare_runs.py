@@ -24,7 +24,7 @@ def _fmt(entry) -> str:
 def rows(run: Path) -> list[str]:
     s = json.loads((run / "eval.json").read_text())
     cfg = json.loads((run / "config.json").read_text())["config"]
-    label = cfg["algo"] + (f" ({cfg['constraint']})" if cfg["algo"] == "rc-maddpg" else "")
+    label = cfg["algo"] + (f" ({cfg['constraint']}, {cfg.get('variance_critic', 'second-moment')})" if cfg["algo"] == "rc-maddpg" else "")
     mc = s["mean_ci"]
     teams = {t: _fmt(e) for t, e in zip(s["teams"], mc["return_mean"]["teams"])}
     out = []

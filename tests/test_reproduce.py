@@ -155,6 +155,7 @@ def test_job_split_follows_the_memory_budget():
 
 
 @pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # Ray starts its processes from this one
 def test_ray_backend_equals_local_bit_for_bit(local_run, jax_env, tmp_path):
     ray = pytest.importorskip("ray")
     from riskmarl.reproduce import reproduce

@@ -196,6 +196,7 @@ def reproduce(
     backend: Literal["local", "ray"] = "local",
     ray_address: Optional[str] = None,
     memory_gb: Annotated[Optional[float], tyro.conf.DisallowNone] = None,
+    checkpoint_minutes: float = 5.0,
     quiet: bool = False,
 ) -> None:
     """The paper's protocol end to end (SPEC.md section 5): MADDPG, delta, RC-MADDPG, Table 1.
@@ -229,15 +230,17 @@ def reproduce(
         ray_address: the Ray cluster for --backend ray (default: start a local Ray).
         memory_gb: memory budget of one job, which decides how the seeds are split into jobs
             when OUT is created (default: 60% of this machine's RAM).
+        checkpoint_minutes: minimum time between two checkpoints of a training job.
         quiet: no progress output (the table is still printed).
     """
-    # every protocol setting given on the command line (None = the preset's); first line, so locals() is the arguments
-    overrides = {k: v for k, v in locals().items() if k not in ("preset", "out", "backend", "ray_address", "memory_gb", "quiet")}
+    # every protocol setting given on the command line (None = the preset's); first, so locals() = the arguments
+    overrides = {k: v for k, v in locals().items()
+                 if k not in ("preset", "out", "backend", "ray_address", "memory_gb", "checkpoint_minutes", "quiet")}
     from riskmarl.report import print_report
     from riskmarl.reproduce import reproduce as run_protocol
 
     report = run_protocol(out, preset, overrides, backend=backend, ray_address=ray_address,
-                          memory_gb=memory_gb, quiet=quiet)
+                          memory_gb=memory_gb, checkpoint_minutes=checkpoint_minutes, quiet=quiet)
     print_report(report)
 
 

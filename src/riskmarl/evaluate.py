@@ -46,7 +46,7 @@ seed's numbers do not depend on how many seeds are evaluated together or on
 
     {
       "settings": {"episodes": 1000, "start_states": 200, "rollouts": 32,
-                   "continuing_steps": 200, "actions": "sample", "max_batch": 32768,
+                   "continuing_steps": 200, "actions": "sample", "max_batch": 4096,
                    "gamma": 0.95, "episode_steps": 25, "variance_ddof": 1,
                    "critic_variance_samples": 4, "algo": "maddpg",
                    "bootstrap_at_time_limit": true, "key": [0, 0], "n_seeds": 30},
@@ -114,8 +114,9 @@ class EvalSettings:
     continuing_steps: int = 200
     """Total length of a ``vor_continuing`` rollout (gamma^200 ~ 3e-5: the tail is negligible)."""
     actions: Literal["sample", "argmax"] = "sample"
-    max_batch: int = 32_768
-    """Rollouts simulated at once (memory: about 1 KB per rollout and agent)."""
+    max_batch: int = 4096
+    """Rollouts simulated at once: bounds memory. 4096 was the fastest on the 2-core CPU
+    (32768 ran 1.8x slower, half of it in page faults); raise it on a GPU."""
 
     def validate(self, episode_steps: int) -> "EvalSettings":
         for name in ("episodes", "rollouts"):  # a variance needs two samples

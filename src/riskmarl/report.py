@@ -31,7 +31,7 @@ from riskmarl.checkpoint import write_text
 from riskmarl.evaluate import read_eval
 from riskmarl.reproduce import DELTA_JSON, PROTOCOL_JSON, Protocol, evaluated, scenario_name, stage_name
 from riskmarl.stats import bootstrap_ci
-from riskmarl.training import UsageError
+from riskmarl.training import UsageError, read_run_config
 
 TABLE_MD = "table1.md"
 TABLE_CSV = "table1.csv"
@@ -195,10 +195,10 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
              + [_ci(r[f"{p}_{n}"]) for p in ("uncon", "con") for n in
                 ("return_var_total_good", "return_var_total_undiscounted_good", "vor_good_team")]
              for r in rows]
+    monte_carlo = lambda r: r["con_vor_continuing_good" if r["vor_critic_compare_with"] == "vor_continuing"  # noqa: E731
+                              else "con_vor_good"]
     critic = [[f"{r['scenario'][0]},{r['scenario'][1]}", r["constraint"], r["vor_critic_compare_with"] or "n/a",
-               _ci(r["con_vor_critic_good"]),
-               _ci(r["con_vor_continuing_good"] if r["vor_critic_compare_with"] == "vor_continuing" else r["con_vor_good"])]
-              for r in rows]
+               _ci(r["con_vor_critic_good"]), _ci(monte_carlo(r))] for r in rows]
     boot = "bootstrap through the time limit" if protocol.bootstrap_at_time_limit else "no bootstrap at the time limit"
     sees = ", critics see t/25" if protocol.critic_sees_time else ""
     extra = ", ".join(f"{k_}={v}" for k_, v in protocol.training.items())
@@ -278,15 +278,17 @@ STAGE_STYLE = {"maddpg": ("MADDPG", "tab:blue"), "rc-maddpg-target": ("RC-MADDPG
 
 def read_curves(stage_dir: Path) -> dict | None:
     """Every job's metrics.csv of one stage as arrays: episode (T,), agents, and
-    return_mean / lambda / variance_s0 / delta of shape (seeds, T, agents)."""
+    return_mean / lambda / variance_s0 / delta of shape (seeds, T, agents);
+    variance_s0 is NaN until the first update (metrics.csv holds 0 there)."""
     jobs = sorted((p for p in stage_dir.glob("seeds_*") if (p / "metrics.csv").exists()),
                   key=lambda p: int(p.name.split("_")[1].split("-")[0]))
     if not jobs:
         return None
     rows = []
     for job in jobs:
+        warmup = read_run_config(job)[0].warmup
         with (job / "metrics.csv").open() as f:
-            rows += list(csv.DictReader(f))
+            rows += [r | ({"variance_s0": "nan"} if int(r["frame"]) <= warmup else {}) for r in csv.DictReader(f)]
     episodes = sorted({int(r["episode"]) for r in rows})
     agents = list(dict.fromkeys(r["agent"] for r in rows))
     seeds = sorted({int(r["seed"]) for r in rows})
@@ -347,6 +349,7 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
         axes[2, i].axis("off")
     for ax in axes.ravel():
         if ax.axison:
+            ax.set_xlim(0, protocol.episodes)
             ax.set_xlabel("training episode")
             ax.grid(alpha=0.3)
             if ax.get_legend_handles_labels()[0]:
@@ -391,7 +394,8 @@ def plot_scatter(out: Path, protocol: Protocol, path: Path) -> Path:
             ax.scatter([paper["con_vor"]], [paper["con_reward"]], marker="*", s=160, color="tab:orange",
                        edgecolor="black", label="paper, constrained")
         ax.set_title(f"Keep-Away {s[0]},{s[1]}")
-        ax.set_xlabel("vor of the good agents (summed)")
+        ax.set_xscale("log")  # ours and the paper's differ by orders of magnitude
+        ax.set_xlabel("vor of the good agents (summed; log scale)")
         ax.set_ylabel("good team's episode return")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
@@ -427,12 +431,13 @@ def print_report(report: Report, console=None) -> None:
     table = Table(title=f"Table 1 (preset {report.preset}): ours = mean [95% CI] over {report.protocol.seeds} seeds, "
                         "paper's below; bold = vor <= delta", title_justify="left")
     ours = [i for i, h in enumerate(TABLE1_HEADER) if h != "paper"]  # each "paper" column goes under ours
+    has_paper = [TABLE1_HEADER[i + 1:i + 2] == ["paper"] for i in ours]
     for i in ours:
         table.add_column(TABLE1_HEADER[i], justify="left" if i < 2 else "right")
     for r in report.rows:
         cells = table1_cells(r, mark=("[bold]", "[/bold]"), sep="\n")
-        paper = lambda i: f"\n[dim]paper {cells[i + 1]}[/dim]" if TABLE1_HEADER[i + 1:i + 2] == ["paper"] else ""  # noqa: E731
-        table.add_row(*(cells[i] + paper(i) for i in ours))
+        table.add_row(*(cells[i] + (f"\n[dim]paper {cells[i + 1]}[/dim]" if p else "")
+                        for i, p in zip(ours, has_paper)))
     console.print(table)
     console.print("reward = good team's summed undiscounted episode return; vor = per-agent vor summed over "
                   f"the good agents; notes in {report.out / TABLE_MD}")

@@ -51,7 +51,7 @@ from riskmarl import __version__
 from riskmarl.checkpoint import write_json
 from riskmarl.evaluate import EVAL_JSON, EVAL_NPZ, EvalSettings, evaluate_runs, read_eval, summarise_returns, write_eval
 from riskmarl.maddpg import Config, ConfigError, Trainer
-from riskmarl.training import config_from_dict, config_to_dict, load_run, run_template, train, UsageError
+from riskmarl.training import UsageError, config_from_dict, config_to_dict, load_run, run_template, train
 
 PROTOCOL_JSON = "protocol.json"
 DELTA_JSON = "delta.json"
@@ -139,8 +139,10 @@ class Protocol:
             EvalSettings(**self.eval_settings()).validate(25)
         except (ConfigError, ValueError) as e:
             raise UsageError(str(e)) from None
-        if self.chunk_episodes < 1 or (self.chunk_episodes * 25) % self.config(self.scenarios[0], "maddpg").train_every:
-            raise UsageError(f"chunk_episodes x 25 must be a positive multiple of train_every, got {self.chunk_episodes}")
+        train_every = self.config(self.scenarios[0], "maddpg").train_every
+        if self.chunk_episodes < 1 or (self.chunk_episodes * 25) % train_every:
+            raise UsageError(f"chunk_episodes x 25 must be a positive multiple of train_every ({train_every}), "
+                             f"got {self.chunk_episodes}")
         return self
 
 
@@ -264,6 +266,7 @@ class Job:
     chunk_episodes: int
     memory_bytes: int  # what the job declares to Ray's scheduler
     cache_dir: str  # JAX's persistent compilation cache, shared by all jobs
+    checkpoint_seconds: float
 
     @property
     def label(self) -> str:
@@ -299,7 +302,8 @@ def run_job(job: Job, quiet: bool = False) -> str:
             run_dir.rmdir()
         _say(quiet, f"[{job.label}] {'continuing from frame ' + str(frame) if frame else 'training'}"
                     f" ({cfg.seeds} seeds x {cfg.episodes} episodes)")
-        train(cfg, run_dir, resume=frame is not None, chunk_episodes=job.chunk_episodes, quiet=quiet)
+        train(cfg, run_dir, resume=frame is not None, chunk_episodes=job.chunk_episodes,
+              checkpoint_seconds=job.checkpoint_seconds, quiet=quiet)
     if not evaluated(run_dir):
         _say(quiet, f"[{job.label}] evaluating")
         trainer, runs, frame = load_run(run_dir)
@@ -401,7 +405,8 @@ def _diff(saved: dict, given: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def stage_jobs(out: Path, record: dict, protocol: Protocol, scenario, algo: str, mode, delta=()) -> list[Job]:
+def stage_jobs(out: Path, record: dict, protocol: Protocol, checkpoint_seconds: float,
+               scenario, algo: str, mode, delta=()) -> list[Job]:
     """The jobs of one (scenario, algorithm), with their seed groups from protocol.json."""
     key = f"{scenario_name(scenario)}/{stage_name(algo, mode)}"
     cfg = protocol.config(scenario, algo, mode or "target", delta)
@@ -415,6 +420,7 @@ def stage_jobs(out: Path, record: dict, protocol: Protocol, scenario, algo: str,
             chunk_episodes=protocol.chunk_episodes,
             memory_bytes=PROCESS_BYTES + per_seed * (b - a + 1),
             cache_dir=str(out / CACHE_DIR),
+            checkpoint_seconds=checkpoint_seconds,
         )
         for a, b in record["jobs"][key]
     ]
@@ -470,9 +476,14 @@ def reproduce(
     backend: Literal["local", "ray"] = "local",
     ray_address: str | None = None,
     memory_gb: float | None = None,
+    checkpoint_minutes: float = 5.0,
     quiet: bool = False,
 ):
-    """Run (or continue) the protocol into ``out``, then write the report; returns the Report."""
+    """Run (or continue) the protocol into ``out``, then write the report; returns the Report.
+
+    ``overrides`` are Protocol fields (and TRAINING_OVERRIDES) to change in the preset;
+    None means the preset's value. The other arguments say how to run, not what.
+    """
     from riskmarl.report import write_report
 
     out = Path(out)
@@ -484,16 +495,18 @@ def reproduce(
         _import_ray()
     if memory_gb is not None and memory_gb <= 0:
         raise UsageError(f"--memory-gb must be > 0, got {memory_gb}")
+    if checkpoint_minutes < 0:
+        raise UsageError(f"--checkpoint-minutes must be >= 0, got {checkpoint_minutes}")
     record = open_dir(out, preset, protocol, overrides, memory_gb, quiet)
 
     def run_stage(specs):
         """The jobs of these (scenario, algo, mode, delta) together (one Ray batch), then each one's merge."""
-        jobs = {spec: stage_jobs(out, record, protocol, *spec) for spec in specs}
+        jobs = {spec: stage_jobs(out, record, protocol, checkpoint_minutes * 60, *spec) for spec in specs}
         run_jobs([j for js in jobs.values() for j in js], backend, ray_address, quiet)
-        return {spec[0]: merge_evaluations(out / scenario_name(spec[0]) / stage_name(*spec[1:3]), js, protocol)
+        return {spec[:3]: merge_evaluations(out / scenario_name(spec[0]) / stage_name(*spec[1:3]), js, protocol)
                 for spec, js in jobs.items()}
 
     maddpg = run_stage([(s, "maddpg", None) for s in protocol.scenarios])
-    deltas = {s: write_deltas(out / scenario_name(s), maddpg[s]) for s in protocol.scenarios}
+    deltas = {s: write_deltas(out / scenario_name(s), maddpg[(s, "maddpg", None)]) for s in protocol.scenarios}
     run_stage([(s, "rc-maddpg", m, tuple(deltas[s])) for s in protocol.scenarios for m in protocol.modes])
     return write_report(out)
