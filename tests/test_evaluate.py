@@ -65,7 +65,8 @@ def test_shapes_finite_and_teams(setup, sampled):
     for name in METRICS:
         agents = np.array(summary["per_seed"][name], float)
         teams = np.array(summary["per_seed_team"][name], float)
-        assert agents.shape == (S, A) and teams.shape == (S, 2) and np.isfinite(agents).all() and np.isfinite(teams).all()
+        assert agents.shape == (S, A) and teams.shape == (S, 2)
+        assert np.isfinite(agents).all() and np.isfinite(teams).all()
         ci = summary["mean_ci"][name]
         assert len(ci["agents"]) == A and len(ci["teams"]) == 2
         for entry, m in zip(ci["agents"], agents.mean(0)):
@@ -158,6 +159,7 @@ def test_vor_critic_and_constraint(setup, sampled):
 def test_vor_critic_reads_the_moment_critics(setup):
     """Constant critics Q = q, W = w (penalised Q = 99) give Lambda = w - q^2 at every state."""
     trainer, runs = setup
+    assert trainer.cfg.variance_critic == "second-moment"
     q, w = 0.5, jnp.array([1.0, 2.0, 3.0])
     last = [dict(layer) for layer in runs.critics]
     last[-1]["w"] = jnp.zeros_like(last[-1]["w"])

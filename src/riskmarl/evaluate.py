@@ -49,7 +49,8 @@ seed's numbers do not depend on how many seeds are evaluated together or on
                    "continuing_steps": 200, "actions": "sample", "max_batch": 4096,
                    "gamma": 0.95, "episode_steps": 25, "variance_ddof": 1,
                    "critic_variance_samples": 4, "algo": "maddpg",
-                   "bootstrap_at_time_limit": true, "key": [0, 0], "n_seeds": 30},
+                   "variance_critic": "second-moment", "bootstrap_at_time_limit": true,
+                   "key": [0, 0], "n_seeds": 30},
       "seeds": [0, 1, ...],
       "agents": ["adversary_0", ..., "agent_0", ...],
       "teams": ["adversaries", "good"],
@@ -86,15 +87,14 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import os
 import pathlib
-import tempfile
 from typing import Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from riskmarl.checkpoint import write_npz, write_text
 from riskmarl.maddpg import RunState, Trainer
 from riskmarl.stats import bootstrap_ci, json_float
 
@@ -355,6 +355,7 @@ def summarise_returns(trainer: Trainer, raw: dict[str, np.ndarray], settings: Ev
             "variance_ddof": VARIANCE_DDOF,
             "critic_variance_samples": c.variance_samples,
             "algo": c.algo,
+            "variance_critic": c.variance_critic,
             "bootstrap_at_time_limit": c.bootstrap_at_time_limit,
             "key": None if key is None else _key_list(key),
             "n_seeds": int(len(raw["seeds"])),
@@ -386,31 +387,17 @@ def evaluate_runs(trainer: Trainer, runs: RunState, key, **settings) -> tuple[di
 
 
 # ---------------------------------------------------------------------- files
-def _atomic_write(path: pathlib.Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename it into place."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def write_eval(out_dir, summary: dict, raw: dict[str, np.ndarray]) -> tuple[pathlib.Path, pathlib.Path]:
     """Write ``eval.json`` (strict JSON) and ``eval_returns.npz`` atomically; returns their paths."""
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(summary, indent=1, allow_nan=False).encode()
+    text = json.dumps(summary, indent=1, allow_nan=False)
     arrays = {k: np.asarray(v) for k, v in raw.items()}
     for k, v in arrays.items():
         if v.dtype == object:
             raise TypeError(f"raw[{k!r}] is an object array; eval_returns.npz holds numbers only")
-    _atomic_write(out / EVAL_JSON, lambda f: f.write(text))
-    _atomic_write(out / EVAL_NPZ, lambda f: np.savez(f, **arrays))
+    write_text(out / EVAL_JSON, text)
+    write_npz(out / EVAL_NPZ, arrays)
     return out / EVAL_JSON, out / EVAL_NPZ
 
 
