@@ -190,3 +190,22 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path, capsys):
         frame = json.loads(str(d["meta"]))["frame"]
         assert all(np.isfinite(d[k]).all() for k in d.files if k.startswith("leaf_") and d[k].dtype.kind == "f")
     assert frame == 500
+
+
+def test_evaluate_and_render_a_trained_run(trained_run, tmp_path, capsys):
+    out, _ = trained_run
+    gif = tmp_path / "episode.gif"
+    assert main(["render", str(out), "--out", str(gif)]) == 0
+    from PIL import Image
+
+    with Image.open(gif) as im:
+        assert im.n_frames == 26
+    assert main(["render", str(out), "--out", str(gif)]) == 2  # never overwrites
+    assert main(["evaluate", str(out), "--episodes", "20", "--start-states", "4", "--rollouts", "4",
+                 "--continuing-steps", "30"]) == 0
+    import json
+
+    summary = json.loads((out / "eval.json").read_text())
+    assert summary["agents"] == ["adversary_0", "agent_0"] and "vor" in summary["mean_ci"]
+    assert main(["evaluate", str(out)]) == 2  # eval.json exists: refused without --force
+    assert "--force" in capsys.readouterr().err

@@ -117,7 +117,10 @@ def _print_eval(summary: dict) -> None:
             lo, hi = e["ci95"]
             cells.append(f"{e['mean']:.3f} [{lo:.3f}, {hi:.3f}]")
         table.add_row(name, *cells)
-    Console().print(table)
+    console = Console()
+    if not console.is_terminal:  # logs: wide enough that the CIs are not folded
+        console = Console(width=180)
+    console.print(table)
 
 
 def render(
