@@ -294,7 +294,7 @@ def test_moment_equations_elementwise():
     lam = np.float32(0.3)
     np.testing.assert_allclose(risk.penalised_reward(r, lam, w, 0.5), r - lam * (w - 0.5), rtol=1e-6)
     np.testing.assert_array_equal(risk.penalised_reward(r, 0.0, w, 0.5), r)
-    np.testing.assert_allclose(risk.mean_variance_actor_loss(q, w, lam), -q + lam * (w - q**2), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(risk.mean_variance_actor_loss(q, w - q**2, lam), -q + lam * (w - q**2), rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(risk.mean_variance_actor_loss(q, w, 0.0), -q)
 
 

@@ -19,10 +19,15 @@ from riskmarl.maddpg import Config, Trainer
 TINY = dict(episodes=80, buffer_size=4000, warmup=500, batch_size=64, hidden=16)
 
 
-def _train_in_memory(cfg: Config, rounds: int | None = None):
+# XLA's cheapest compile: the tiny runs here cost far more to compile than to run
+FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
+
+
+def _train_in_memory(cfg: Config, fast_compile: bool = False):
     tr = Trainer(cfg)
     runs = jax.vmap(tr.init)(jnp.arange(cfg.seeds) + cfg.seed)
-    return tr, jax.jit(tr.train_chunk, static_argnums=2)(runs, jnp.int32(0), rounds or cfg.total_rounds)
+    step = jax.jit(tr.train_chunk, static_argnums=2, compiler_options=FAST_COMPILE if fast_compile else None)
+    return tr, step(runs, jnp.int32(0), cfg.total_rounds)
 
 
 def test_learns_to_beat_a_random_policy():
@@ -38,7 +43,7 @@ def test_learns_to_beat_a_random_policy():
 
 def test_same_seed_gives_bitwise_identical_parameters():
     cfg = Config(**TINY, seeds=2, algo="rc-maddpg", delta=(0.1,))
-    (_, (a, _, _)), (_, (b, _, _)) = _train_in_memory(cfg), _train_in_memory(cfg)
+    (_, (a, _, _)), (_, (b, _, _)) = _train_in_memory(cfg, True), _train_in_memory(cfg, True)
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     # and different seeds differ
