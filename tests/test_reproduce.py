@@ -24,7 +24,7 @@ from riskmarl.reproduce import plan_jobs, resolve, seed_bytes, split_seeds
 
 pytestmark = pytest.mark.xdist_group("reproduce")  # one worker: the module's runs share a fixture
 
-MEMORY_GB = "0.6"  # one tiny seed per job: exercises the split and the merge
+MEMORY_GB = "1.1"  # one tiny seed per job (1 GiB per process + 64 MiB per seed): exercises the split and the merge
 TINY = ["reproduce", "--preset", "tiny", "--memory-gb", MEMORY_GB]
 
 
@@ -156,12 +156,13 @@ def test_job_split_follows_the_memory_budget():
 
 @pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # Ray starts its processes from this one
-def test_ray_backend_equals_local_bit_for_bit(local_run, jax_env, tmp_path):
+def test_ray_backend_equals_local_bit_for_bit(local_run, jax_env, tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
     from riskmarl.reproduce import reproduce
 
     out, _, _ = local_run
     ray_out = tmp_path / "ray"
+    monkeypatch.setenv("RAY_worker_niceness", "0")  # Ray's default (15) starves its workers on a busy machine
     ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": jax_env})
     try:
         reproduce(ray_out, "tiny", backend="ray", memory_gb=float(MEMORY_GB), quiet=True)

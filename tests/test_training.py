@@ -214,3 +214,14 @@ def test_evaluate_and_render_a_trained_run(trained_run, tmp_path, capsys):
     assert summary["agents"] == ["adversary_0", "agent_0"] and "vor" in summary["mean_ci"]
     assert main(["evaluate", str(out)]) == 2  # eval.json exists: refused without --force
     assert "--force" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("constraint", ["target", "actor"])
+def test_finite_horizon_option_trains(constraint):
+    """--no-bootstrap-at-time-limit --critic-sees-time: the critics get t/25, losses stay finite."""
+    cfg = Config(**{**TINY, "episodes": 40}, algo="rc-maddpg", delta=(0.1,), constraint=constraint,
+                 critic_sees_time=True, bootstrap_at_time_limit=False)
+    tr, (_, _, out) = _train_in_memory(cfg, fast_compile=True)
+    assert tr.critic_in == sum(tr.env.obs_dims) + 2 * 5 + 1
+    assert np.asarray(out["updated"]).any()
+    assert np.isfinite(np.asarray(out["critic_loss"])).all() and np.isfinite(np.asarray(out["actor_loss"])).all()

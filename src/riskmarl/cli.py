@@ -1,4 +1,4 @@
-"""The ``riskmarl`` command line: train, evaluate, render, demo.
+"""The ``riskmarl`` command line: train, evaluate, render, reproduce, report, demo.
 
 Every option of the training configuration is a flag (``riskmarl train --help``). Bad
 input never produces a traceback: one message on stderr and exit code 2; a diverged
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Literal, Optional
+from typing import Annotated, Literal, Optional, TypeVar
 
 import tyro
 
@@ -178,24 +178,30 @@ def render(
     print(f"wrote {out}")
 
 
+# An option of ``reproduce`` that replaces the preset's value only when given.
+T = TypeVar("T")
+Override = Annotated[Optional[T], tyro.conf.DisallowNone, tyro.conf.arg(help_behavior_hint="(default: the preset's)")]
+
+
 def reproduce(
     preset: Literal["paper", "demo", "tiny"],
     out: Path,
-    scenarios: Annotated[Optional[tuple[str, ...]], tyro.conf.DisallowNone] = None,
-    seeds: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
-    episodes: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
-    constraint: Annotated[Optional[Literal["target", "actor", "both"]], tyro.conf.DisallowNone] = None,
-    bootstrap_at_time_limit: Annotated[Optional[bool], tyro.conf.DisallowNone] = None,
-    critic_sees_time: Annotated[Optional[bool], tyro.conf.DisallowNone] = None,
-    buffer_size: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
-    warmup: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
-    batch_size: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
-    hidden: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
-    train_every: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
-    eval_episodes: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
-    eval_start_states: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
-    eval_rollouts: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
-    eval_continuing_steps: Annotated[Optional[int], tyro.conf.DisallowNone] = None,
+    scenarios: Override[tuple[str, ...]] = None,
+    seeds: Override[int] = None,
+    episodes: Override[int] = None,
+    constraint: Override[Literal["target", "actor", "both"]] = None,
+    bootstrap_at_time_limit: Override[bool] = None,
+    critic_sees_time: Override[bool] = None,
+    variance_critic: Override[Literal["second-moment", "direct"]] = None,
+    buffer_size: Override[int] = None,
+    warmup: Override[int] = None,
+    batch_size: Override[int] = None,
+    hidden: Override[int] = None,
+    train_every: Override[int] = None,
+    eval_episodes: Override[int] = None,
+    eval_start_states: Override[int] = None,
+    eval_rollouts: Override[int] = None,
+    eval_continuing_steps: Override[int] = None,
     backend: Literal["local", "ray"] = "local",
     ray_address: Optional[str] = None,
     memory_gb: Annotated[Optional[float], tyro.conf.DisallowNone] = None,
@@ -207,9 +213,10 @@ def reproduce(
     Resumable: rerun the same command to continue or skip finished work. Every setting
     is recorded in OUT/protocol.json; another setting on the same OUT is refused.
     Presets: ``paper`` = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, constraint both,
-    evaluation 1000 episodes and S=200 x K=32; ``demo`` = 1,1 x 3 seeds, short (minutes);
-    ``tiny`` = seconds, for tests. Both presets bootstrap at the time limit (the
-    reference's choice) and keep the time out of the critics' input.
+    evaluation 1000 episodes and S=200 x K=32; ``demo`` = 1,1 x 3 seeds x 6,000 episodes,
+    constraint target, the same evaluation (3 minutes on an idle 2-core machine); ``tiny`` =
+    seconds, for tests. Every preset bootstraps at the time limit (the reference's choice)
+    and keeps the time out of the critics' input.
 
     Args:
         preset: the protocol's base settings, which the other options override.
@@ -220,6 +227,8 @@ def reproduce(
         constraint: RC-MADDPG's constraint mode; ``both`` trains one of each.
         bootstrap_at_time_limit: bootstrap through the 25-step time limit (both algorithms).
         critic_sees_time: the critics see t/25 (both algorithms).
+        variance_critic: RC-MADDPG's variance critic: ``second-moment`` (W - Q^2, the paper's)
+            or ``direct`` (Sherstan et al. 2018); every preset uses the paper's.
         buffer_size: replay capacity.
         warmup: frames before the first update.
         batch_size: transitions per update.
@@ -284,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"riskmarl: {e}", file=sys.stderr)
         return EXIT_DIVERGED
     except KeyboardInterrupt:
-        print("riskmarl: interrupted; a training run continues with the same command plus --resume",
+        print("riskmarl: interrupted; rerun the same command (train: plus --resume) to continue",
               file=sys.stderr)
         return 130
     return 0

@@ -396,8 +396,8 @@ def write_eval(out_dir, summary: dict, raw: dict[str, np.ndarray]) -> tuple[path
     for k, v in arrays.items():
         if v.dtype == object:
             raise TypeError(f"raw[{k!r}] is an object array; eval_returns.npz holds numbers only")
+    write_npz(out / EVAL_NPZ, arrays)  # eval.json last: its presence marks a finished evaluation
     write_text(out / EVAL_JSON, text)
-    write_npz(out / EVAL_NPZ, arrays)
     return out / EVAL_JSON, out / EVAL_NPZ
 
 

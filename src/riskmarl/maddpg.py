@@ -314,7 +314,8 @@ class Trainer:
         """[x = all observations, a_1..a_n (, t/25)] with batch axes leading."""
         parts = list(obs) + [actions.reshape(actions.shape[:-2] + (-1,))]
         if self.cfg.critic_sees_time:
-            parts.append((t / self.T).astype(self.dtype)[..., None])
+            time = jnp.broadcast_to(t / self.T, parts[0].shape[:-1]).astype(self.dtype)
+            parts.append(time[..., None])
         return jnp.concatenate(parts, axis=-1)
 
     @staticmethod

@@ -427,7 +427,10 @@ def print_report(report: Report, console=None) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = console or Console()
+    if console is None:
+        console = Console()
+        if not console.is_terminal:  # logs: wide enough that the CIs are not folded
+            console = Console(width=160)
     table = Table(title=f"Table 1 (preset {report.preset}): ours = mean [95% CI] over {report.protocol.seeds} seeds, "
                         "paper's below; bold = vor <= delta", title_justify="left")
     ours = [i for i, h in enumerate(TABLE1_HEADER) if h != "paper"]  # each "paper" column goes under ours

@@ -50,6 +50,7 @@ import numpy as np
 from riskmarl import __version__
 from riskmarl.checkpoint import write_json
 from riskmarl.evaluate import EVAL_JSON, EVAL_NPZ, EvalSettings, evaluate_runs, read_eval, summarise_returns, write_eval
+from riskmarl.keepaway import MAX_STEPS
 from riskmarl.maddpg import Config, ConfigError, Trainer
 from riskmarl.training import UsageError, config_from_dict, config_to_dict, load_run, run_template, train
 
@@ -59,8 +60,10 @@ CACHE_DIR = ".jax_cache"
 CONSTRAINT_MODES = ("target", "actor")
 Constraint = Literal["target", "actor", "both"]
 
-# Memory model of one job (see seed_bytes); checked against measured peak RSS.
-PROCESS_BYTES = 512 << 20  # JAX runtime and compiled programs
+# Memory model of one job (see seed_bytes). Measured peak RSS, 1e6-transition buffers: 1.3 GiB for the
+# whole 3-seed 1v1 demo (estimate 1.8), 1.7 GiB for 8 seeds of 2v2 MADDPG (4.1), 2.5 GiB for 2v2
+# RC-MADDPG target (4.1): the estimate errs on the safe side.
+PROCESS_BYTES = 1 << 30  # JAX runtime, compiled programs, what earlier jobs of the process leave behind
 SEED_WORK_BYTES = 64 << 20  # a seed's batch activations, gradients and optimiser temporaries
 
 
@@ -136,11 +139,11 @@ class Protocol:
                 self.config(s, "maddpg").validate()
                 for mode in self.modes:
                     self.config(s, "rc-maddpg", mode, (0.0,)).validate()
-            EvalSettings(**self.eval_settings()).validate(25)
+            EvalSettings(**self.eval_settings()).validate(MAX_STEPS)
         except (ConfigError, ValueError) as e:
             raise UsageError(str(e)) from None
         train_every = self.config(self.scenarios[0], "maddpg").train_every
-        if self.chunk_episodes < 1 or (self.chunk_episodes * 25) % train_every:
+        if self.chunk_episodes < 1 or (self.chunk_episodes * MAX_STEPS) % train_every:
             raise UsageError(f"chunk_episodes x 25 must be a positive multiple of train_every ({train_every}), "
                              f"got {self.chunk_episodes}")
         return self
@@ -152,7 +155,8 @@ PRESETS: dict[str, Protocol] = {
         scenarios=((1, 1), (1, 2), (2, 1), (2, 2)), seeds=30, episodes=60_000, constraint="both",
         bootstrap_at_time_limit=True, critic_sees_time=False,
     ),
-    # 1v1 with the paper's settings, 1/10 of its training: minutes on the 2-core machine.
+    # 1v1 with the paper's settings and 1/10 of its training: 3 minutes on the idle 2-core
+    # machine (181 s measured, 248 CPU-seconds), 6-9 minutes while other work shares it.
     "demo": Protocol(
         scenarios=((1, 1),), seeds=3, episodes=6000, constraint="target",
         bootstrap_at_time_limit=True, critic_sees_time=False, chunk_episodes=200,
@@ -167,7 +171,7 @@ PRESETS: dict[str, Protocol] = {
 }
 
 # Overrides that go into Protocol.training rather than a Protocol field of their own.
-TRAINING_OVERRIDES = ("buffer_size", "warmup", "batch_size", "hidden", "train_every")
+TRAINING_OVERRIDES = ("buffer_size", "warmup", "batch_size", "hidden", "train_every", "variance_critic")
 
 
 def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
@@ -295,7 +299,7 @@ def run_job(job: Job, quiet: bool = False) -> str:
     cfg = config_from_dict(job.config)
     run_dir = Path(job.run_dir)
     frame = _checkpoint_frame(run_dir)
-    if frame != cfg.episodes * 25:
+    if frame != cfg.episodes * MAX_STEPS:
         if frame is None and run_dir.exists():  # killed before its first checkpoint: start again
             for name in ("config.json", "metrics.csv"):
                 (run_dir / name).unlink(missing_ok=True)
@@ -355,7 +359,7 @@ def evaluated(path: Path) -> bool:
 
 
 def _job_done(job: Job) -> bool:
-    return evaluated(job.run_dir) and _checkpoint_frame(Path(job.run_dir)) == job.config["episodes"] * 25
+    return evaluated(job.run_dir) and _checkpoint_frame(Path(job.run_dir)) == job.config["episodes"] * MAX_STEPS
 
 
 # ---------------------------------------------------------------------- the protocol
