@@ -423,7 +423,7 @@ class Trainer:
             q = per_agent(self.critic_kind(critics, 0), inp_i)  # (A, B)
             if c.risk and c.constraint == "actor":
                 w = per_agent(self.critic_kind(critics, self.w_moment), inp_i)
-                variance = w if c.variance_critic == "direct" else w - q**2
+                variance = w if c.variance_critic == "direct" else risk.variance_of_return(w[None], q[None])
                 loss = risk.mean_variance_actor_loss(q, variance, run.lam[:, None])
             else:
                 loss = -q
