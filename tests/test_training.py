@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from riskmarl.checkpoint import read_meta
 from riskmarl.cli import main
 from riskmarl.maddpg import Config, Trainer
 
@@ -83,10 +84,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     assert proc.poll() is None, "training finished before it could be killed; make the run longer"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    with np.load(cut / "checkpoint.npz") as d:
-        import json
-
-        killed_at = json.loads(str(d["meta"]))["frame"]
+    killed_at = read_meta(cut / "checkpoint.npz")["frame"]
     assert 0 < killed_at < 1600 * 25
 
     subprocess.run(_cli(*KILL_ARGS, "--out", cut, "--resume"), check=True, env=env, capture_output=True)

@@ -53,6 +53,15 @@ def save_pytree(path: Path, tree: Any, meta: dict) -> None:
     write_npz(path, arrays)
 
 
+def read_meta(path: Path) -> dict:
+    """The ``meta`` of a file written by :func:`save_pytree`, without loading its arrays."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return json.loads(str(data["meta"]))
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"checkpoint {path} is unreadable or corrupt ({type(e).__name__}: {e})") from None
+
+
 def load_pytree(path: Path, template: Any) -> tuple[Any, dict]:
     """Restore a pytree saved by :func:`save_pytree` into the structure of ``template``
     (arrays or ShapeDtypeStructs), checking every shape and dtype."""

@@ -48,7 +48,7 @@ import jax
 import numpy as np
 
 from riskmarl import __version__
-from riskmarl.checkpoint import write_json
+from riskmarl.checkpoint import read_meta, write_json
 from riskmarl.evaluate import EVAL_JSON, EVAL_NPZ, EvalSettings, evaluate_runs, read_eval, summarise_returns, write_eval
 from riskmarl.keepaway import MAX_STEPS
 from riskmarl.maddpg import Config, ConfigError, Trainer
@@ -282,8 +282,7 @@ def _checkpoint_frame(run_dir: Path) -> int | None:
     path = run_dir / "checkpoint.npz"
     if not path.exists():
         return None
-    with np.load(path, allow_pickle=False) as data:
-        return int(json.loads(str(data["meta"]))["frame"])
+    return int(read_meta(path)["frame"])
 
 
 def use_compilation_cache(path) -> None:
