@@ -13,7 +13,6 @@ agent) inside ``jit`` + ``lax.scan``, for all seeds at once with ``vmap``.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Literal
 
 import jax
@@ -282,7 +281,7 @@ class Trainer:
         )
 
     # ------------------------------------------------------------------ policies
-    def policy(self, actors, obs, key, mode: Literal["explore", "sample", "argmax", "mean"]):
+    def policy(self, actors, obs, key, mode: Literal["explore", "sample", "argmax"]):
         """Joint action (..., A, 5) of all agents from their observations.
 
         ``explore``: behaviour action (Gumbel-softmax sample, or mean + Gaussian noise);
@@ -520,7 +519,3 @@ class Trainer:
         """The (rows, in, out) matmul shapes that dominate an update, for a roofline measurement."""
         B = self.cfg.batch_size
         return [(B, a, b) for a, b in zip(self.critic_sizes[:-1], self.critic_sizes[1:])]
-
-
-def n_params(tree) -> int:
-    return sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(tree))
