@@ -439,6 +439,24 @@ def test_pid_output_projected_onto_0_lambda_max():
     assert np.all(lams[:, 1] == 0.0)  # negative PID output -> 0
 
 
+def test_monte_carlo_vor_is_the_mean_per_state_unbiased_variance():
+    x = np.random.default_rng(0).normal(size=(5, 7, 3)) * np.array([0.1, 1.0, 3.0])
+    want = x.var(axis=1, ddof=1).mean(axis=0)
+    np.testing.assert_allclose(np.asarray(risk.monte_carlo_vor(jnp.asarray(x, jnp.float32))), want, rtol=1e-5)
+
+
+def test_per_action_variance_misses_the_variance_of_the_own_action():
+    """Averaged over sampled actions, W - Q^2 is Lambda(x) - Var_a Q(x, a) (eq. 1 and the law of
+    total variance): the reason for ``actor_variance="state"``."""
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(64, 10))
+    w = q**2 + rng.uniform(0.1, 1.0, size=q.shape)
+    per_action = np.mean(w - q**2, axis=0)
+    state = np.asarray(risk.variance_of_return(jnp.asarray(w), jnp.asarray(q)))
+    np.testing.assert_allclose(per_action, state - q.var(axis=0), rtol=1e-4, atol=1e-4)
+    assert np.all(state - per_action > 0.1)
+
+
 # ====================================================================================
 # 3. Through the trainer
 # ====================================================================================
@@ -481,18 +499,28 @@ def _check_multiplier_basics(cfg, lam, v):
     assert np.any(lam[:, :, 0] == lam.dtype.type(cfg.lambda_max)), f"never clipped at lambda_max\n{lam[:, :, 0]}"
 
 
+GRADIENT_RUNS = {
+    "target": dict(constraint="target"),
+    "actor": dict(constraint="actor"),
+    # the state form of the actor's variance and the Monte Carlo estimate of Lambda_hat(s0)
+    "actor-state-rollout": dict(constraint="actor", actor_variance="state", variance_estimate="rollout",
+                                rollout_states=4, rollout_samples=3, variance_critic="direct"),
+}
+
+
 @pytest.fixture(scope="module")
 def gradient_runs():
-    """{constraint mode: (trainer, final runs, metrics of the updated rounds)}."""
+    """{name: (trainer, final runs, metrics of the updated rounds)}."""
     return {
-        mode: _train(Config(**TINY, constraint=mode, delta=DELTA, lambda_max=1e-3, lr_lambda=1e-3))
-        for mode in ("target", "actor")
+        name: _train(Config(**TINY, **kw, delta=DELTA, lambda_max=1e-3, lr_lambda=1e-3))
+        for name, kw in GRADIENT_RUNS.items()
     }
 
 
-@pytest.mark.parametrize("mode", ["target", "actor"])
-def test_trainer_gradient_multiplier(gradient_runs, mode):
-    tr, runs, out = gradient_runs[mode]
+@pytest.mark.parametrize("name", list(GRADIENT_RUNS))
+def test_trainer_gradient_multiplier(gradient_runs, name):
+    tr, runs, out = gradient_runs[name]
+    mode = tr.cfg.constraint
     c = tr.cfg
     lam, v = out["lambda"], out["variance_s0"]  # (updates, seeds, A)
     _check_multiplier_basics(c, lam, v)
@@ -507,6 +535,38 @@ def test_trainer_gradient_multiplier(gradient_runs, mode):
     kinds = 3 if mode == "target" else 2
     assert out["critic_loss"].shape == (len(lam), c.seeds, kinds, c.n_agents)
     assert np.all(np.isfinite(out["critic_loss"]))
+
+
+def test_rollout_estimate_is_the_evaluated_vor():
+    """``variance_estimate="rollout"`` measures what ``riskmarl evaluate`` reports as ``vor``:
+    two independent estimates of the same policies agree within their sampling error."""
+    from riskmarl.evaluate import simulate_returns, EvalSettings
+
+    cfg = Config(algo="rc-maddpg", delta=(1.0,), variance_estimate="rollout", rollout_states=96,
+                 rollout_samples=16, hidden=16, buffer_size=100, warmup=100)
+    tr = Trainer(cfg)
+    runs = jax.vmap(tr.init)(jnp.arange(1))
+    actors = jax.tree_util.tree_map(lambda x: x[0], runs.actors)
+
+    def per_state(key):  # the trainer's estimate, kept per start state for its standard error
+        S, K = cfg.rollout_states, cfg.rollout_samples
+        k_states, k_roll = jax.random.split(key)
+        states = jax.vmap(tr.env.reset_state)(jax.random.split(k_states, S))
+        keys = jax.random.split(k_roll, S * K).reshape(S, K, -1)
+        ret = jax.vmap(lambda st, ks: jax.vmap(lambda k: tr.rollout(actors, st, k, tr.T, "sample")[0])(ks))(states, keys)
+        return risk.monte_carlo_vor(ret), jnp.var(ret, axis=1, ddof=1)
+
+    key = jax.random.PRNGKey(7)
+    est, per = jax.jit(per_state)(key)
+    np.testing.assert_allclose(np.asarray(jax.jit(tr.rollout_start_state_variance)(actors, key)), np.asarray(est),
+                               rtol=1e-5)
+    settings = EvalSettings(episodes=2, start_states=200, rollouts=32, continuing_steps=25).validate(25)
+    raw = simulate_returns(tr, runs, jax.random.PRNGKey(8), settings)
+    ev = np.asarray(raw["vor_returns"], np.float64).var(axis=2, ddof=1)[0]  # (S0, A)
+    se = np.sqrt(np.asarray(per).var(0) / cfg.rollout_states + ev.var(0) / ev.shape[0])
+    diff = np.abs(np.asarray(est) - ev.mean(0))
+    assert np.all(diff <= 4 * se), f"rollout estimate {np.asarray(est)} vs evaluate {ev.mean(0)} (se {se})"
+    assert np.all(se < 0.25 * ev.mean(0)), "the comparison must be tighter than the quantity itself"
 
 
 def test_trainer_pid_multiplier():

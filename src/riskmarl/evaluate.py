@@ -96,12 +96,12 @@ import numpy as np
 
 from riskmarl.checkpoint import write_npz, write_text
 from riskmarl.maddpg import RunState, Trainer
+from riskmarl.risk import VARIANCE_DDOF
 from riskmarl.stats import bootstrap_ci, json_float
 
 EVAL_JSON = "eval.json"
 EVAL_NPZ = "eval_returns.npz"
 TEAMS = ("adversaries", "good")
-VARIANCE_DDOF = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,32 +141,6 @@ class EvalSettings:
 # call site costs about a second of compile time.
 
 
-def _rollout(trainer: Trainer, actors, state, key, n_steps: int, mode: str):
-    """One rollout of ``n_steps`` steps without reset: (episode discounted, episode
-    undiscounted, whole-rollout discounted) returns, each (A,)."""
-    env, T = trainer.env, trainer.T
-    gamma = jnp.asarray(trainer.cfg.gamma, trainer.dtype)
-
-    def step(carry, t):
-        state, ep_disc, ep_undisc, cont_disc = carry
-        actions, _ = trainer.policy(actors, env.observations(state), jax.random.fold_in(key, t), mode)
-        state = env.physics_step(state, actions)
-        r = env.rewards(state)
-        r_disc = gamma**t * r
-        in_episode = t < T
-        carry = (
-            state,
-            ep_disc + jnp.where(in_episode, r_disc, 0.0),
-            ep_undisc + jnp.where(in_episode, r, 0.0),
-            cont_disc + r_disc,
-        )
-        return carry, None
-
-    zero = jnp.zeros((trainer.cfg.n_agents,), trainer.dtype)
-    (_, *returns), _ = jax.lax.scan(step, (state, zero, zero, zero), jnp.arange(n_steps))
-    return tuple(returns)
-
-
 @functools.partial(jax.jit, static_argnums=(0, 4, 5, 6))
 def _rollouts(trainer: Trainer, actors, states, keys, n_steps: int, mode: str, chunk: int):
     """K rollouts from each of n start states, every seed: three arrays (S, n, K, A).
@@ -185,7 +159,7 @@ def _rollouts(trainer: Trainer, actors, states, keys, n_steps: int, mode: str, c
 
     def one_chunk(xs):
         def per_state(a, state, ks):
-            return jax.vmap(lambda k: _rollout(trainer, a, state, k, n_steps, mode))(ks)
+            return jax.vmap(lambda k: trainer.rollout(a, state, k, n_steps, mode))(ks)
 
         return jax.vmap(jax.vmap(per_state, in_axes=(None, 0, 0)))(actors, *xs)
 

@@ -92,6 +92,12 @@ class Config:
     """``second-moment``: a critic of W = E[R^2 | x, a], variance W - Q^2 (the paper, Sobel's
     equation). ``direct``: a critic of Var[R | x, a] trained on the squared TD error
     (Sherstan et al. 2018; beyond the paper), which avoids the cancellation in W - Q^2."""
+    actor_variance: Literal["action", "state"] = "action"
+    """``actor`` mode's variance term: ``action`` = W(x, a) - Q(x, a)^2 at the policy's one sampled
+    action (SPEC.md section 3, literal); ``state`` = Lambda(x) of eq. 1 over ``variance_samples``
+    reparameterised samples of the agent's own action. Averaged over the agent's own noise the
+    ``action`` form is Lambda(x) - Var_a Q(x, a): it leaves out, and so rewards, the variance that
+    the agent's own randomness causes; the ``state`` form keeps it (beyond the paper)."""
     delta: tuple[float, ...] = ()
     """Variance bound delta_i: one value for every agent, or one per agent in world order."""
     lr_lambda: float = 1e-3
@@ -112,8 +118,17 @@ class Config:
     """PID: EMA rate of the error and of the variance estimate."""
     pid_delay: int = 10
     """PID: updates between the two variance values whose difference is the derivative."""
+    variance_estimate: Literal["critic", "rollout"] = "critic"
+    """The multiplier's Lambda_hat(s0): ``critic`` = the critics' estimate at fresh start states
+    (the paper); ``rollout`` = Monte Carlo, the variance of the discounted 25-step return over
+    ``rollout_samples`` rollouts of the current policies from each of ``rollout_states`` fresh
+    start states: the evaluated ``vor`` itself, unbiased (beyond the paper)."""
     start_states: int = 128
-    """Fresh start states averaged in the multiplier's estimate Lambda_hat(s0)."""
+    """Fresh start states averaged in the critics' estimate Lambda_hat(s0)."""
+    rollout_states: int = 16
+    """Fresh start states of the ``rollout`` estimate of Lambda_hat(s0)."""
+    rollout_samples: int = 8
+    """Rollouts per start state in the ``rollout`` estimate of Lambda_hat(s0) (>= 2)."""
     variance_samples: int = 4
     """Sampled joint actions K per state in the variance estimate of a stochastic policy."""
     schedule: Literal["constant", "decay"] = "constant"
@@ -153,11 +168,12 @@ class Config:
 
         for name in ("adversaries", "good", "episodes", "seeds", "batch_size", "buffer_size",
                      "train_every", "hidden", "start_states", "variance_samples", "pid_delay",
-                     "decay_updates"):
+                     "decay_updates", "rollout_states", "rollout_samples"):
             v = getattr(self, name)
             need(isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"--{name.replace('_', '-')} must be an integer >= 1, got {v!r}")
         need(self.algo in ("maddpg", "rc-maddpg"), f"unknown algo {self.algo!r}; allowed: maddpg, rc-maddpg")
         need(self.dynamics in ("classic", "mpe2"), f"unknown dynamics {self.dynamics!r}; allowed: classic, mpe2")
+        need(self.rollout_samples >= 2, f"--rollout-samples must be >= 2 (a variance needs two rollouts), got {self.rollout_samples}")
         need(self.warmup >= 0, f"--warmup must be >= 0, got {self.warmup}")
         need(self.warmup <= self.buffer_size, f"--warmup ({self.warmup}) cannot exceed --buffer-size ({self.buffer_size})")
         need(self.train_every % 25 == 0 or 25 % self.train_every == 0,
@@ -288,10 +304,13 @@ class Trainer:
         ``sample``: the same without the Gaussian head's noise; ``argmax``: greedy
         one-hot (gumbel) or the mean (gaussian). Returns (actions, raw outputs).
         """
-        keys = jax.random.split(key, self.cfg.n_agents)
         raw = [mlp_apply(p, o) for p, o in zip(actors, obs)]
-        acts = [self._head(out, k, mode) for out, k in zip(raw, keys)]
-        return jnp.stack(acts, axis=-2), raw
+        return self.heads(raw, key, mode), raw
+
+    def heads(self, raw, key, mode):
+        """The joint action (..., A, 5) from the actors' outputs (see ``policy``)."""
+        keys = jax.random.split(key, self.cfg.n_agents)
+        return jnp.stack([self._head(out, k, mode) for out, k in zip(raw, keys)], axis=-2)
 
     def _head(self, out, key, mode):
         if self.cfg.action_head == "gumbel":
@@ -335,9 +354,13 @@ class Trainer:
         inp = jax.vmap(lambda a: self.critic_input(obs, a, t))(acts)
         pair = jax.tree_util.tree_map(lambda p: p[self.q_moment :], critics)  # the (Q, W) moment critics
         moments = jax.vmap(lambda x: self.critics_apply(pair, x))(inp)  # (K, 2, A, *batch)
+        return self.moments_variance(moments[:, 1], moments[:, 0])
+
+    def moments_variance(self, w, q):
+        """Lambda(x) from the moment critics at K sampled joint actions on axis 0."""
         if self.cfg.variance_critic == "direct":
-            return risk.direct_state_variance(moments[:, 1], moments[:, 0])
-        return risk.variance_of_return(moments[:, 1], moments[:, 0])
+            return risk.direct_state_variance(w, q)
+        return risk.variance_of_return(w, q)
 
     def start_state_variance(self, critics, actors, key, n_states: int):
         """Lambda_hat(s0): the critics' variance estimate averaged over fresh start states, (A,)."""
@@ -345,6 +368,41 @@ class Trainer:
         states = jax.vmap(self.env.reset_state)(jax.random.split(k_states, n_states))
         obs = jax.vmap(self.env.observations)(states)
         return jnp.mean(self.state_variance(critics, actors, obs, states.t, k_act), axis=-1)
+
+    def rollout(self, actors, state, key, n_steps: int, mode: str):
+        """One rollout of ``n_steps`` steps without reset from ``state``: (episode discounted,
+        episode undiscounted, whole-rollout discounted) returns, each (A,)."""
+        env, T = self.env, self.T
+        gamma = jnp.asarray(self.cfg.gamma, self.dtype)
+
+        def step(carry, t):
+            state, ep_disc, ep_undisc, cont_disc = carry
+            actions, _ = self.policy(actors, env.observations(state), jax.random.fold_in(key, t), mode)
+            state = env.physics_step(state, actions)
+            r = env.rewards(state)
+            r_disc = gamma**t * r
+            in_episode = t < T
+            carry = (
+                state,
+                ep_disc + jnp.where(in_episode, r_disc, 0.0),
+                ep_undisc + jnp.where(in_episode, r, 0.0),
+                cont_disc + r_disc,
+            )
+            return carry, None
+
+        zero = jnp.zeros((self.cfg.n_agents,), self.dtype)
+        (_, *returns), _ = jax.lax.scan(step, (state, zero, zero, zero), jnp.arange(n_steps))
+        return tuple(returns)
+
+    def rollout_start_state_variance(self, actors, key):
+        """Monte Carlo Lambda_hat(s0), (A,): the ``vor`` of the current policies (SPEC 4) from
+        ``rollout_states`` fresh start states x ``rollout_samples`` rollouts."""
+        S, K = self.cfg.rollout_states, self.cfg.rollout_samples
+        k_states, k_roll = jax.random.split(key)
+        states = jax.vmap(self.env.reset_state)(jax.random.split(k_states, S))
+        keys = jax.random.split(k_roll, S * K).reshape((S, K) + k_roll.shape)
+        per_state = lambda st, ks: jax.vmap(lambda k: self.rollout(actors, st, k, self.T, "sample")[0])(ks)  # noqa: E731
+        return risk.monte_carlo_vor(jax.vmap(per_state)(states, keys))
 
     # ------------------------------------------------------------------ acting
     def collect(self, run: RunState) -> tuple[RunState, dict]:
@@ -413,22 +471,31 @@ class Trainer:
             others = a
         own = jnp.arange(c.n_agents)
 
+        # the actor's own action sampled once (MADDPG), or K times for actor_variance="state"
+        n_samples = c.variance_samples if (c.risk and c.constraint == "actor" and c.actor_variance == "state") else 1
+        k_own = jax.random.fold_in(k_actor, 1)
+        own_keys = jnp.concatenate([k_own[None], jax.random.split(jax.random.fold_in(k_actor, 2), n_samples - 1)])
+        obs_rows = tuple(jnp.broadcast_to(o, (c.n_agents,) + o.shape) for o in obs)
+        per_agent = jax.vmap(lambda p, x: mlp_apply(p, x)[..., 0])  # agent i's critic on row i
+
         def actor_loss(actors):
-            new_a, raw = self.policy(actors, obs, jax.random.fold_in(k_actor, 1), "sample")
-            # row i: the batch's joint action with agent i's replaced by its policy's
-            joint = jnp.where((own[:, None] == own[None, :])[:, None, :, None], new_a[None], others[None])
-            inp_i = self.critic_input(tuple(jnp.broadcast_to(o, (c.n_agents,) + o.shape) for o in obs), joint, s.t)
-            per_agent = jax.vmap(lambda p, x: mlp_apply(p, x)[..., 0])  # agent i's critic on row i
-            q = per_agent(self.critic_kind(critics, 0), inp_i)  # (A, B)
+            raw = [mlp_apply(p, o) for p, o in zip(actors, obs)]
+
+            def critic_of_sample(critic, key):
+                # row i: the batch's joint action with agent i's replaced by its policy's
+                new_a = self.heads(raw, key, "sample")
+                joint = jnp.where((own[:, None] == own[None, :])[:, None, :, None], new_a[None], others[None])
+                return per_agent(critic, self.critic_input(obs_rows, joint, s.t))  # (A, B)
+
+            q = jax.vmap(critic_of_sample, in_axes=(None, 0))(self.critic_kind(critics, 0), own_keys)  # (K, A, B)
             if c.risk and c.constraint == "actor":
-                w = per_agent(self.critic_kind(critics, self.w_moment), inp_i)
-                variance = w if c.variance_critic == "direct" else risk.variance_of_return(w[None], q[None])
-                loss = risk.mean_variance_actor_loss(q, variance, run.lam[:, None])
+                w = jax.vmap(critic_of_sample, in_axes=(None, 0))(self.critic_kind(critics, self.w_moment), own_keys)
+                loss = risk.mean_variance_actor_loss(q[0], self.moments_variance(w, q), run.lam[:, None])
             else:
-                loss = -q
+                loss = -q[0]
             reg = jnp.stack([jnp.mean(o**2) for o in raw])
             per = jnp.mean(loss, axis=-1) + c.logit_reg * reg
-            return per.sum(), (per, q.mean(-1))
+            return per.sum(), (per, q[0].mean(-1))
 
         (_, (actor_losses, q_mean)), g = jax.value_and_grad(actor_loss, has_aux=True)(run.actors)
         g = tuple(_clip(gi, c.grad_clip, c.clip_mode, lead=0) for gi in g)
@@ -438,7 +505,10 @@ class Trainer:
         lam, pid = run.lam, run.pid
         variance_s0 = jnp.zeros_like(lam)
         if c.risk:
-            variance_s0 = self.start_state_variance(critics, actors, k_s0, c.start_states)
+            if c.variance_estimate == "rollout":
+                variance_s0 = self.rollout_start_state_variance(actors, k_s0)
+            else:
+                variance_s0 = self.start_state_variance(critics, actors, k_s0, c.start_states)
             if c.multiplier == "pid":
                 lam, pid = risk.pid_lagrange_update(
                     pid, variance_s0, self.delta, c.pid_kp, c.pid_ki, c.pid_kd, c.pid_ema, c.lambda_max
@@ -503,8 +573,9 @@ class Trainer:
         total = actors(B) + C * A * critic(B)  # target actions and target critics
         total += C * A * critic(B, weight_grad=True)  # critic regression
         total += actors(B, weight_grad=True)  # actor forward + backward
-        used = 2 if (c.risk and c.constraint == "actor") else 1
-        total += used * A * critic(B, input_grad=True)  # critics inside the actor loss
+        actor_mode = c.risk and c.constraint == "actor"
+        samples = K if (actor_mode and c.actor_variance == "state") else 1
+        total += (2 if actor_mode else 1) * samples * A * critic(B, input_grad=True)  # critics in the actor loss
         if c.other_actions == "current":
             total += actors(B)
         if c.risk:
@@ -512,7 +583,10 @@ class Trainer:
                 total += A * critic(B)  # Q(x, a) in the TD error
             if C == 3:
                 total += K * (actors(B) + 2 * A * critic(B))  # Lambda(x) in the penalised target
-            total += K * (actors(c.start_states) + 2 * A * critic(c.start_states))  # Lambda_hat(s0)
+            if c.variance_estimate == "rollout":  # Lambda_hat(s0): one actor pass per rollout step
+                total += self.T * actors(c.rollout_states * c.rollout_samples)
+            else:
+                total += K * (actors(c.start_states) + 2 * A * critic(c.start_states))
         return total
 
     def flop_shapes(self) -> list[tuple[int, int, int]]:

@@ -36,6 +36,15 @@ def variance_of_return(w, q):
     return jnp.mean(w, axis=0) - jnp.mean(q, axis=0) ** 2
 
 
+VARIANCE_DDOF = 1  # unbiased sample variances wherever a variance of returns is measured
+
+
+def monte_carlo_vor(returns):
+    """E_s0[Var(R | s0)] from sampled returns (S0, K, A): the per-start-state variance over the
+    K rollouts (unbiased) averaged over the start states, (A,). SPEC.md section 4 ``vor``."""
+    return jnp.mean(jnp.var(returns, axis=1, ddof=VARIANCE_DDOF), axis=0)
+
+
 def direct_variance_target(r, q, q_next, var_next, gamma, mask):
     """TD target of a critic of Var[R | x, a] itself (Sherstan et al. 2018), beyond the paper.
 
@@ -62,11 +71,12 @@ def penalised_reward(r, lam, variance, delta):
 
 
 def mean_variance_actor_loss(q, variance, lam):
-    """``actor`` mode: -Q + lambda Lambda(x, a), the Lagrangian of eq. 4 at the replay state,
-    with Lambda(x, a) = W - Q^2 (second-moment critic) or the direct variance critic.
+    """``actor`` mode: -Q + lambda Lambda, the Lagrangian of eq. 4 at the replay state, with
+    Lambda = W - Q^2 at the sampled action (SPEC.md section 3) or Lambda(x) of eq. 1 over
+    several samples of the agent's own action (``actor_variance="state"``).
 
-    A heuristic gradient: it differentiates the per-action variance W - Q^2 at replay
-    states instead of Lambda(s0), and drops the 2 gamma r grad V(s') term.
+    A heuristic gradient: it differentiates the variance at replay states instead of
+    Lambda(s0), and drops the 2 gamma r grad V(s') term.
     """
     return -q + lam * variance
 
