@@ -11,6 +11,7 @@ import pytest
 
 from riskmarl import evaluate as ev
 from riskmarl.maddpg import Config, Trainer
+from riskmarl.networks import mlp_apply
 from riskmarl.stats import bootstrap_ci, summarise
 
 # max_batch=64: several chunks of start states, the last one padded
@@ -120,12 +121,12 @@ def test_returns_match_a_plain_rollout(setup, sampled):
 
     @jax.jit
     def plain(actors, state, key):
-        def body(state, t):
-            actions, _ = trainer.policy(actors, trainer.env.observations(state), jax.random.fold_in(key, t), "sample")
-            state = trainer.env.physics_step(state, actions)
+        def body(state, noise_t):  # the rollout's noise: one draw of all its steps
+            raw = [mlp_apply(p, o) for p, o in zip(actors, trainer.env.observations(state))]
+            state = trainer.env.physics_step(state, trainer.heads_from_noise(raw, noise_t, "sample"))
             return state, trainer.env.rewards(state)
 
-        _, r = jax.lax.scan(body, state, jnp.arange(SETTINGS["continuing_steps"]))  # (steps, A)
+        _, r = jax.lax.scan(body, state, trainer.action_noise(key, (SETTINGS["continuing_steps"],)))  # (steps, A)
         w = gamma ** jnp.arange(r.shape[0])[:, None]
         return (w * r)[:T].sum(0), r[:T].sum(0), (w * r).sum(0)
 

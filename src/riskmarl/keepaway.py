@@ -306,10 +306,16 @@ class KeepAway:
         ``key``, and ``info["final_state"]`` / ``info["final_obs"]`` hold the last state
         of the finished one (``rewards`` always belong to the step just taken).
         """
+        return self.step_to(self.reset_state(key), state, actions)
+
+    def step_to(
+        self, fresh: EnvState, state: EnvState, actions: jax.Array
+    ) -> tuple[tuple[jax.Array, ...], EnvState, jax.Array, jax.Array, dict]:
+        """``step`` with the next episode's start state given (drawn in advance, e.g. for a
+        block of frames at once) instead of drawn from a key."""
         final = self.physics_step(state, actions)
         rewards = self.rewards(final)
         done = final.t >= self.max_steps
-        fresh = self.reset_state(key)
         new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), fresh, final)
         info = {"final_state": final, "final_obs": self.observations(final)}
         return self.observations(new_state), new_state, rewards, done, info

@@ -309,18 +309,28 @@ class Trainer:
 
     def heads(self, raw, key, mode):
         """The joint action (..., A, 5) from the actors' outputs (see ``policy``)."""
-        keys = jax.random.split(key, self.cfg.n_agents)
-        return jnp.stack([self._head(out, k, mode) for out, k in zip(raw, keys)], axis=-2)
+        return self.heads_from_noise(raw, self.action_noise(key, raw[0].shape[:-1]), mode)
 
-    def _head(self, out, key, mode):
+    def action_noise(self, key, batch: tuple[int, ...]):
+        """The behaviour noise of every agent for ``batch`` joint actions, (*batch, A, 5), in one
+        draw: Gumbel (gumbel head) or standard normal (gaussian head)."""
+        shape = batch + (self.cfg.n_agents, ACTION_DIM)
+        if self.cfg.action_head == "gumbel":
+            return jax.random.gumbel(key, shape, self.dtype)
+        return jax.random.normal(key, shape, self.dtype)
+
+    def heads_from_noise(self, raw, noise, mode):
+        """The joint action (..., A, 5) from the actors' outputs and pre-drawn ``action_noise``."""
+        return jnp.stack([self._head(out, noise[..., i, :], mode) for i, out in enumerate(raw)], axis=-2)
+
+    def _head(self, out, noise, mode):
         if self.cfg.action_head == "gumbel":
             if mode == "argmax":
                 return jax.nn.one_hot(jnp.argmax(out, axis=-1), ACTION_DIM, dtype=out.dtype)
-            return jax.nn.softmax(out + jax.random.gumbel(key, out.shape, out.dtype), axis=-1)
+            return jax.nn.softmax(out + noise, axis=-1)
         mean = 0.5 * (jnp.tanh(out) + 1.0)
         if mode == "explore":
-            noise = self.cfg.exploration_std * jax.random.normal(key, out.shape, out.dtype)
-            return jnp.clip(mean + noise, 0.0, 1.0)
+            return jnp.clip(mean + self.cfg.exploration_std * noise, 0.0, 1.0)
         return mean
 
     def _target_mode(self):
@@ -375,9 +385,11 @@ class Trainer:
         env, T = self.env, self.T
         gamma = jnp.asarray(self.cfg.gamma, self.dtype)
 
-        def step(carry, t):
+        def step(carry, xs):
             state, ep_disc, ep_undisc, cont_disc = carry
-            actions, _ = self.policy(actors, env.observations(state), jax.random.fold_in(key, t), mode)
+            t, noise_t = xs
+            raw = [mlp_apply(p, o) for p, o in zip(actors, env.observations(state))]
+            actions = self.heads_from_noise(raw, noise_t, mode)
             state = env.physics_step(state, actions)
             r = env.rewards(state)
             r_disc = gamma**t * r
@@ -391,7 +403,8 @@ class Trainer:
             return carry, None
 
         zero = jnp.zeros((self.cfg.n_agents,), self.dtype)
-        (_, *returns), _ = jax.lax.scan(step, (state, zero, zero, zero), jnp.arange(n_steps))
+        noise = self.action_noise(key, (n_steps,))
+        (_, *returns), _ = jax.lax.scan(step, (state, zero, zero, zero), (jnp.arange(n_steps), noise))
         return tuple(returns)
 
     def rollout_start_state_variance(self, actors, key):
@@ -407,19 +420,25 @@ class Trainer:
     # ------------------------------------------------------------------ acting
     def collect(self, run: RunState) -> tuple[RunState, dict]:
         """``train_every`` frames of the behaviour policy, stored in the replay buffer."""
-        key, k_frames = jax.random.split(run.key)
+        # the round's randomness in two draws, not two per frame: small random ops in a
+        # sequential loop cost far more than their arithmetic on a CPU
+        key, k_noise, k_fresh = jax.random.split(run.key, 3)
+        n = self.cfg.train_every
+        noise = self.action_noise(k_noise, (n,))
+        fresh = jax.vmap(self.env.reset_state)(jax.random.split(k_fresh, n))
 
-        def frame(carry, k):
+        def frame(carry, xs):
             state, ep_ret = carry
-            k_act, k_reset = jax.random.split(k)
-            actions, _ = self.policy(run.actors, self.env.observations(state), k_act, "explore")
-            _, new_state, rewards, done, _ = self.env.step(k_reset, state, actions)
+            noise_t, fresh_t = xs
+            raw = [mlp_apply(p, o) for p, o in zip(run.actors, self.env.observations(state))]
+            actions = self.heads_from_noise(raw, noise_t, "explore")
+            _, new_state, rewards, done, _ = self.env.step_to(fresh_t, state, actions)
             ep_ret = ep_ret + rewards
             finished = jnp.where(done, ep_ret, 0.0)
             return (new_state, jnp.where(done, 0.0, ep_ret)), (state, actions, finished, done)
 
         (env_state, ep_ret), (states, actions, finished, done) = jax.lax.scan(
-            frame, (run.env_state, run.episode_return), jax.random.split(k_frames, self.cfg.train_every)
+            frame, (run.env_state, run.episode_return), (noise, fresh)
         )
         run = dataclasses.replace(
             run, env_state=env_state, episode_return=ep_ret, replay=replay_add(run.replay, states, actions), key=key
