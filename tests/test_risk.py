@@ -349,6 +349,13 @@ def test_lagrange_zero_step_keeps_lambda_constant():
     assert np.all(_lagrange_run(0.37, est, 1.0, 0.0, 1.0) == np.float32(0.37))
 
 
+def test_relative_violation_is_bounded_and_scale_free():
+    v = jnp.array([0.0, 0.5, 1.0, 1.5, 3.0, 0.0, 0.2, 0.03, 0.0009])
+    d = jnp.array([1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.01, 0.001])
+    want = np.array([-1.0, -0.5, 0.0, 0.5, 1.0, 0.0, 1.0, 1.0, -0.1])
+    np.testing.assert_allclose(np.asarray(risk.relative_violation(v, d)), want, rtol=1e-5, atol=1e-7)
+
+
 @functools.partial(jax.jit, static_argnames=("delay",))
 def _pid_scan(estimates, delta, kp, ki, kd, ema, lam_max, delay: int):
     def step(pid, v):
@@ -457,6 +464,33 @@ def test_per_action_variance_misses_the_variance_of_the_own_action():
     assert np.all(state - per_action > 0.1)
 
 
+def _per_step_variance_sum(m: MDP, Q, V):
+    """sum_t gamma^(2t) E[Var_a Q(x_t, a)] from each state, by a linear solve."""
+    v = np.mean((Q - V[:, None]) ** 2, axis=1)  # Var over the uniform policy's actions
+    P_next = m.P[..., :N_S].mean(axis=1)  # (N_S, N_S) under the uniform policy
+    return np.linalg.solve(np.eye(N_S) - GAMMA**2 * P_next, v)
+
+
+def test_return_variance_is_the_sum_of_per_step_action_variances_when_deterministic():
+    """risk.action_variance's premise: with deterministic transitions and rewards the variance
+    of the return is E[sum_t gamma^(2t) Var_a Q(x_t, a)]; with random rewards it is not."""
+    rng = np.random.default_rng(3)
+    nxt = rng.integers(0, N_S + 1, size=(N_S, N_A))
+    nxt[0, 0] = TERMINAL  # episodes can end
+    P = np.zeros((N_S, N_A, N_S + 1))
+    P[np.arange(N_S)[:, None], np.arange(N_A)[None, :], nxt] = 1.0
+    mu = rng.uniform(-1.0, 2.0, P.shape)
+    deterministic = MDP(P, mu, np.zeros_like(P))
+    Q, W, V, U = exact_moments(deterministic)
+    np.testing.assert_allclose(_per_step_variance_sum(deterministic, Q, V), U - V**2, rtol=1e-9, atol=1e-9)
+    q = jnp.asarray(Q.T)  # actions on axis 0, as risk.action_variance takes them
+    np.testing.assert_allclose(np.asarray(risk.action_variance(q)) * (N_A - 1) / N_A,
+                               np.mean((Q - V[:, None]) ** 2, axis=1), rtol=1e-5)
+    noisy = MDP(P, mu, np.full_like(P, 0.5))  # random rewards add variance the actions do not explain
+    Q, W, V, U = exact_moments(noisy)
+    assert np.all(U - V**2 > _per_step_variance_sum(noisy, Q, V) + 0.1)
+
+
 # ====================================================================================
 # 3. Through the trainer
 # ====================================================================================
@@ -505,6 +539,8 @@ GRADIENT_RUNS = {
     # the state form of the actor's variance and the Monte Carlo estimate of Lambda_hat(s0)
     "actor-state-rollout": dict(constraint="actor", actor_variance="state", variance_estimate="rollout",
                                 rollout_states=4, rollout_samples=3, variance_critic="direct"),
+    "actor-step-normalised": dict(constraint="actor", actor_variance="step", multiplier="normalised",
+                                  variance_estimate="rollout", rollout_states=4, rollout_samples=3),
 }
 
 
@@ -526,8 +562,12 @@ def test_trainer_gradient_multiplier(gradient_runs, name):
     _check_multiplier_basics(c, lam, v)
     # every step is Algorithm 1 line 12 on the estimate the trainer reported
     prev = np.full((c.seeds, c.n_agents), c.lambda_init, np.float32)
+    delta = np.float32(c.deltas())
     for k in range(len(lam)):
-        want = np.clip(prev + np.float32(c.lr_lambda) * (v[k] - np.float32(c.deltas())), 0.0, c.lambda_max)
+        err = v[k] - delta
+        if c.multiplier == "normalised":
+            err = np.where(delta > 0, np.clip(err / np.where(delta > 0, delta, 1), -1, 1), np.sign(err))
+        want = np.clip(prev + np.float32(c.lr_lambda) * err, 0.0, c.lambda_max)
         np.testing.assert_allclose(lam[k], want, rtol=1e-5, atol=1e-9, err_msg=f"update {k}")
         prev = lam[k]
     np.testing.assert_array_equal(np.asarray(runs.lam), lam[-1])
@@ -605,6 +645,9 @@ def test_trainer_pid_multiplier():
         (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=0.0), r"--pid-ema must be in \(0, 1\]"),
         (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=1.5), r"--pid-ema must be in \(0, 1\]"),
         (dict(algo="rc-maddpg", delta=(1.0,), lr_lambda=0.0), "--lr-lambda must be > 0"),
+        (dict(algo="rc-maddpg", delta=(1.0,), actor_variance="step", variance_samples=1),
+         "--actor-variance step needs --variance-samples >= 2"),
+        (dict(algo="rc-maddpg", delta=(1.0,), rollout_samples=1), "--rollout-samples must be >= 2"),
     ],
 )
 def test_config_validate_rejects(kwargs, message):

@@ -92,12 +92,15 @@ class Config:
     """``second-moment``: a critic of W = E[R^2 | x, a], variance W - Q^2 (the paper, Sobel's
     equation). ``direct``: a critic of Var[R | x, a] trained on the squared TD error
     (Sherstan et al. 2018; beyond the paper), which avoids the cancellation in W - Q^2."""
-    actor_variance: Literal["action", "state"] = "action"
+    actor_variance: Literal["action", "state", "step"] = "action"
     """``actor`` mode's variance term: ``action`` = W(x, a) - Q(x, a)^2 at the policy's one sampled
     action (SPEC.md section 3, literal); ``state`` = Lambda(x) of eq. 1 over ``variance_samples``
-    reparameterised samples of the agent's own action. Averaged over the agent's own noise the
-    ``action`` form is Lambda(x) - Var_a Q(x, a): it leaves out, and so rewards, the variance that
-    the agent's own randomness causes; the ``state`` form keeps it (beyond the paper)."""
+    reparameterised samples of the agent's own action; ``step`` = Var_k Q(x, a_k) over those
+    samples alone, the variance one step of the agent's own noise adds (in Keep-Away, deterministic
+    given the joint action, these terms sum to the return's variance; no variance critic enters).
+    Averaged over the agent's own noise the ``action`` form is Lambda(x) - Var_a Q(x, a): it leaves
+    out, and so rewards, the variance the agent's own randomness causes (``state`` and ``step``
+    are beyond the paper)."""
     delta: tuple[float, ...] = ()
     """Variance bound delta_i: one value for every agent, or one per agent in world order."""
     lr_lambda: float = 1e-3
@@ -106,8 +109,11 @@ class Config:
     """Initial multiplier."""
     lambda_max: float = 100.0
     """Upper end of the multiplier's projection interval [0, lambda_max]."""
-    multiplier: Literal["gradient", "pid"] = "gradient"
-    """Multiplier update: projected gradient ascent (paper) or PID Lagrangian (Stooke et al. 2020)."""
+    multiplier: Literal["gradient", "normalised", "pid"] = "gradient"
+    """Multiplier update: ``gradient`` = projected gradient ascent on Lambda_hat - delta (paper);
+    ``normalised`` = the same on (Lambda_hat - delta) / delta clipped to [-1, 1], so lambda moves
+    at most lr_lambda per update whatever the variance's scale; ``pid`` = PID Lagrangian
+    (Stooke et al. 2020)."""
     pid_kp: float = 1.0
     """PID: proportional gain."""
     pid_ki: float = 1e-3
@@ -174,6 +180,10 @@ class Config:
         need(self.algo in ("maddpg", "rc-maddpg"), f"unknown algo {self.algo!r}; allowed: maddpg, rc-maddpg")
         need(self.dynamics in ("classic", "mpe2"), f"unknown dynamics {self.dynamics!r}; allowed: classic, mpe2")
         need(self.rollout_samples >= 2, f"--rollout-samples must be >= 2 (a variance needs two rollouts), got {self.rollout_samples}")
+        need(self.actor_variance in ("action", "state", "step"),
+             f"unknown actor_variance {self.actor_variance!r}; allowed: action, state, step")
+        need(self.actor_variance == "action" or self.variance_samples >= 2,
+             f"--actor-variance {self.actor_variance} needs --variance-samples >= 2, got {self.variance_samples}")
         need(self.warmup >= 0, f"--warmup must be >= 0, got {self.warmup}")
         need(self.warmup <= self.buffer_size, f"--warmup ({self.warmup}) cannot exceed --buffer-size ({self.buffer_size})")
         need(self.train_every % 25 == 0 or 25 % self.train_every == 0,
@@ -491,7 +501,7 @@ class Trainer:
         own = jnp.arange(c.n_agents)
 
         # the actor's own action sampled once (MADDPG), or K times for actor_variance="state"
-        n_samples = c.variance_samples if (c.risk and c.constraint == "actor" and c.actor_variance == "state") else 1
+        n_samples = c.variance_samples if (c.risk and c.constraint == "actor" and c.actor_variance != "action") else 1
         k_own = jax.random.fold_in(k_actor, 1)
         own_keys = jnp.concatenate([k_own[None], jax.random.split(jax.random.fold_in(k_actor, 2), n_samples - 1)])
         obs_rows = tuple(jnp.broadcast_to(o, (c.n_agents,) + o.shape) for o in obs)
@@ -507,7 +517,9 @@ class Trainer:
                 return per_agent(critic, self.critic_input(obs_rows, joint, s.t))  # (A, B)
 
             q = jax.vmap(critic_of_sample, in_axes=(None, 0))(self.critic_kind(critics, 0), own_keys)  # (K, A, B)
-            if c.risk and c.constraint == "actor":
+            if c.risk and c.constraint == "actor" and c.actor_variance == "step":
+                loss = risk.mean_variance_actor_loss(q[0], risk.action_variance(q), run.lam[:, None])
+            elif c.risk and c.constraint == "actor":
                 w = jax.vmap(critic_of_sample, in_axes=(None, 0))(self.critic_kind(critics, self.w_moment), own_keys)
                 loss = risk.mean_variance_actor_loss(q[0], self.moments_variance(w, q), run.lam[:, None])
             else:
@@ -534,7 +546,11 @@ class Trainer:
                 )
             else:
                 step = c.lr_lambda if c.schedule == "constant" else self._rate(c.lr_lambda, 1.0)(run.n_updates)
-                lam = risk.lagrange_update(lam, variance_s0, self.delta, step, c.lambda_max)
+                if c.multiplier == "normalised":  # eq. 4's update on the relative violation
+                    rel = risk.relative_violation(variance_s0, self.delta)
+                    lam = risk.lagrange_update(lam, rel, jnp.zeros_like(rel), step, c.lambda_max)
+                else:
+                    lam = risk.lagrange_update(lam, variance_s0, self.delta, step, c.lambda_max)
 
         soft = lambda tgt, src: jax.tree_util.tree_map(lambda t_, s_: (1 - c.tau) * t_ + c.tau * s_, tgt, src)  # noqa: E731
         run = dataclasses.replace(
@@ -593,8 +609,9 @@ class Trainer:
         total += C * A * critic(B, weight_grad=True)  # critic regression
         total += actors(B, weight_grad=True)  # actor forward + backward
         actor_mode = c.risk and c.constraint == "actor"
-        samples = K if (actor_mode and c.actor_variance == "state") else 1
-        total += (2 if actor_mode else 1) * samples * A * critic(B, input_grad=True)  # critics in the actor loss
+        samples = K if (actor_mode and c.actor_variance != "action") else 1
+        used = 2 if (actor_mode and c.actor_variance != "step") else 1
+        total += used * samples * A * critic(B, input_grad=True)  # critics in the actor loss
         if c.other_actions == "current":
             total += actors(B)
         if c.risk:

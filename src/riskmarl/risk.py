@@ -62,6 +62,18 @@ def direct_state_variance(var, q):
     return jnp.mean(var, axis=0) + jnp.var(q, axis=0)
 
 
+def action_variance(q):
+    """Var_k Q(x, a_k) over K sampled actions on axis 0 (unbiased): the variance one step of
+    action noise adds to the return.
+
+    Where transitions and rewards are deterministic given the joint action (Keep-Away),
+    R - V(s0) = sum_t gamma^t (Q(x_t, a_t) - V(x_t)) is a sum of martingale differences, so
+    Var(R | s0) = E[sum_t gamma^(2t) Var_a Q(x_t, a)] exactly: the return's variance is these
+    per-step terms along the trajectory, with no variance critic (beyond the paper).
+    """
+    return jnp.var(q, axis=0, ddof=VARIANCE_DDOF)
+
+
 def penalised_reward(r, lam, variance, delta):
     """Reward of the actor's critic in ``target`` mode (Algorithm 1 line 9, eq. 4).
 
@@ -87,6 +99,19 @@ def lagrange_update(lam, variance_s0, delta, step, lam_max):
     lambda <- clip(lambda + b (Lambda_hat(s0) - delta), 0, lambda_max).
     """
     return jnp.clip(lam + step * (variance_s0 - delta), 0.0, lam_max)
+
+
+def relative_violation(variance_s0, delta):
+    """(Lambda_hat(s0) - delta) / delta clipped to [-1, 1] (+-1 by sign where delta = 0): the
+    error of ``multiplier="normalised"``, beyond the paper.
+
+    The paper's step b (Lambda_hat - delta) has the units of the variance, so one b cannot
+    serve agents whose variances differ tenfold, and a random policy's variance (tens of
+    times a trained one's) winds the multiplier up before anything is learned. Relative
+    and bounded, the error moves lambda by at most b per update, for every agent alike.
+    """
+    safe = jnp.where(delta > 0, delta, 1.0)
+    return jnp.where(delta > 0, jnp.clip((variance_s0 - delta) / safe, -1.0, 1.0), jnp.sign(variance_s0 - delta))
 
 
 @jax.tree_util.register_dataclass
