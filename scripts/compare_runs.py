@@ -24,7 +24,11 @@ def _fmt(entry) -> str:
 def rows(run: Path) -> list[str]:
     s = json.loads((run / "eval.json").read_text())
     cfg = json.loads((run / "config.json").read_text())["config"]
-    label = cfg["algo"] + (f" ({cfg['constraint']}, {cfg.get('variance_critic', 'second-moment')})" if cfg["algo"] == "rc-maddpg" else "")
+    label = run.name
+    if cfg["algo"] == "rc-maddpg":
+        parts = [cfg["constraint"], cfg.get("variance_critic", "second-moment"), cfg.get("actor_variance", "action"),
+                 cfg.get("variance_estimate", "critic"), cfg.get("multiplier", "gradient"), f"b={cfg['lr_lambda']:g}"]
+        label += f" ({', '.join(parts)})"
     mc = s["mean_ci"]
     teams = {t: _fmt(e) for t, e in zip(s["teams"], mc["return_mean"]["teams"])}
     out = []

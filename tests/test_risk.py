@@ -540,7 +540,8 @@ GRADIENT_RUNS = {
     "actor-state-rollout": dict(constraint="actor", actor_variance="state", variance_estimate="rollout",
                                 rollout_states=4, rollout_samples=3, variance_critic="direct"),
     "actor-step-normalised": dict(constraint="actor", actor_variance="step", multiplier="normalised",
-                                  variance_estimate="rollout", rollout_states=4, rollout_samples=3),
+                                  variance_estimate="rollout", rollout_states=4, rollout_samples=3,
+                                  variance_ema=0.3),
 }
 
 
@@ -563,8 +564,10 @@ def test_trainer_gradient_multiplier(gradient_runs, name):
     # every step is Algorithm 1 line 12 on the estimate the trainer reported
     prev = np.full((c.seeds, c.n_agents), c.lambda_init, np.float32)
     delta = np.float32(c.deltas())
+    smoothed = v[0]
     for k in range(len(lam)):
-        err = v[k] - delta
+        smoothed = v[0] if k == 0 else np.float32(1 - c.variance_ema) * smoothed + np.float32(c.variance_ema) * v[k]
+        err = smoothed - delta
         if c.multiplier == "normalised":
             err = np.where(delta > 0, np.clip(err / np.where(delta > 0, delta, 1), -1, 1), np.sign(err))
         want = np.clip(prev + np.float32(c.lr_lambda) * err, 0.0, c.lambda_max)
@@ -648,6 +651,7 @@ def test_trainer_pid_multiplier():
         (dict(algo="rc-maddpg", delta=(1.0,), actor_variance="step", variance_samples=1),
          "--actor-variance step needs --variance-samples >= 2"),
         (dict(algo="rc-maddpg", delta=(1.0,), rollout_samples=1), "--rollout-samples must be >= 2"),
+        (dict(algo="rc-maddpg", delta=(1.0,), variance_ema=0.0), r"--variance-ema must be in \(0, 1\]"),
     ],
 )
 def test_config_validate_rejects(kwargs, message):

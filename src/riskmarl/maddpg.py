@@ -105,6 +105,10 @@ class Config:
     """Variance bound delta_i: one value for every agent, or one per agent in world order."""
     lr_lambda: float = 1e-3
     """Step size b of the Lagrange multiplier (the slowest timescale)."""
+    variance_ema: float = 1.0
+    """EMA rate of Lambda_hat(s0) before the ``gradient`` or ``normalised`` multiplier sees it
+    (seeded by the first estimate; 1 = none, the paper). A Monte Carlo estimate from a few
+    start states is heavy-tailed, and the clipped ``normalised`` error would be biased by it."""
     lambda_init: float = 0.0
     """Initial multiplier."""
     lambda_max: float = 100.0
@@ -201,6 +205,7 @@ class Config:
         need(0 <= self.lambda_init <= self.lambda_max,
              f"--lambda-init must be in [0, lambda-max={self.lambda_max}], got {self.lambda_init}")
         need(0 < self.pid_ema <= 1, f"--pid-ema must be in (0, 1], got {self.pid_ema}")
+        need(0 < self.variance_ema <= 1, f"--variance-ema must be in (0, 1], got {self.variance_ema}")
         for name in ("pid_kp", "pid_ki", "pid_kd"):
             need(getattr(self, name) >= 0, f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
         if self.risk:
@@ -226,6 +231,7 @@ class RunState:
     critic_opt: optax.OptState
     lam: jax.Array  # (A,) Lagrange multipliers
     pid: risk.PIDState
+    variance_ema: jax.Array  # (A,) the smoothed Lambda_hat(s0) the gradient multiplier sees
     env_state: EnvState
     episode_return: jax.Array  # (A,) running return of the current episode
     replay: Replay
@@ -299,6 +305,7 @@ class Trainer:
             critic_opt=self.critic_opt.init(critics),
             lam=jnp.full((c.n_agents,), c.lambda_init, self.dtype),
             pid=risk.pid_init(c.n_agents, c.pid_delay, self.dtype, c.lambda_init),
+            variance_ema=jnp.zeros((c.n_agents,), self.dtype),
             env_state=env_state,
             episode_return=jnp.zeros((c.n_agents,), self.dtype),
             replay=replay_init(env_state, (c.n_agents, ACTION_DIM), c.buffer_size, self.dtype),
@@ -533,7 +540,7 @@ class Trainer:
         upd, actor_opt = self.actor_opt.update(g, run.actor_opt, run.actors)
         actors = optax.apply_updates(run.actors, upd)
 
-        lam, pid = run.lam, run.pid
+        lam, pid, smoothed = run.lam, run.pid, run.variance_ema
         variance_s0 = jnp.zeros_like(lam)
         if c.risk:
             if c.variance_estimate == "rollout":
@@ -546,11 +553,13 @@ class Trainer:
                 )
             else:
                 step = c.lr_lambda if c.schedule == "constant" else self._rate(c.lr_lambda, 1.0)(run.n_updates)
+                rate = jnp.where(run.n_updates == 0, 1.0, c.variance_ema)  # the first estimate seeds it
+                smoothed = (1.0 - rate) * smoothed + rate * variance_s0
                 if c.multiplier == "normalised":  # eq. 4's update on the relative violation
-                    rel = risk.relative_violation(variance_s0, self.delta)
+                    rel = risk.relative_violation(smoothed, self.delta)
                     lam = risk.lagrange_update(lam, rel, jnp.zeros_like(rel), step, c.lambda_max)
                 else:
-                    lam = risk.lagrange_update(lam, variance_s0, self.delta, step, c.lambda_max)
+                    lam = risk.lagrange_update(lam, smoothed, self.delta, step, c.lambda_max)
 
         soft = lambda tgt, src: jax.tree_util.tree_map(lambda t_, s_: (1 - c.tau) * t_ + c.tau * s_, tgt, src)  # noqa: E731
         run = dataclasses.replace(
@@ -563,6 +572,7 @@ class Trainer:
             critic_opt=critic_opt,
             lam=lam,
             pid=pid,
+            variance_ema=smoothed,
             n_updates=run.n_updates + 1,
             key=key,
         )

@@ -5,7 +5,7 @@ eval.json, delta.json, the jobs' metrics.csv) and writes::
 
     table1.md   Table 1 with 95% CIs, our numbers beside the paper's, and notes on what is shown
     table1.csv  the same figures and more, one row per (scenario, constraint mode)
-    plots/learning_<NvM>.png   learning curves: team returns, variance_s0 against delta, lambda
+    plots/learning_<NvM>.png   learning curves: team returns, Lambda_hat(s0) against delta, lambda
     plots/reward_vs_vor.png    every seed's good-team reward against its vor
 
 What the table shows (SPEC.md sections 4 and 5): "reward" is the good team's summed
@@ -102,6 +102,43 @@ def _satisfied(summary: dict | None):
         np.all(np.asarray(summary["satisfied_mean"], bool)[good]))
 
 
+def per_agent(uncon: dict | None, con: dict | None, delta, seeds: int) -> list[dict]:
+    """Every agent's vor and return under both algorithms, its delta and the seeds meeting it
+    (the adversaries are constrained too; Table 1 shows only the good agents)."""
+    if uncon is None:
+        return []
+
+    def ci(summary, metric, i):
+        if summary is None:
+            return None
+        return _floats(*bootstrap_ci(np.asarray(summary["per_seed"][metric], np.float64)[:, i]))
+
+    rows = []
+    for i, agent in enumerate(uncon["agents"]):
+        sat = None if con is None or "satisfied" not in con else np.asarray(con["satisfied"], bool)[:, i]
+        rows.append({
+            "agent": agent, "delta": None if delta is None else float(delta[i]),
+            "uncon_vor": ci(uncon, "vor", i), "con_vor": ci(con, "vor", i),
+            "uncon_return": ci(uncon, "return_mean", i), "con_return": ci(con, "return_mean", i),
+            "satisfied": None if sat is None else f"{int(sat.sum())}/{seeds}",
+        })
+    return rows
+
+
+def per_agent_cells(row: dict, agent: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
+    """N,M, mode, agent, MADDPG vor, delta, RC-MADDPG vor (bold if its mean <= delta), seeds
+    satisfied, MADDPG return, RC-MADDPG return."""
+    con = agent["con_vor"]
+    bold = con is not None and agent["delta"] is not None and con[0] <= agent["delta"]
+    return [f"{row['scenario'][0]},{row['scenario'][1]}", row["constraint"], agent["agent"],
+            _ci(agent["uncon_vor"], 4, sep=sep), _num(agent["delta"], 4), _ci(con, 4, bold, mark, sep),
+            agent["satisfied"] or "n/a", _ci(agent["uncon_return"], 2, sep=sep), _ci(agent["con_return"], 2, sep=sep)]
+
+
+PER_AGENT_HEADER = ["N,M", "mode", "agent", "MADDPG vor", "delta", "RC-MADDPG vor", "satisfied",
+                    "MADDPG return", "RC-MADDPG return"]
+
+
 def _read_summary(stage_dir: Path) -> dict | None:
     return read_eval(stage_dir)[0] if evaluated(stage_dir) else None
 
@@ -132,6 +169,7 @@ def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
             row["con_vor_critic_good"] = figure(con, "vor_critic", "sum")
             row["vor_critic_compare_with"] = con.get("vor_critic_compare_with") if con else None
             row["paper"] = PAPER_TABLE1.get(tuple(s))
+            row["agents"] = per_agent(uncon, con, delta, protocol.seeds)
             rows.append(row)
     return record["preset"], protocol, rows
 
@@ -227,6 +265,10 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
         "- **bold**: every good agent's mean vor is <= its delta (the paper bolds VOR <= delta). "
         "**satisfied** = the seeds whose good agents all have vor_i <= delta_i.",
         "",
+        "Every agent, adversaries included (vor and undiscounted return per agent; bold = mean vor <= delta):",
+        "",
+        _md_table(PER_AGENT_HEADER, [per_agent_cells(r, a) for r in rows for a in r["agents"]], right_from=3),
+        "",
         "Other readings of the paper's VOR (good agents; uncon. = MADDPG, con. = RC-MADDPG): "
         "the total variance of the discounted return across episodes, start states included "
         "(`return_var_total`), the same of the undiscounted return, both summed over the good agents, "
@@ -278,7 +320,8 @@ STAGE_STYLE = {"maddpg": ("MADDPG", "tab:blue"), "rc-maddpg-target": ("RC-MADDPG
 
 def read_curves(stage_dir: Path) -> dict | None:
     """Every job's metrics.csv of one stage as arrays: episode (T,), agents, and
-    return_mean / lambda / variance_s0 / delta of shape (seeds, T, agents);
+    return_mean / lambda / variance_s0 / delta of shape (seeds, T, agents), and how the
+    multiplier's estimate was made (``estimate``);
     variance_s0 is NaN until the first update (metrics.csv holds 0 there)."""
     jobs = sorted((p for p in stage_dir.glob("seeds_*") if (p / "metrics.csv").exists()),
                   key=lambda p: int(p.name.split("_")[1].split("-")[0]))
@@ -286,7 +329,8 @@ def read_curves(stage_dir: Path) -> dict | None:
         return None
     rows = []
     for job in jobs:
-        warmup = read_run_config(job)[0].warmup
+        cfg = read_run_config(job)[0]
+        warmup = cfg.warmup
         with (job / "metrics.csv").open() as f:
             rows += [r | ({"variance_s0": "nan"} if int(r["frame"]) <= warmup else {}) for r in csv.DictReader(f)]
     episodes = sorted({int(r["episode"]) for r in rows})
@@ -299,7 +343,8 @@ def read_curves(stage_dir: Path) -> dict | None:
         at = (s_ix[int(r["seed"])], e_ix[int(r["episode"])], a_ix[r["agent"]])
         for n in names:
             arrays[n][at] = float(r[n]) if r[n] not in ("", "nan") else np.nan
-    return {"episode": np.asarray(episodes), "agents": agents, **arrays}
+    estimate = "Monte Carlo rollouts" if cfg.variance_estimate == "rollout" else "critics at start states"
+    return {"episode": np.asarray(episodes), "agents": agents, "estimate": estimate, **arrays}
 
 
 def _band(ax, x, per_seed, label, color):
@@ -324,10 +369,12 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
     fig, axes = plt.subplots(3, cols, figsize=(3.6 * cols, 9.0), squeeze=False, constrained_layout=True)
     scn = out / scenario_name(scenario)
     stage_dirs = [stage_name("maddpg")] + [stage_name("rc-maddpg", mode) for mode in protocol.modes]
+    estimates = {}
     for name in stage_dirs:
         curves = read_curves(scn / name)
         if curves is None:
             continue
+        estimates[name] = curves["estimate"]
         label, color = STAGE_STYLE[name]
         x, ret = curves["episode"], curves["return_mean"]
         for j, (team, members) in enumerate((("good team", slice(n, A)), ("adversary team", slice(0, n)))):
@@ -340,7 +387,13 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
             _band(axes[2, i], x, curves["lambda"][:, :, i], label, color)
             delta = np.nanmean(curves["delta"][:, :, i])
             axes[1, i].axhline(delta, color="black", ls="--", lw=1.2, label="delta" if name == stage_dirs[1] else None)
-            axes[1, i].set_title(f"{agent}: variance_s0\n(critics' estimate at start states)", fontsize=10)
+            axes[1, i].set_title(f"{agent}: Lambda_hat(s0)\n(the multiplier's estimate; {estimates[name]})",
+                                 fontsize=10)
+            v = curves["variance_s0"][:, :, i]
+            if np.nanmin(v, initial=np.inf) > 0:  # early values are 100x delta
+                axes[1, i].set_yscale("log")
+            else:  # a critics' estimate W - Q^2 can be negative
+                axes[1, i].set_yscale("symlog", linthresh=max(delta, 1e-6))
             axes[2, i].set_title(f"{agent}: lambda (multiplier)", fontsize=10)
     for j in range(2, cols):
         axes[0, j].axis("off")
@@ -444,5 +497,13 @@ def print_report(report: Report, console=None) -> None:
     console.print(table)
     console.print("reward = good team's summed undiscounted episode return; vor = per-agent vor summed over "
                   f"the good agents; notes in {report.out / TABLE_MD}")
+    agents = Table(title="Every agent (the adversaries are constrained too): mean [95% CI]; bold = vor <= delta",
+                   title_justify="left")
+    for i, h in enumerate(PER_AGENT_HEADER):
+        agents.add_column(h, justify="left" if i < 3 else "right")
+    for r in report.rows:
+        for a in r["agents"]:
+            agents.add_row(*per_agent_cells(r, a, mark=("[bold]", "[/bold]"), sep="\n"))
+    console.print(agents)
     for f in report.files:
         console.print(f"wrote {f}")

@@ -151,7 +151,7 @@ class Protocol:
 
 # RC-MADDPG's risk part as the demo runs it (each field documented in maddpg.Config)
 DEMO_RISK = {"actor_variance": "step", "variance_estimate": "rollout", "multiplier": "normalised",
-             "lr_lambda": 0.05, "variance_critic": "direct"}
+             "lr_lambda": 0.1, "variance_ema": 0.05, "variance_critic": "direct"}
 
 PRESETS: dict[str, Protocol] = {
     # SPEC.md section 5 as written; the reference's time-limit bootstrap (SPEC.md section 1).
@@ -159,11 +159,12 @@ PRESETS: dict[str, Protocol] = {
         scenarios=((1, 1), (1, 2), (2, 1), (2, 2)), seeds=30, episodes=60_000, constraint="both",
         bootstrap_at_time_limit=True, critic_sees_time=False,
     ),
-    # 1v1 with 1/10 of the paper's training, and the RC-MADDPG variant that enforces the
+    # 1v1 with 1/6 of the paper's training, and the RC-MADDPG variant that enforces the
     # bound at this length (README, "Making the constraint hold"): the actor's own-noise
     # variance term, the Monte Carlo estimate of Lambda_hat(s0), the normalised multiplier.
+    # 176 s on the idle 2-core machine (3 seeds of MADDPG and RC-MADDPG, both evaluated).
     "demo": Protocol(
-        scenarios=((1, 1),), seeds=3, episodes=6000, constraint="actor",
+        scenarios=((1, 1),), seeds=3, episodes=10_000, constraint="actor",
         bootstrap_at_time_limit=True, critic_sees_time=False, chunk_episodes=200,
         training=DEMO_RISK,
     ),
