@@ -9,6 +9,7 @@ configuration runs in its own process so its peak RSS is its own).
     python benchmarks/train_throughput.py            # full table
     python benchmarks/train_throughput.py --quick    # smoke run
     python benchmarks/train_throughput.py --json out.json
+    python benchmarks/train_throughput.py --variants   # also RC-MADDPG's variants, 8 seeds
 
 Targets on the 2-core development machine: with >= 8 seeds a round costs at most
 1.25x its FLOP floor; per seed at least 4x BenchMARL's MADDPG (about 2,000-2,650
@@ -26,44 +27,67 @@ import sys
 import time
 
 BENCHMARL_FPS = (2000, 2650)
+REPEATS = 5  # timed chunks per configuration, each followed by a matmul measurement
 
 
-def matmul_rate(shapes: list[tuple[int, int, int]], batch: int, reps: int = 200) -> float:
-    """float32 GFLOP/s of ``batch`` independent (rows x k) @ (k x n) products at these shapes."""
+def variant_config(name: str) -> dict:
+    """Config fields of a measured algorithm: MADDPG, or RC-MADDPG as the presets run it."""
+    from riskmarl.reproduce import DEMO_RISK
+
+    rc = {"algo": "rc-maddpg", "delta": (0.01,)}
+    return {"maddpg": {}, "rc-target": {**rc, "constraint": "target"}, "rc-actor": {**rc, "constraint": "actor"},
+            "rc-demo": {**rc, "constraint": "actor", **DEMO_RISK}}[name]
+
+
+VARIANTS = ("rc-target", "rc-actor", "rc-demo")
+
+
+def matmul_timer(shapes: list[tuple[int, int, int]], batch: int, reps: int = 200):
+    """A function that measures the float32 GFLOP/s of ``batch`` independent (rows x k) @ (k x n)
+    products at these shapes (compiled once, timed on every call)."""
     import jax
     import jax.numpy as jnp
 
-    total_flops, total_time = 0.0, 0.0
+    loops = []
     for rows, k, n in shapes:
         x = jax.random.normal(jax.random.PRNGKey(0), (batch, rows, k))
         w = jax.random.normal(jax.random.PRNGKey(1), (batch, k, n)) * 0.01
 
-        @jax.jit
-        def loop(x, w):
+        def loop(x, w, rows=rows, n=n):
             def body(acc, _):
                 return acc + jnp.einsum("brk,bkn->brn", x + acc[:, :1, :1], w), None
 
             return jax.lax.scan(body, jnp.zeros((batch, rows, n)), None, length=reps)[0]
 
-        loop(x, w).block_until_ready()
-        best = float("inf")
-        for _ in range(3):
-            t = time.perf_counter()
-            loop(x, w).block_until_ready()
-            best = min(best, time.perf_counter() - t)
-        total_flops += 2.0 * batch * rows * k * n * reps
-        total_time += best
-    return total_flops / total_time / 1e9
+        f = jax.jit(loop)
+        f(x, w).block_until_ready()
+        loops.append((f, x, w, 2.0 * batch * rows * k * n * reps))
+
+    def rate() -> float:
+        total_flops, total_time = 0.0, 0.0
+        for f, x, w, flops in loops:
+            best = float("inf")
+            for _ in range(3):
+                t = time.perf_counter()
+                f(x, w).block_until_ready()
+                best = min(best, time.perf_counter() - t)
+            total_flops += flops
+            total_time += best
+        return total_flops / total_time / 1e9
+
+    return rate
 
 
-def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: int) -> dict:
+def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: int, variant: str = "maddpg") -> dict:
     """Steady-state cost of update rounds (collect 100 frames + one update of every agent)."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
     from riskmarl.maddpg import Config, Trainer
 
-    cfg = Config(adversaries=adversaries, good=good, seeds=seeds, buffer_size=buffer_size, warmup=1024)
+    cfg = Config(adversaries=adversaries, good=good, seeds=seeds, buffer_size=buffer_size, warmup=1024,
+                 **variant_config(variant))
     tr = Trainer(cfg)
     runs = jax.jit(jax.vmap(tr.init))(jnp.arange(seeds))
     step = jax.jit(tr.train_chunk, static_argnums=2, donate_argnums=0)
@@ -72,22 +96,25 @@ def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: i
     jax.block_until_ready(runs)
     runs, frame, _ = step(runs, frame, rounds)  # compiles the timed length
     jax.block_until_ready(runs)
-    best = float("inf")
-    for _ in range(2):
+    flops = tr.update_flops()
+    matmul_rate = matmul_timer(tr.flop_shapes(), seeds)
+    # the machine is shared: alternate the two measurements and keep the median of each pair's ratio
+    rounds_s, rates, ratios = [], [], []
+    for _ in range(REPEATS):
         t = time.perf_counter()
         runs, frame, _ = step(runs, frame, rounds)
         jax.block_until_ready(runs)
-        best = min(best, time.perf_counter() - t)
-    per_round = best / rounds  # all seeds
-    flops = tr.update_flops()
-    rate = matmul_rate(tr.flop_shapes(), seeds)
-    floor = flops * seeds / (rate * 1e9)
+        rounds_s.append((time.perf_counter() - t) / rounds)
+        rates.append(matmul_rate())
+        ratios.append(rounds_s[-1] / (flops * seeds / (rates[-1] * 1e9)))
+    per_round, rate = float(np.median(rounds_s)), float(np.median(rates))
     fps_seed = cfg.train_every / per_round
     return {
-        "scenario": f"{adversaries}v{good}", "seeds": seeds, "frames_per_s_per_seed": fps_seed,
+        "scenario": f"{adversaries}v{good}", "algo": variant, "seeds": seeds, "frames_per_s_per_seed": fps_seed,
         "frames_per_s_total": fps_seed * seeds, "ms_per_round": per_round * 1e3,
         "gflop_per_round_per_seed": flops / 1e9, "achieved_gflops": flops * seeds / per_round / 1e9,
-        "matmul_gflops": rate, "cost_over_floor": per_round / floor,
+        "matmul_gflops": rate, "cost_over_floor": float(np.median(ratios)),
+        "cost_over_floor_range": [float(min(ratios)), float(max(ratios))],
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2,
     }
 
@@ -96,26 +123,32 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="small smoke run (1 and 2 seeds, few rounds)")
     p.add_argument("--json", help="also write the results to this JSON file")
+    p.add_argument("--variants", action="store_true",
+                   help=f"also measure RC-MADDPG ({', '.join(VARIANTS)}) with 8 seeds")
     p.add_argument("--one", nargs=5, type=int, metavar=("N", "M", "SEEDS", "ROUNDS", "BUFFER"), help=argparse.SUPPRESS)
+    p.add_argument("--variant", default="maddpg", help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.one:
-        print(json.dumps(measure(*a.one)))
+        print(json.dumps(measure(*a.one, variant=a.variant)))
         return
     seeds_list = (1, 2) if a.quick else (1, 8, 30)
     rounds = 5 if a.quick else 50
     buffer = 20_000 if a.quick else 1_000_000
+    runs = [("maddpg", n, m, s) for n, m in ((1, 1), (2, 2)) for s in seeds_list]
+    if a.variants:
+        runs += [(v, n, m, seeds_list[-1] if a.quick else 8) for v in VARIANTS for n, m in ((1, 1), (2, 2))]
     results = []
-    for n, m in ((1, 1), (2, 2)):
-        for s in seeds_list:
-            r = subprocess.run([sys.executable, __file__, "--one", str(n), str(m), str(s), str(rounds), str(buffer)],
-                               capture_output=True, text=True, check=True)
-            results.append(json.loads(r.stdout.strip().splitlines()[-1]))
-            x = results[-1]
-            print(f"{x['scenario']} seeds={x['seeds']:>2}: {x['frames_per_s_per_seed']:>8,.0f} frames/s/seed "
-                  f"{x['frames_per_s_total']:>8,.0f} total  {x['ms_per_round']:7.2f} ms/round  "
-                  f"{x['gflop_per_round_per_seed']:.3f} GFLOP/round/seed  achieved {x['achieved_gflops']:5.1f} GFLOP/s  "
-                  f"matmul {x['matmul_gflops']:5.1f} GFLOP/s  cost/floor {x['cost_over_floor']:.2f}  "
-                  f"peak {x['peak_rss_gb']:.2f} GB", flush=True)
+    for variant, n, m, s in runs:
+        r = subprocess.run([sys.executable, __file__, "--one", str(n), str(m), str(s), str(rounds), str(buffer),
+                            "--variant", variant], capture_output=True, text=True, check=True)
+        results.append(json.loads(r.stdout.strip().splitlines()[-1]))
+        x = results[-1]
+        print(f"{x['algo']:>9} {x['scenario']} seeds={x['seeds']:>2}: {x['frames_per_s_per_seed']:>8,.0f} frames/s/seed "
+              f"{x['frames_per_s_total']:>8,.0f} total  {x['ms_per_round']:7.2f} ms/round  "
+              f"{x['gflop_per_round_per_seed']:.3f} GFLOP/round/seed  achieved {x['achieved_gflops']:5.1f} GFLOP/s  "
+              f"matmul {x['matmul_gflops']:5.1f} GFLOP/s  cost/floor {x['cost_over_floor']:.2f} "
+              f"({x['cost_over_floor_range'][0]:.2f}-{x['cost_over_floor_range'][1]:.2f})  "
+              f"peak {x['peak_rss_gb']:.2f} GB", flush=True)
     import jax
 
     print(f"\nmachine: {platform.machine()} {platform.processor() or ''}, {__import__('os').cpu_count()} CPUs, "
@@ -123,7 +156,7 @@ def main() -> None:
     lo, hi = BENCHMARL_FPS
     for x in results:
         speed = x["frames_per_s_total"] / lo, x["frames_per_s_total"] / hi
-        print(f"{x['scenario']} seeds={x['seeds']:>2}: total frames/s = {speed[1]:.1f}-{speed[0]:.1f}x BenchMARL's "
+        print(f"{x['algo']:>9} {x['scenario']} seeds={x['seeds']:>2}: total frames/s = {speed[1]:.1f}-{speed[0]:.1f}x BenchMARL's "
               f"one-seed {lo:,}-{hi:,}; round cost {x['cost_over_floor']:.2f}x its FLOP floor")
     if a.json:
         with open(a.json, "w") as f:
