@@ -21,6 +21,7 @@ import pytest
 from riskmarl.cli import main
 from riskmarl.evaluate import read_eval
 from riskmarl.reproduce import plan_jobs, resolve, seed_bytes, split_seeds
+from riskmarl.training import UsageError
 
 pytestmark = pytest.mark.xdist_group("reproduce")  # one worker: the module's runs share a fixture
 
@@ -68,6 +69,9 @@ def test_writes_table_plots_and_protocol(local_run):
             assert (out / "1v1" / stage / job / "checkpoint.npz").is_file()
     table = (out / "table1.md").read_text()
     assert "| 1,1 | target |" in table and "0.653" in table  # ours beside the paper's
+    for agent in ("adversary_0", "agent_0"):  # every agent's vor against its delta, adversaries too
+        assert f"| 1,1 | target | {agent} |" in table
+        assert agent in stdout
     assert "Table 1" in stdout and "table1.md" in stdout  # the terminal gets the table and the paths
     rows = (out / "table1.csv").read_text().splitlines()
     assert len(rows) == 2 and rows[0].startswith("scenario,N,M,constraint")
@@ -139,6 +143,19 @@ def test_bad_input_exits_2_before_writing(tmp_path, capsys, monkeypatch):
     assert main([*TINY, "--out", str(out), "--backend", "ray"]) == 2
     assert "pip install 'riskmarl[ray]'" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_risk_overrides_reach_rc_maddpg_and_are_validated():
+    demo = resolve("demo", {})
+    rc = demo.config((1, 1), "rc-maddpg", "actor", (0.1,))
+    assert (rc.actor_variance, rc.variance_estimate, rc.multiplier) == ("step", "rollout", "normalised")
+    paper = resolve("paper", {})
+    assert paper.config((1, 1), "rc-maddpg", "actor", (0.1,)).actor_variance == "action"  # literal SPEC
+    changed = resolve("paper", {"actor_variance": "step", "variance_estimate": "rollout", "lr_lambda": 0.2})
+    rc = changed.config((2, 1), "rc-maddpg", "actor", (0.1,))
+    assert (rc.actor_variance, rc.variance_estimate, rc.lr_lambda) == ("step", "rollout", 0.2)
+    with pytest.raises(UsageError, match="--lr-lambda must be > 0"):
+        resolve("paper", {"lr_lambda": -1.0})
 
 
 def test_job_split_follows_the_memory_budget():

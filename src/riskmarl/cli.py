@@ -193,6 +193,11 @@ def reproduce(
     bootstrap_at_time_limit: Override[bool] = None,
     critic_sees_time: Override[bool] = None,
     variance_critic: Override[Literal["second-moment", "direct"]] = None,
+    actor_variance: Override[Literal["action", "state", "step"]] = None,
+    variance_estimate: Override[Literal["critic", "rollout"]] = None,
+    multiplier: Override[Literal["gradient", "normalised", "pid"]] = None,
+    lr_lambda: Override[float] = None,
+    variance_ema: Override[float] = None,
     buffer_size: Override[int] = None,
     warmup: Override[int] = None,
     batch_size: Override[int] = None,
@@ -216,8 +221,8 @@ def reproduce(
     evaluation 1000 episodes and S=200 x K=32, the paper's risk mechanism; ``demo`` = 1,1 x 3
     seeds x 10,000 episodes, constraint actor with the per-step action variance, the Monte
     Carlo estimate and the normalised multiplier (README), the same evaluation (3 minutes on
-    an idle 2-core machine); ``tiny`` = seconds, for tests. Every preset bootstraps at the time limit (the reference's choice)
-    and keeps the time out of the critics' input.
+    an idle 2-core machine); ``tiny`` = seconds, for tests. Every preset bootstraps at the
+    time limit (the reference's choice) and keeps the time out of the critics' input.
 
     Args:
         preset: the protocol's base settings, which the other options override.
@@ -230,6 +235,12 @@ def reproduce(
         critic_sees_time: the critics see t/25 (both algorithms).
         variance_critic: RC-MADDPG's variance critic: ``second-moment`` (W - Q^2, the paper's)
             or ``direct`` (Sherstan et al. 2018); every preset uses the paper's.
+        actor_variance: the actor-mode variance term (train --help; README "Making the
+            constraint hold"): ``action`` (SPEC, the paper preset), ``state`` or ``step`` (demo).
+        variance_estimate: the multiplier's Lambda_hat(s0): ``critic`` (paper) or ``rollout`` (demo).
+        multiplier: ``gradient`` (paper), ``normalised`` (demo) or ``pid``.
+        lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1).
+        variance_ema: EMA rate of Lambda_hat(s0) before the multiplier (paper 1 = none, demo 0.05).
         buffer_size: replay capacity.
         warmup: frames before the first update.
         batch_size: transitions per update.

@@ -24,10 +24,11 @@ r_{t+1} the reward after step t, gamma = ``cfg.gamma``, as in the critics' TD ta
 - ``vor_critic``: ``Trainer.state_variance`` at the same start states as ``vor``
   (only for moment critics, ``trainer.critic_kinds >= 2``). It always uses the
   trainer's own K = ``cfg.variance_samples`` sampled joint actions, whatever
-  ``actions`` is, because that is the estimate the multiplier sees in training.
+  ``actions`` is, because that is the estimate the multiplier sees in training (unless
+  it trains with ``variance_estimate="rollout"``, whose Monte Carlo estimate is ``vor``).
 
 Actions: ``"sample"`` (default, the reference's evaluation: Gumbel-softmax samples;
-for the Gaussian head, its mean) or ``"argmax"`` (greedy), passed to ``Trainer.policy``.
+for the Gaussian head, its mean) or ``"argmax"`` (greedy), as ``Trainer.rollout`` takes them.
 A deterministic policy makes every rollout from a start state the same (the
 environment has no noise), so ``vor`` is 0; ``vmap`` then computes them only once.
 

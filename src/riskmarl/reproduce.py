@@ -178,7 +178,8 @@ PRESETS: dict[str, Protocol] = {
 }
 
 # Overrides that go into Protocol.training rather than a Protocol field of their own.
-TRAINING_OVERRIDES = ("buffer_size", "warmup", "batch_size", "hidden", "train_every", "variance_critic")
+TRAINING_OVERRIDES = ("buffer_size", "warmup", "batch_size", "hidden", "train_every", "variance_critic",
+                      "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema")
 
 
 def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
