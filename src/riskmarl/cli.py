@@ -235,8 +235,8 @@ def reproduce(
         critic_sees_time: the critics see t/25 (both algorithms).
         variance_critic: RC-MADDPG's variance critic: ``second-moment`` (W - Q^2, the paper's)
             or ``direct`` (Sherstan et al. 2018); every preset uses the paper's.
-        actor_variance: the actor-mode variance term (train --help; README "Making the
-            constraint hold"): ``action`` (SPEC, the paper preset), ``state`` or ``step`` (demo).
+        actor_variance: the actor-mode variance term (see train --help and the README):
+            ``action`` (SPEC, the paper preset), ``state`` or ``step`` (demo).
         variance_estimate: the multiplier's Lambda_hat(s0): ``critic`` (paper) or ``rollout`` (demo).
         multiplier: ``gradient`` (paper), ``normalised`` (demo) or ``pid``.
         lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1).
