@@ -11,7 +11,6 @@ import pytest
 
 from riskmarl import evaluate as ev
 from riskmarl.maddpg import Config, Trainer
-from riskmarl.networks import mlp_apply
 from riskmarl.stats import bootstrap_ci, summarise
 
 # max_batch=64: several chunks of start states, the last one padded
@@ -122,7 +121,7 @@ def test_returns_match_a_plain_rollout(setup, sampled):
     @jax.jit
     def plain(actors, state, key):
         def body(state, noise_t):  # the rollout's noise: one draw of all its steps
-            raw = [mlp_apply(p, o) for p, o in zip(actors, trainer.env.observations(state))]
+            raw = trainer.actor_outputs(actors, trainer.env.observations(state))
             state = trainer.env.physics_step(state, trainer.heads_from_noise(raw, noise_t, "sample"))
             return state, trainer.env.rewards(state)
 

@@ -601,7 +601,9 @@ def test_rollout_estimate_is_the_evaluated_vor():
 
     key = jax.random.PRNGKey(7)
     est, per = jax.jit(per_state)(key)
-    np.testing.assert_allclose(np.asarray(jax.jit(tr.rollout_start_state_variance)(actors, key)), np.asarray(est),
+    trainer_estimate = jax.jit(tr.rollout_start_state_variance, static_argnums=(2, 3))(
+        actors, key, cfg.rollout_states, cfg.rollout_samples)
+    np.testing.assert_allclose(np.asarray(trainer_estimate), np.asarray(est),
                                rtol=1e-5)
     settings = EvalSettings(episodes=2, start_states=200, rollouts=32, continuing_steps=25).validate(25)
     raw = simulate_returns(tr, runs, jax.random.PRNGKey(8), settings)

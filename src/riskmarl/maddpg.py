@@ -321,8 +321,13 @@ class Trainer:
         ``sample``: the same without the Gaussian head's noise; ``argmax``: greedy
         one-hot (gumbel) or the mean (gaussian). Returns (actions, raw outputs).
         """
-        raw = [mlp_apply(p, o) for p, o in zip(actors, obs)]
+        raw = self.actor_outputs(actors, obs)
         return self.heads(raw, key, mode), raw
+
+    @staticmethod
+    def actor_outputs(actors, obs) -> list:
+        """Every actor's raw output (logits, or the Gaussian head's pre-tanh mean) on its observation."""
+        return [mlp_apply(p, o) for p, o in zip(actors, obs)]
 
     def heads(self, raw, key, mode):
         """The joint action (..., A, 5) from the actors' outputs (see ``policy``)."""
@@ -337,8 +342,10 @@ class Trainer:
         return jax.random.normal(key, shape, self.dtype)
 
     def heads_from_noise(self, raw, noise, mode):
-        """The joint action (..., A, 5) from the actors' outputs and pre-drawn ``action_noise``."""
-        return jnp.stack([self._head(out, noise[..., i, :], mode) for i, out in enumerate(raw)], axis=-2)
+        """The joint action (..., A, 5) from the actors' outputs and pre-drawn ``action_noise``;
+        ``mode`` is one mode for every agent or a tuple of one per agent."""
+        modes = (mode,) * len(raw) if isinstance(mode, str) else mode
+        return jnp.stack([self._head(out, noise[..., i, :], m) for i, (out, m) in enumerate(zip(raw, modes))], axis=-2)
 
     def _head(self, out, noise, mode):
         if self.cfg.action_head == "gumbel":
@@ -396,17 +403,17 @@ class Trainer:
         obs = jax.vmap(self.env.observations)(states)
         return jnp.mean(self.state_variance(critics, actors, obs, states.t, k_act), axis=-1)
 
-    def rollout(self, actors, state, key, n_steps: int, mode: str):
+    def rollout(self, actors, state, key, n_steps: int, mode):
         """One rollout of ``n_steps`` steps without reset from ``state``: (episode discounted,
-        episode undiscounted, whole-rollout discounted) returns, each (A,)."""
+        episode undiscounted, whole-rollout discounted) returns, each (A,). ``mode`` as in
+        ``heads_from_noise``."""
         env, T = self.env, self.T
         gamma = jnp.asarray(self.cfg.gamma, self.dtype)
 
         def step(carry, xs):
             state, ep_disc, ep_undisc, cont_disc = carry
             t, noise_t = xs
-            raw = [mlp_apply(p, o) for p, o in zip(actors, env.observations(state))]
-            actions = self.heads_from_noise(raw, noise_t, mode)
+            actions = self.heads_from_noise(self.actor_outputs(actors, env.observations(state)), noise_t, mode)
             state = env.physics_step(state, actions)
             r = env.rewards(state)
             r_disc = gamma**t * r
@@ -424,14 +431,14 @@ class Trainer:
         (_, *returns), _ = jax.lax.scan(step, (state, zero, zero, zero), (jnp.arange(n_steps), noise))
         return tuple(returns)
 
-    def rollout_start_state_variance(self, actors, key):
-        """Monte Carlo Lambda_hat(s0), (A,): the ``vor`` of the current policies (SPEC 4) from
-        ``rollout_states`` fresh start states x ``rollout_samples`` rollouts."""
-        S, K = self.cfg.rollout_states, self.cfg.rollout_samples
+    def rollout_start_state_variance(self, actors, key, n_states: int, n_rollouts: int, mode="sample"):
+        """Monte Carlo Lambda_hat(s0), (A,): the ``vor`` of the policies (SPEC 4) from ``n_states``
+        fresh start states x ``n_rollouts`` rollouts (``mode`` as in ``heads_from_noise``)."""
+        S, K = n_states, n_rollouts
         k_states, k_roll = jax.random.split(key)
         states = jax.vmap(self.env.reset_state)(jax.random.split(k_states, S))
         keys = jax.random.split(k_roll, S * K).reshape((S, K) + k_roll.shape)
-        per_state = lambda st, ks: jax.vmap(lambda k: self.rollout(actors, st, k, self.T, "sample")[0])(ks)  # noqa: E731
+        per_state = lambda st, ks: jax.vmap(lambda k: self.rollout(actors, st, k, self.T, mode)[0])(ks)  # noqa: E731
         return risk.monte_carlo_vor(jax.vmap(per_state)(states, keys))
 
     # ------------------------------------------------------------------ acting
@@ -447,8 +454,8 @@ class Trainer:
         def frame(carry, xs):
             state, ep_ret = carry
             noise_t, fresh_t = xs
-            raw = [mlp_apply(p, o) for p, o in zip(run.actors, self.env.observations(state))]
-            actions = self.heads_from_noise(raw, noise_t, "explore")
+            actions = self.heads_from_noise(self.actor_outputs(run.actors, self.env.observations(state)), noise_t,
+                                            "explore")
             _, new_state, rewards, done, _ = self.env.step_to(fresh_t, state, actions)
             ep_ret = ep_ret + rewards
             finished = jnp.where(done, ep_ret, 0.0)
@@ -507,7 +514,7 @@ class Trainer:
             others = a
         own = jnp.arange(c.n_agents)
 
-        # the actor's own action sampled once (MADDPG), or K times for actor_variance="state"
+        # the actor's own action sampled once (MADDPG), or K times for actor_variance "state" or "step"
         n_samples = c.variance_samples if (c.risk and c.constraint == "actor" and c.actor_variance != "action") else 1
         k_own = jax.random.fold_in(k_actor, 1)
         own_keys = jnp.concatenate([k_own[None], jax.random.split(jax.random.fold_in(k_actor, 2), n_samples - 1)])
@@ -515,7 +522,7 @@ class Trainer:
         per_agent = jax.vmap(lambda p, x: mlp_apply(p, x)[..., 0])  # agent i's critic on row i
 
         def actor_loss(actors):
-            raw = [mlp_apply(p, o) for p, o in zip(actors, obs)]
+            raw = self.actor_outputs(actors, obs)
 
             def critic_of_sample(critic, key):
                 # row i: the batch's joint action with agent i's replaced by its policy's
@@ -544,7 +551,7 @@ class Trainer:
         variance_s0 = jnp.zeros_like(lam)
         if c.risk:
             if c.variance_estimate == "rollout":
-                variance_s0 = self.rollout_start_state_variance(actors, k_s0)
+                variance_s0 = self.rollout_start_state_variance(actors, k_s0, c.rollout_states, c.rollout_samples)
             else:
                 variance_s0 = self.start_state_variance(critics, actors, k_s0, c.start_states)
             if c.multiplier == "pid":
@@ -553,8 +560,7 @@ class Trainer:
                 )
             else:
                 step = c.lr_lambda if c.schedule == "constant" else self._rate(c.lr_lambda, 1.0)(run.n_updates)
-                rate = jnp.where(run.n_updates == 0, 1.0, c.variance_ema)  # the first estimate seeds it
-                smoothed = (1.0 - rate) * smoothed + rate * variance_s0
+                smoothed = risk.seeded_ema(smoothed, variance_s0, c.variance_ema, run.n_updates == 0)
                 if c.multiplier == "normalised":  # eq. 4's update on the relative violation
                     rel = risk.relative_violation(smoothed, self.delta)
                     lam = risk.lagrange_update(lam, rel, jnp.zeros_like(rel), step, c.lambda_max)

@@ -101,6 +101,13 @@ def lagrange_update(lam, variance_s0, delta, step, lam_max):
     return jnp.clip(lam + step * (variance_s0 - delta), 0.0, lam_max)
 
 
+def seeded_ema(average, value, rate, first):
+    """Exponential moving average (1 - rate) average + rate value, seeded by the first value
+    (``first``), so that no zero start biases it: the multiplier's smoothed estimate and the
+    PID Lagrangian's EMA of it."""
+    return jnp.where(first, value, (1.0 - rate) * average + rate * value)
+
+
 def relative_violation(variance_s0, delta):
     """(Lambda_hat(s0) - delta) / delta clipped to [-1, 1] (+-1 by sign where delta = 0): the
     error of ``multiplier="normalised"``, beyond the paper.
@@ -142,7 +149,7 @@ def pid_lagrange_update(pid: PIDState, variance_s0, delta, kp, ki, kd, ema, lam_
     error_ema = (1.0 - ema) * pid.error_ema + ema * err
     # the first estimate seeds the EMA and its history, so a constant estimate has no derivative
     first = pid.count == 0
-    variance_ema = jnp.where(first, variance_s0, (1.0 - ema) * pid.variance_ema + ema * variance_s0)
+    variance_ema = seeded_ema(pid.variance_ema, variance_s0, ema, first)
     past = jnp.where(first, jnp.broadcast_to(variance_ema, pid.variance_history.shape), pid.variance_history)
     derivative = jnp.maximum(0.0, variance_ema - past[0])
     history = jnp.concatenate([past[1:], variance_ema[None]], axis=0)
