@@ -97,7 +97,7 @@ import numpy as np
 
 from riskmarl.checkpoint import write_npz, write_text
 from riskmarl.maddpg import RunState, Trainer
-from riskmarl.risk import VARIANCE_DDOF
+from riskmarl.risk import VARIANCE_DDOF, monte_carlo_vor
 from riskmarl.stats import bootstrap_ci, json_float
 
 EVAL_JSON = "eval.json"
@@ -214,7 +214,7 @@ def vor(returns):
     """SPEC 4 ``vor`` (25-step returns) and ``vor_continuing`` (continuing returns):
     E_s0[Var(R | s0)], the per-start-state variance across the K rollouts averaged over
     the start states, (S, S0, K, U) -> (S, U)."""
-    return np.asarray(returns, np.float64).var(axis=2, ddof=VARIANCE_DDOF).mean(axis=1)
+    return monte_carlo_vor(np.asarray(returns, np.float64))
 
 
 def vor_critic(critic_states):

@@ -40,9 +40,10 @@ VARIANCE_DDOF = 1  # unbiased sample variances wherever a variance of returns is
 
 
 def monte_carlo_vor(returns):
-    """E_s0[Var(R | s0)] from sampled returns (S0, K, A): the per-start-state variance over the
-    K rollouts (unbiased) averaged over the start states, (A,). SPEC.md section 4 ``vor``."""
-    return jnp.mean(jnp.var(returns, axis=1, ddof=VARIANCE_DDOF), axis=0)
+    """E_s0[Var(R | s0)] from sampled returns (..., S0, K, A): the per-start-state variance over
+    the K rollouts (unbiased) averaged over the start states, (..., A). SPEC.md section 4
+    ``vor``; a NumPy array (evaluation, float64) or a JAX array (training) alike."""
+    return returns.var(axis=-2, ddof=VARIANCE_DDOF).mean(axis=-2)
 
 
 def direct_variance_target(r, q, q_next, var_next, gamma, mask):
