@@ -1,10 +1,17 @@
 """Training throughput at the reference cadence (SPEC.md section 6).
 
 For (1,1) and (2,2) with 1, 8 and 30 seeds: frames/s per seed and in total, the
-exact matmul FLOPs of one update round (from the network shapes), the GFLOP/s that
-achieves, the machine's float32 matmul rate at the same shapes measured in the same
-run, the ratio of a round's cost to its FLOP floor, and peak memory (each
-configuration runs in its own process so its peak RSS is its own).
+exact matmul FLOPs of one update round (from the network shapes, ``Trainer.update_matmuls``;
+a test checks them against the traced program), the GFLOP/s that achieves, the round's
+FLOP floor and the matmul rate it implies, the ratio of a round's cost to that floor, and
+peak memory (each configuration runs in its own process so its peak RSS is its own).
+
+The FLOP floor is measured in the same run, alternating with the round timings: every
+product of the round (forward, weight-gradient and input-gradient, of every layer of every
+actor and critic, batched over the seeds) as a jitted call of its own at its own shape,
+summed. Shapes differ twentyfold in rate here (8 seeds of a 64x64 layer's forward product
+~145 GFLOP/s, of a 64x5 output layer's weight gradient ~6), so one rate for all would
+misstate the floor.
 
     python benchmarks/train_throughput.py            # full table
     python benchmarks/train_throughput.py --quick    # smoke run
@@ -42,40 +49,44 @@ def variant_config(name: str) -> dict:
 VARIANTS = ("rc-target", "rc-actor", "rc-demo")
 
 
-def matmul_timer(shapes: list[tuple[int, int, int]], batch: int, reps: int = 200):
-    """A function that measures the float32 GFLOP/s of ``batch`` independent (rows x k) @ (k x n)
-    products at these shapes (compiled once, timed on every call)."""
+def matmul_floor(matmuls: list, batch: int, reps: int = 20):
+    """A function that measures the FLOP floor of these (kind, rows, k, n) products (see
+    ``networks.mlp_matmuls``), each done ``batch`` times at once as under vmap over seeds: the
+    seconds they take when each is a jitted call of its own, back to back, at its own shape
+    and with the operand layouts JAX's autodiff gives it (best of 3)."""
+    import collections
+
     import jax
     import jax.numpy as jnp
 
-    loops = []
-    for rows, k, n in shapes:
-        x = jax.random.normal(jax.random.PRNGKey(0), (batch, rows, k))
-        w = jax.random.normal(jax.random.PRNGKey(1), (batch, k, n)) * 0.01
+    # x @ W, x^T @ dy and dy @ W^T
+    forms = {"forward": ("rk", "kn", (((2,), (1,)), ((0,), (0,)))),
+             "weight_grad": ("rk", "rn", (((1,), (1,)), ((0,), (0,)))),
+             "input_grad": ("rn", "kn", (((2,), (2,)), ((0,), (0,))))}
+    timed = []
+    for (kind, rows, k, n), count in collections.Counter(matmuls).items():
+        a, b, dims = forms[kind]
+        size = {"r": rows, "k": k, "n": n}
+        x = jax.random.normal(jax.random.PRNGKey(0), (batch,) + tuple(size[c] for c in a))
+        y = jax.random.normal(jax.random.PRNGKey(1), (batch,) + tuple(size[c] for c in b))
+        f = jax.jit(lambda x, y, dims=dims: jax.lax.dot_general(x, y, dims))
+        f(x, y).block_until_ready()
+        timed.append((f, x, y, count))
 
-        def loop(x, w, rows=rows, n=n):
-            def body(acc, _):
-                return acc + jnp.einsum("brk,bkn->brn", x + acc[:, :1, :1], w), None
-
-            return jax.lax.scan(body, jnp.zeros((batch, rows, n)), None, length=reps)[0]
-
-        f = jax.jit(loop)
-        f(x, w).block_until_ready()
-        loops.append((f, x, w, 2.0 * batch * rows * k * n * reps))
-
-    def rate() -> float:
-        total_flops, total_time = 0.0, 0.0
-        for f, x, w, flops in loops:
+    def floor() -> float:
+        total = 0.0
+        for f, x, y, count in timed:
             best = float("inf")
             for _ in range(3):
                 t = time.perf_counter()
-                f(x, w).block_until_ready()
+                for _ in range(reps):
+                    out = f(x, y)
+                out.block_until_ready()
                 best = min(best, time.perf_counter() - t)
-            total_flops += flops
-            total_time += best
-        return total_flops / total_time / 1e9
+            total += count * best / reps
+        return total
 
-    return rate
+    return floor
 
 
 def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: int, variant: str = "maddpg") -> dict:
@@ -97,21 +108,22 @@ def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: i
     runs, frame, _ = step(runs, frame, rounds)  # compiles the timed length
     jax.block_until_ready(runs)
     flops = tr.update_flops()
-    matmul_rate = matmul_timer(tr.flop_shapes(), seeds)
+    measure_floor = matmul_floor(tr.update_matmuls(), seeds)
     # the machine is shared: alternate the two measurements and keep the median of each pair's ratio
-    rounds_s, rates, ratios = [], [], []
+    rounds_s, floors, ratios = [], [], []
     for _ in range(REPEATS):
         t = time.perf_counter()
         runs, frame, _ = step(runs, frame, rounds)
         jax.block_until_ready(runs)
         rounds_s.append((time.perf_counter() - t) / rounds)
-        rates.append(matmul_rate())
-        ratios.append(rounds_s[-1] / (flops * seeds / (rates[-1] * 1e9)))
-    per_round, rate = float(np.median(rounds_s)), float(np.median(rates))
+        floors.append(measure_floor())
+        ratios.append(rounds_s[-1] / floors[-1])
+    per_round, floor = float(np.median(rounds_s)), float(np.median(floors))
+    rate = flops * seeds / floor / 1e9
     fps_seed = cfg.train_every / per_round
     return {
         "scenario": f"{adversaries}v{good}", "algo": variant, "seeds": seeds, "frames_per_s_per_seed": fps_seed,
-        "frames_per_s_total": fps_seed * seeds, "ms_per_round": per_round * 1e3,
+        "frames_per_s_total": fps_seed * seeds, "ms_per_round": per_round * 1e3, "floor_ms": floor * 1e3,
         "gflop_per_round_per_seed": flops / 1e9, "achieved_gflops": flops * seeds / per_round / 1e9,
         "matmul_gflops": rate, "cost_over_floor": float(np.median(ratios)),
         "cost_over_floor_range": [float(min(ratios)), float(max(ratios))],
@@ -144,7 +156,7 @@ def main() -> None:
         results.append(json.loads(r.stdout.strip().splitlines()[-1]))
         x = results[-1]
         print(f"{x['algo']:>9} {x['scenario']} seeds={x['seeds']:>2}: {x['frames_per_s_per_seed']:>8,.0f} frames/s/seed "
-              f"{x['frames_per_s_total']:>8,.0f} total  {x['ms_per_round']:7.2f} ms/round  "
+              f"{x['frames_per_s_total']:>8,.0f} total  {x['ms_per_round']:7.2f} ms/round (floor {x['floor_ms']:.2f})  "
               f"{x['gflop_per_round_per_seed']:.3f} GFLOP/round/seed  achieved {x['achieved_gflops']:5.1f} GFLOP/s  "
               f"matmul {x['matmul_gflops']:5.1f} GFLOP/s  cost/floor {x['cost_over_floor']:.2f} "
               f"({x['cost_over_floor_range'][0]:.2f}-{x['cost_over_floor_range'][1]:.2f})  "

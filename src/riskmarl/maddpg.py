@@ -20,9 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from riskmarl import risk
+from riskmarl import prng, risk
 from riskmarl.keepaway import ACTION_DIM, EnvState, KeepAway, float_dtype
-from riskmarl.networks import mlp_apply, mlp_flops, mlp_init
+from riskmarl.networks import matmul_flops, mlp_apply, mlp_from_first, mlp_init, mlp_matmuls
 from riskmarl.replay import Replay, replay_add, replay_init, replay_sample
 
 
@@ -338,8 +338,8 @@ class Trainer:
         draw: Gumbel (gumbel head) or standard normal (gaussian head)."""
         shape = batch + (self.cfg.n_agents, ACTION_DIM)
         if self.cfg.action_head == "gumbel":
-            return jax.random.gumbel(key, shape, self.dtype)
-        return jax.random.normal(key, shape, self.dtype)
+            return prng.gumbel(key, shape, self.dtype)
+        return prng.normal(key, shape, self.dtype)
 
     def heads_from_noise(self, raw, noise, mode):
         """The joint action (..., A, 5) from the actors' outputs and pre-drawn ``action_noise``;
@@ -512,29 +512,42 @@ class Trainer:
             others = jax.lax.stop_gradient(others)
         else:
             others = a
-        own = jnp.arange(c.n_agents)
-
         # the actor's own action sampled once (MADDPG), or K times for actor_variance "state" or "step"
         n_samples = c.variance_samples if (c.risk and c.constraint == "actor" and c.actor_variance != "action") else 1
         k_own = jax.random.fold_in(k_actor, 1)
         own_keys = jnp.concatenate([k_own[None], jax.random.split(jax.random.fold_in(k_actor, 2), n_samples - 1)])
-        obs_rows = tuple(jnp.broadcast_to(o, (c.n_agents,) + o.shape) for o in obs)
-        per_agent = jax.vmap(lambda p, x: mlp_apply(p, x)[..., 0])  # agent i's critic on row i
+        # Critic i sees the batch's joint action with agent i's own replaced by its policy's. The
+        # first layer is linear, so its pre-activation is the batch input's plus the own-action
+        # change times agent i's five rows of the weight: the batch input's product is formed
+        # once, and only those five columns carry the actor's gradient.
+        x_batch = self.critic_input(obs, others, s.t)
+        own_rows = [sum(self.env.obs_dims) + ACTION_DIM * i for i in range(c.n_agents)]
+
+        def own_action_critics(kind):
+            critic = self.critic_kind(critics, kind)
+            w1 = critic[0]["w"]  # (A, critic_in, hidden)
+            base = jnp.einsum("bd,adh->abh", x_batch, w1) + critic[0]["b"][:, None, :]
+            w_own = jnp.stack([w1[i, r : r + ACTION_DIM] for i, r in enumerate(own_rows)])  # (A, 5, hidden)
+            return critic, base, w_own
+
+        def critic_of_sample(critic_parts, raw, key):
+            critic, base, w_own = critic_parts
+            change = jnp.swapaxes(self.heads(raw, key, "sample") - others, 0, 1)  # (A, B, 5)
+            pre = base + jnp.einsum("abk,akh->abh", change, w_own)
+            return jax.vmap(lambda p, x: mlp_from_first(p, x)[..., 0])(critic, pre)  # (A, B)
+
+        q_critic = own_action_critics(0)
+        uses_w = c.risk and c.constraint == "actor" and c.actor_variance != "step"
+        w_critic = own_action_critics(self.w_moment) if uses_w else None
 
         def actor_loss(actors):
             raw = self.actor_outputs(actors, obs)
-
-            def critic_of_sample(critic, key):
-                # row i: the batch's joint action with agent i's replaced by its policy's
-                new_a = self.heads(raw, key, "sample")
-                joint = jnp.where((own[:, None] == own[None, :])[:, None, :, None], new_a[None], others[None])
-                return per_agent(critic, self.critic_input(obs_rows, joint, s.t))  # (A, B)
-
-            q = jax.vmap(critic_of_sample, in_axes=(None, 0))(self.critic_kind(critics, 0), own_keys)  # (K, A, B)
+            samples = lambda parts: jax.vmap(lambda k: critic_of_sample(parts, raw, k))(own_keys)  # noqa: E731
+            q = samples(q_critic)  # (K, A, B)
             if c.risk and c.constraint == "actor" and c.actor_variance == "step":
                 loss = risk.mean_variance_actor_loss(q[0], risk.action_variance(q), run.lam[:, None])
-            elif c.risk and c.constraint == "actor":
-                w = jax.vmap(critic_of_sample, in_axes=(None, 0))(self.critic_kind(critics, self.w_moment), own_keys)
+            elif uses_w:
+                w = samples(w_critic)
                 loss = risk.mean_variance_actor_loss(q[0], self.moments_variance(w, q), run.lam[:, None])
             else:
                 loss = -q[0]
@@ -611,37 +624,46 @@ class Trainer:
         return runs, frame, out
 
     # ------------------------------------------------------------------ cost model
-    def update_flops(self) -> int:
-        """Matmul FLOPs of one update round of every agent (2 per multiply-add), exactly.
-
-        Counts forward passes, weight gradients where parameters are trained and input
-        gradients where something upstream is differentiated.
-        """
+    def update_matmuls(self) -> list:
+        """Every matrix product of one update round of every agent, as (kind, rows, k, n) (see
+        ``networks.mlp_matmuls``): forward passes, weight gradients where parameters are
+        trained and input gradients where something upstream is differentiated."""
         c = self.cfg
         B, K, A, C = c.batch_size, c.variance_samples, c.n_agents, self.critic_kinds
-        actors = lambda batch, **kw: sum(mlp_flops(s, batch, **kw) for s in self.actor_sizes)  # noqa: E731
-        critic = lambda batch, **kw: mlp_flops(self.critic_sizes, batch, **kw)  # noqa: E731
-        total = actors(B) + C * A * critic(B)  # target actions and target critics
-        total += C * A * critic(B, weight_grad=True)  # critic regression
+
+        def actors(batch, **kw):
+            return [m for s in self.actor_sizes for m in mlp_matmuls(s, batch, **kw)]
+
+        def critics(n, batch, **kw):
+            return n * mlp_matmuls(self.critic_sizes, batch, **kw)
+
+        total = actors(B) + critics(C * A, B)  # target actions and target critics
+        total += critics(C * A, B, weight_grad=True)  # critic regression
         total += actors(B, weight_grad=True)  # actor forward + backward
         actor_mode = c.risk and c.constraint == "actor"
         samples = K if (actor_mode and c.actor_variance != "action") else 1
         used = 2 if (actor_mode and c.actor_variance != "step") else 1
-        total += used * samples * A * critic(B, input_grad=True)  # critics in the actor loss
+        # critics in the actor loss: the batch input's first-layer product once, then per sample
+        # the own action's five rows and the layers above, differentiated down to the action
+        H = self.critic_sizes[1]
+        own = [("forward", B, ACTION_DIM, H), ("input_grad", B, ACTION_DIM, H)]
+        total += used * A * [("forward", B, self.critic_in, H)]
+        total += used * samples * A * (own + mlp_matmuls(self.critic_sizes[1:], B, input_grad=True))
         if c.other_actions == "current":
             total += actors(B)
         if c.risk:
             if c.variance_critic == "direct":
-                total += A * critic(B)  # Q(x, a) in the TD error
+                total += critics(A, B)  # Q(x, a) in the TD error
+            # Lambda(x) from K sampled joint actions: the actors run once (the samples share their
+            # outputs), the moment critics once per sample
             if C == 3:
-                total += K * (actors(B) + 2 * A * critic(B))  # Lambda(x) in the penalised target
+                total += actors(B) + critics(2 * A * K, B)  # in the penalised target
             if c.variance_estimate == "rollout":  # Lambda_hat(s0): one actor pass per rollout step
                 total += self.T * actors(c.rollout_states * c.rollout_samples)
             else:
-                total += K * (actors(c.start_states) + 2 * A * critic(c.start_states))
+                total += actors(c.start_states) + critics(2 * A * K, c.start_states)
         return total
 
-    def flop_shapes(self) -> list[tuple[int, int, int]]:
-        """The (rows, in, out) matmul shapes that dominate an update, for a roofline measurement."""
-        B = self.cfg.batch_size
-        return [(B, a, b) for a, b in zip(self.critic_sizes[:-1], self.critic_sizes[1:])]
+    def update_flops(self) -> int:
+        """Matmul FLOPs of one update round of every agent (2 per multiply-add), exactly."""
+        return matmul_flops(self.update_matmuls())

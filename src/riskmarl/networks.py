@@ -18,19 +18,32 @@ def mlp_init(key: jax.Array, sizes: tuple[int, ...], dtype) -> list[dict]:
 
 def mlp_apply(layers: list[dict], x: jax.Array) -> jax.Array:
     """ReLU hidden layers, linear output."""
-    for layer in layers[:-1]:
-        x = jax.nn.relu(x @ layer["w"] + layer["b"])
-    return x @ layers[-1]["w"] + layers[-1]["b"]
+    return mlp_from_first(layers, x @ layers[0]["w"] + layers[0]["b"])
 
 
-def mlp_flops(sizes: tuple[int, ...], batch: int, weight_grad: bool = False, input_grad: bool = False) -> int:
-    """Matmul FLOPs (2 per multiply-add) of a forward pass over ``batch`` rows, plus the
-    backward pass: weight gradients if ``weight_grad``; input gradients of every layer but
-    the first whenever anything is differentiated, and of the first if ``input_grad``."""
-    layers = [2 * batch * a * b for a, b in zip(sizes[:-1], sizes[1:])]
-    total = sum(layers)
+def mlp_from_first(layers: list[dict], pre: jax.Array) -> jax.Array:
+    """The MLP's output from its first layer's pre-activation ``x @ w + b``, for callers that
+    form that product their own way."""
+    for layer in layers[1:]:
+        pre = jax.nn.relu(pre) @ layer["w"] + layer["b"]
+    return pre
+
+
+def mlp_matmuls(sizes: tuple[int, ...], batch: int, weight_grad: bool = False, input_grad: bool = False) -> list:
+    """The matrix products of a forward pass over ``batch`` rows and of its backward pass, as
+    (kind, rows, k, n): forward x @ W is ("forward", batch, in, out); the backward pass has
+    weight gradients x^T @ dy ("weight_grad", batch, in, out) if ``weight_grad``, and input
+    gradients dy @ W^T ("input_grad", batch, in, out) of every layer but the first whenever
+    anything is differentiated, and of the first if ``input_grad``."""
+    layers = list(zip(sizes[:-1], sizes[1:]))
+    out = [("forward", batch, k, n) for k, n in layers]
     if weight_grad:
-        total += sum(layers)
+        out += [("weight_grad", batch, k, n) for k, n in layers]
     if weight_grad or input_grad:
-        total += sum(layers[1:]) + (layers[0] if input_grad else 0)
-    return total
+        out += [("input_grad", batch, k, n) for k, n in layers[0 if input_grad else 1 :]]
+    return out
+
+
+def matmul_flops(matmuls: list) -> int:
+    """FLOPs of (kind, rows, k, n) products, 2 per multiply-add."""
+    return sum(2 * rows * k * n for _, rows, k, n in matmuls)
