@@ -57,7 +57,6 @@ def matmul_floor(matmuls: list, batch: int, reps: int = 20):
     import collections
 
     import jax
-    import jax.numpy as jnp
 
     # x @ W, x^T @ dy and dy @ W^T
     forms = {"forward": ("rk", "kn", (((2,), (1,)), ((0,), (0,)))),
