@@ -20,13 +20,12 @@ def test_known_answers_of_threefry_2x32_20():
     ]:
         got = jax_prng.threefry_2x32(jnp.array(key, jnp.uint32), jnp.array(ctr, jnp.uint32))
         assert [int(x) for x in got] == list(out)  # the reference itself
-    # ours on counters (i, 0): equal to jax's threefry on the same counters, for any key
+    # ours: word i is the first word of jax's threefry on the counter block (i, 0), for any key
     for seed in range(3):
         key = jax.random.PRNGKey(seed)
         n = 1001
-        half = (n + 1) // 2
-        counters = jnp.concatenate([jnp.arange(half, dtype=jnp.uint32), jnp.zeros(half, jnp.uint32)])
-        want = jax_prng.threefry_2x32(key, counters).reshape(2, half).T.reshape(-1)[:n]
+        counters = jnp.concatenate([jnp.arange(n, dtype=jnp.uint32), jnp.zeros(n, jnp.uint32)])
+        want = jax_prng.threefry_2x32(key, counters)[:n]
         np.testing.assert_array_equal(np.asarray(jax.jit(prng.threefry_bits, static_argnums=1)(key, n)), np.asarray(want))
 
 

@@ -3,7 +3,7 @@
 On CPU, JAX lowers its threefry as a rolled loop of five steps, each a pass over the
 whole block with copies in between; a block of Gumbel noise then costs about ten times
 what the same 20 rounds cost as one fused elementwise kernel (measured: 8 seeds x 10,240
-draws, 1.5 ms vs 0.16 ms). The behaviour noise is the largest non-matmul cost of an
+draws, 1.5 ms vs 0.12 ms). The behaviour noise is the largest non-matmul cost of an
 update, so it is drawn here. Keys are ordinary ``jax.random`` keys, so ``vmap`` over
 seeds keeps each seed's stream its own, which ``lax.rng_bit_generator`` does not (its
 batching rule draws every batch member from the first key).
@@ -21,15 +21,15 @@ KEY_PARITY = 0x1BD11BDA
 
 
 def threefry_bits(key: jax.Array, n: int) -> jax.Array:
-    """``n`` uint32 words: Threefry-2x32-20 of ``key`` on the counters (i, 0), block i giving
-    words 2i and 2i + 1, so that a longer draw begins with a shorter one (a rollout of more
-    steps starts with the same noise)."""
+    """``n`` uint32 words: word i is the first word of Threefry-2x32-20 of ``key`` on the
+    counter block (i, 0). One block per word costs twice the arithmetic of using both words,
+    but stays a purely elementwise kernel (measured faster), and a longer draw begins with a
+    shorter one (a rollout of more steps starts with the same noise)."""
     if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
         key = jax.random.key_data(key)
     ks = (key[0], key[1], key[0] ^ key[1] ^ jnp.uint32(KEY_PARITY))
-    half = -(-n // 2)
-    x0 = jnp.arange(half, dtype=jnp.uint32) + ks[0]
-    x1 = jnp.zeros((half,), jnp.uint32) + ks[1]
+    x0 = jnp.arange(n, dtype=jnp.uint32) + ks[0]
+    x1 = jnp.zeros((n,), jnp.uint32) + ks[1]
     for i in range(5):
         for r in ROTATIONS[i % 2]:
             x0 = x0 + x1
@@ -37,15 +37,15 @@ def threefry_bits(key: jax.Array, n: int) -> jax.Array:
             x1 = x1 ^ x0
         x0 = x0 + ks[(i + 1) % 3]
         x1 = x1 + ks[(i + 2) % 3] + jnp.uint32(i + 1)
-    return jnp.stack([x0, x1], axis=-1).reshape(-1)[:n]
+    return x0
 
 
 def uniform(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
     """Uniform floats in [tiny, 1) from the mantissa bits, as ``jax.random.uniform``."""
     n = math.prod(shape)
     if jnp.dtype(dtype) == jnp.float64:
-        w = threefry_bits(key, 2 * n).astype(jnp.uint64)
-        bits, nmant, one = (w[:n] << 32) | w[n:], 52, jnp.uint64(0x3FF0000000000000)
+        w = threefry_bits(key, 2 * n).astype(jnp.uint64).reshape(n, 2)
+        bits, nmant, one = (w[:, 0] << 32) | w[:, 1], 52, jnp.uint64(0x3FF0000000000000)
     else:
         bits, nmant, one = threefry_bits(key, n), 23, jnp.uint32(0x3F800000)
     floats = jax.lax.bitcast_convert_type((bits >> (bits.dtype.itemsize * 8 - nmant)) | one, dtype) - 1.0
