@@ -220,7 +220,7 @@ def reproduce(
     Presets: ``paper`` = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, constraint both,
     evaluation 1000 episodes and S=200 x K=32, the paper's risk mechanism; ``demo`` = 1,1 x 3
     seeds x 10,000 episodes, constraint actor with the per-step action variance, the Monte
-    Carlo estimate and the normalised multiplier (README), the same evaluation (3 minutes on
+    Carlo estimate and the normalised multiplier (README), the same evaluation (2.5 minutes on
     an idle 2-core machine); ``tiny`` = seconds, for tests. Every preset bootstraps at the
     time limit (the reference's choice) and keeps the time out of the critics' input.
 

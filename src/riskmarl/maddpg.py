@@ -274,6 +274,11 @@ class Trainer:
         self.critic_kinds = 1 if not c.risk else (2 if c.constraint == "actor" else 3)
         self.q_moment = 1 if self.critic_kinds == 3 else 0
         self.w_moment = self.critic_kinds - 1
+        # the actor loss's variance term (None: plain MADDPG or target mode), how many samples of
+        # each agent's own action it takes, and whether it reads the W (moment) critic
+        self.actor_term = c.actor_variance if (c.risk and c.constraint == "actor") else None
+        self.own_samples = c.variance_samples if self.actor_term in ("state", "step") else 1
+        self.actor_uses_w = self.actor_term in ("action", "state")
         A = c.n_agents
         self.actor_sizes = [(d, c.hidden, c.hidden, ACTION_DIM) for d in self.env.obs_dims]
         self.critic_in = sum(self.env.obs_dims) + A * ACTION_DIM + int(c.critic_sees_time)
@@ -512,10 +517,8 @@ class Trainer:
             others = jax.lax.stop_gradient(others)
         else:
             others = a
-        # the actor's own action sampled once (MADDPG), or K times for actor_variance "state" or "step"
-        n_samples = c.variance_samples if (c.risk and c.constraint == "actor" and c.actor_variance != "action") else 1
         k_own = jax.random.fold_in(k_actor, 1)
-        own_keys = jnp.concatenate([k_own[None], jax.random.split(jax.random.fold_in(k_actor, 2), n_samples - 1)])
+        own_keys = jnp.concatenate([k_own[None], jax.random.split(jax.random.fold_in(k_actor, 2), self.own_samples - 1)])
         # Critic i sees the batch's joint action with agent i's own replaced by its policy's. The
         # first layer is linear, so its pre-activation is the batch input's plus the own-action
         # change times agent i's five rows of the weight: the batch input's product is formed
@@ -537,16 +540,15 @@ class Trainer:
             return jax.vmap(lambda p, x: mlp_from_first(p, x)[..., 0])(critic, pre)  # (A, B)
 
         q_critic = own_action_critics(0)
-        uses_w = c.risk and c.constraint == "actor" and c.actor_variance != "step"
-        w_critic = own_action_critics(self.w_moment) if uses_w else None
+        w_critic = own_action_critics(self.w_moment) if self.actor_uses_w else None
 
         def actor_loss(actors):
             raw = self.actor_outputs(actors, obs)
             samples = lambda parts: jax.vmap(lambda k: critic_of_sample(parts, raw, k))(own_keys)  # noqa: E731
             q = samples(q_critic)  # (K, A, B)
-            if c.risk and c.constraint == "actor" and c.actor_variance == "step":
+            if self.actor_term == "step":
                 loss = risk.mean_variance_actor_loss(q[0], risk.action_variance(q), run.lam[:, None])
-            elif uses_w:
+            elif self.actor_uses_w:
                 w = samples(w_critic)
                 loss = risk.mean_variance_actor_loss(q[0], self.moments_variance(w, q), run.lam[:, None])
             else:
@@ -640,9 +642,7 @@ class Trainer:
         total = actors(B) + critics(C * A, B)  # target actions and target critics
         total += critics(C * A, B, weight_grad=True)  # critic regression
         total += actors(B, weight_grad=True)  # actor forward + backward
-        actor_mode = c.risk and c.constraint == "actor"
-        samples = K if (actor_mode and c.actor_variance != "action") else 1
-        used = 2 if (actor_mode and c.actor_variance != "step") else 1
+        samples, used = self.own_samples, 2 if self.actor_uses_w else 1
         # critics in the actor loss: the batch input's first-layer product once, then per sample
         # the own action's five rows and the layers above, differentiated down to the action
         H = self.critic_sizes[1]

@@ -369,12 +369,10 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
     fig, axes = plt.subplots(3, cols, figsize=(3.6 * cols, 9.0), squeeze=False, constrained_layout=True)
     scn = out / scenario_name(scenario)
     stage_dirs = [stage_name("maddpg")] + [stage_name("rc-maddpg", mode) for mode in protocol.modes]
-    estimates = {}
     for name in stage_dirs:
         curves = read_curves(scn / name)
         if curves is None:
             continue
-        estimates[name] = curves["estimate"]
         label, color = STAGE_STYLE[name]
         x, ret = curves["episode"], curves["return_mean"]
         for j, (team, members) in enumerate((("good team", slice(n, A)), ("adversary team", slice(0, n)))):
@@ -387,7 +385,7 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
             _band(axes[2, i], x, curves["lambda"][:, :, i], label, color)
             delta = np.nanmean(curves["delta"][:, :, i])
             axes[1, i].axhline(delta, color="black", ls="--", lw=1.2, label="delta" if name == stage_dirs[1] else None)
-            axes[1, i].set_title(f"{agent}: Lambda_hat(s0)\n(the multiplier's estimate; {estimates[name]})",
+            axes[1, i].set_title(f"{agent}: Lambda_hat(s0)\n(the multiplier's estimate; {curves['estimate']})",
                                  fontsize=10)
             v = curves["variance_s0"][:, :, i]
             if np.nanmin(v, initial=np.inf) > 0:  # early values are 100x delta

@@ -162,7 +162,7 @@ PRESETS: dict[str, Protocol] = {
     # 1v1 with 1/6 of the paper's training, and the RC-MADDPG variant that enforces the
     # bound at this length (README, "Making the constraint hold"): the actor's own-noise
     # variance term, the Monte Carlo estimate of Lambda_hat(s0), the normalised multiplier.
-    # 176 s on the idle 2-core machine (3 seeds of MADDPG and RC-MADDPG, both evaluated).
+    # 138 s on the idle 2-core machine (3 seeds of MADDPG and RC-MADDPG, both evaluated; 2026-12-15).
     "demo": Protocol(
         scenarios=((1, 1),), seeds=3, episodes=10_000, constraint="actor",
         bootstrap_at_time_limit=True, critic_sees_time=False, chunk_episodes=200,
