@@ -9,9 +9,11 @@ peak memory (each configuration runs in its own process so its peak RSS is its o
 The FLOP floor is measured in the same run, alternating with the round timings: every
 product of the round (forward, weight-gradient and input-gradient, of every layer of every
 actor and critic, batched over the seeds) as a jitted call of its own at its own shape,
-summed. Shapes differ twentyfold in rate here (8 seeds of a 64x64 layer's forward product
-~145 GFLOP/s, of a 64x5 output layer's weight gradient ~6), so one rate for all would
-misstate the floor.
+in every operand layout that forms it and compiled both ways the training program could
+be (XLA's defaults and its options, ``riskmarl.xla_options``), the fastest taken, summed.
+Shapes differ in rate here (8 seeds of a 64x64 layer's forward product runs at ~100-180
+GFLOP/s, its weight gradient at ~50, a 64x5 layer's weight gradient as x^T @ dy at ~5 and
+as (dy^T @ x)^T at ~35), so one rate for all would misstate the floor.
 
     python benchmarks/train_throughput.py            # full table
     python benchmarks/train_throughput.py --quick    # smoke run
@@ -53,35 +55,43 @@ def matmul_floor(matmuls: list, batch: int, reps: int = 20):
     """A function that measures the FLOP floor of these (kind, rows, k, n) products (see
     ``networks.mlp_matmuls``), each done ``batch`` times at once as under vmap over seeds: the
     seconds they take when each is a jitted call of its own, back to back, at its own shape
-    and with the operand layouts JAX's autodiff gives it (best of 3)."""
+    (best of 3). Each is timed in every operand layout that forms it (a weight gradient as
+    x^T @ dy or as (dy^T @ x)^T) and compiled both as XLA compiles by default and with the
+    training program's options; the fastest counts."""
     import collections
 
     import jax
 
-    # x @ W, x^T @ dy and dy @ W^T
-    forms = {"forward": ("rk", "kn", (((2,), (1,)), ((0,), (0,)))),
-             "weight_grad": ("rk", "rn", (((1,), (1,)), ((0,), (0,)))),
-             "input_grad": ("rn", "kn", (((2,), (2,)), ((0,), (0,))))}
+    from riskmarl.xla_options import training_compiler_options
+
+    # (lhs axes, rhs axes, dimension numbers) of x @ W, x^T @ dy or dy^T @ x, and dy @ W^T
+    forms = {"forward": [("rk", "kn", (((2,), (1,)), ((0,), (0,))))],
+             "weight_grad": [("rk", "rn", (((1,), (1,)), ((0,), (0,)))), ("rn", "rk", (((1,), (1,)), ((0,), (0,))))],
+             "input_grad": [("rn", "kn", (((2,), (2,)), ((0,), (0,))))]}
     timed = []
     for (kind, rows, k, n), count in collections.Counter(matmuls).items():
-        a, b, dims = forms[kind]
         size = {"r": rows, "k": k, "n": n}
-        x = jax.random.normal(jax.random.PRNGKey(0), (batch,) + tuple(size[c] for c in a))
-        y = jax.random.normal(jax.random.PRNGKey(1), (batch,) + tuple(size[c] for c in b))
-        f = jax.jit(lambda x, y, dims=dims: jax.lax.dot_general(x, y, dims))
-        f(x, y).block_until_ready()
-        timed.append((f, x, y, count))
+        calls = []
+        for a, b, dims in forms[kind]:
+            x = jax.random.normal(jax.random.PRNGKey(0), (batch,) + tuple(size[c] for c in a))
+            y = jax.random.normal(jax.random.PRNGKey(1), (batch,) + tuple(size[c] for c in b))
+            for options in ({}, training_compiler_options()):
+                f = jax.jit(lambda x, y, dims=dims: jax.lax.dot_general(x, y, dims), compiler_options=options)
+                f(x, y).block_until_ready()
+                calls.append((f, x, y))
+        timed.append((calls, count))
 
     def floor() -> float:
         total = 0.0
-        for f, x, y, count in timed:
+        for calls, count in timed:
             best = float("inf")
             for _ in range(3):
-                t = time.perf_counter()
-                for _ in range(reps):
-                    out = f(x, y)
-                out.block_until_ready()
-                best = min(best, time.perf_counter() - t)
+                for f, x, y in calls:
+                    t = time.perf_counter()
+                    for _ in range(reps):
+                        out = f(x, y)
+                    out.block_until_ready()
+                    best = min(best, time.perf_counter() - t)
             total += count * best / reps
         return total
 
@@ -95,12 +105,13 @@ def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: i
     import numpy as np
 
     from riskmarl.maddpg import Config, Trainer
+    from riskmarl.xla_options import training_compiler_options
 
     cfg = Config(adversaries=adversaries, good=good, seeds=seeds, buffer_size=buffer_size, warmup=1024,
                  **variant_config(variant))
     tr = Trainer(cfg)
     runs = jax.jit(jax.vmap(tr.init))(jnp.arange(seeds))
-    step = jax.jit(tr.train_chunk, static_argnums=2, donate_argnums=0)
+    step = jax.jit(tr.train_chunk, static_argnums=2, donate_argnums=0, compiler_options=training_compiler_options())
     frame = jnp.int32(0)
     runs, frame, _ = step(runs, frame, 11)  # fills past warm-up and compiles
     jax.block_until_ready(runs)

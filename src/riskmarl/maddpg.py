@@ -377,13 +377,19 @@ class Trainer:
 
     @staticmethod
     def critics_apply(critics, inp):
-        """Every stacked critic on the same input: (kinds, A, *batch)."""
-        f = lambda p: mlp_apply(p, inp)[..., 0]  # noqa: E731
-        return jax.vmap(jax.vmap(f))(critics)
+        """Every stacked critic on the same input: (kinds, A, *batch).
+
+        One MLP call per critic, not a vmap over the stack: vmapped, each hidden layer comes out
+        agent-minor and is transposed to agent-major, a copy of every activation that makes a
+        round 3-5% slower on CPU (README, Performance)."""
+        kinds, agents = jax.tree_util.tree_leaves(critics)[0].shape[:2]
+        one = lambda k, i: mlp_apply(Trainer.one_critic(critics, k, i), inp)[..., 0]  # noqa: E731
+        return jnp.stack([jnp.stack([one(k, i) for i in range(agents)]) for k in range(kinds)])
 
     @staticmethod
-    def critic_kind(critics, kind: int):
-        return jax.tree_util.tree_map(lambda p: p[kind], critics)
+    def one_critic(critics, kind: int, agent: int):
+        """The parameters of one critic (one kind, one agent) of the stack."""
+        return jax.tree_util.tree_map(lambda p: p[kind, agent], critics)
 
     def state_variance(self, critics, actors, obs, t, key):
         """Lambda(x) of every agent at each state, averaged over K sampled joint actions (SPEC 3)."""
@@ -527,17 +533,17 @@ class Trainer:
         own_rows = [sum(self.env.obs_dims) + ACTION_DIM * i for i in range(c.n_agents)]
 
         def own_action_critics(kind):
-            critic = self.critic_kind(critics, kind)
-            w1 = critic[0]["w"]  # (A, critic_in, hidden)
-            base = jnp.einsum("bd,adh->abh", x_batch, w1) + critic[0]["b"][:, None, :]
-            w_own = jnp.stack([w1[i, r : r + ACTION_DIM] for i, r in enumerate(own_rows)])  # (A, 5, hidden)
-            return critic, base, w_own
+            parts = []
+            for i, r in enumerate(own_rows):
+                critic = self.one_critic(critics, kind, i)
+                base = x_batch @ critic[0]["w"] + critic[0]["b"]
+                parts.append((critic, base, critic[0]["w"][r : r + ACTION_DIM]))
+            return parts
 
         def critic_of_sample(critic_parts, raw, key):
-            critic, base, w_own = critic_parts
-            change = jnp.swapaxes(self.heads(raw, key, "sample") - others, 0, 1)  # (A, B, 5)
-            pre = base + jnp.einsum("abk,akh->abh", change, w_own)
-            return jax.vmap(lambda p, x: mlp_from_first(p, x)[..., 0])(critic, pre)  # (A, B)
+            change = self.heads(raw, key, "sample") - others  # (B, A, 5)
+            return jnp.stack([mlp_from_first(critic, base + change[..., i, :] @ w_own)[..., 0]
+                              for i, (critic, base, w_own) in enumerate(critic_parts)])  # (A, B)
 
         q_critic = own_action_critics(0)
         w_critic = own_action_critics(self.w_moment) if self.actor_uses_w else None

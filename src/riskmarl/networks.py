@@ -18,15 +18,43 @@ def mlp_init(key: jax.Array, sizes: tuple[int, ...], dtype) -> list[dict]:
 
 def mlp_apply(layers: list[dict], x: jax.Array) -> jax.Array:
     """ReLU hidden layers, linear output."""
-    return mlp_from_first(layers, x @ layers[0]["w"] + layers[0]["b"])
+    return mlp_from_first(layers, dense(x, layers[0]["w"], layers[0]["b"]))
 
 
 def mlp_from_first(layers: list[dict], pre: jax.Array) -> jax.Array:
     """The MLP's output from its first layer's pre-activation ``x @ w + b``, for callers that
     form that product their own way."""
     for layer in layers[1:]:
-        pre = jax.nn.relu(pre) @ layer["w"] + layer["b"]
+        pre = dense(jax.nn.relu(pre), layer["w"], layer["b"])
     return pre
+
+
+@jax.custom_vjp
+def dense(x: jax.Array, w: jax.Array, b: jax.Array) -> jax.Array:
+    """``x @ w + b`` over any leading axes of ``x``, with the backward pass below."""
+    return x @ w + b
+
+
+def _dense_fwd(x, w, b):
+    return x.value @ w.value + b.value, (x.value, w.value, x.perturbed, w.perturbed, b.perturbed)
+
+
+def _dense_bwd(res, g):
+    """Autodiff's gradients, formed as XLA:CPU does them fastest: a layer narrower than its input
+    (64 -> 5 or 1) gets its weight gradient as (g^T x)^T, 7x faster for batch 1024 than x^T g
+    (README, Performance); the barrier keeps XLA from folding the transpose back. Gradients of
+    inputs without a tangent (observations, the critics' inputs) are not formed at all."""
+    x, w, x_perturbed, w_perturbed, b_perturbed = res
+    lead = tuple(range(x.ndim - 1))
+    dw = None
+    if w_perturbed and w.shape[1] < w.shape[0]:
+        dw = jax.lax.optimization_barrier(jnp.tensordot(g, x, axes=(lead, lead))).T
+    elif w_perturbed:
+        dw = jnp.tensordot(x, g, axes=(lead, lead))
+    return (g @ w.T if x_perturbed else None), dw, (g.sum(lead) if b_perturbed else None)
+
+
+dense.defvjp(_dense_fwd, _dense_bwd, symbolic_zeros=True)
 
 
 def mlp_matmuls(sizes: tuple[int, ...], batch: int, weight_grad: bool = False, input_grad: bool = False) -> list:

@@ -31,6 +31,7 @@ from riskmarl import __version__
 from riskmarl.checkpoint import CheckpointError, load_pytree, save_pytree, write_json, write_text
 from riskmarl.maddpg import Config, ConfigError, RunState, Trainer
 from riskmarl.progress import ProgressReporter
+from riskmarl.xla_options import training_compiler_options
 
 METRIC_COLUMNS = [
     "frame", "episode", "seed", "agent", "return_mean", "critic_loss", "second_moment_loss",
@@ -188,7 +189,8 @@ def train(
     total_frames = cfg.episodes * 25
     metrics_path = out / "metrics.csv"
     rows = _read_metrics(metrics_path, frame)
-    step = jax.jit(trainer.train_chunk, static_argnums=2, donate_argnums=0)
+    step = jax.jit(trainer.train_chunk, static_argnums=2, donate_argnums=0,
+                   compiler_options=training_compiler_options())
     frame_j = jnp.int32(frame)
 
     progress = ProgressReporter(total_frames // 25, cfg.seeds, quiet=quiet, start_episode=frame // 25)
