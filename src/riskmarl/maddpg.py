@@ -381,7 +381,7 @@ class Trainer:
 
         One MLP call per critic, not a vmap over the stack: vmapped, each hidden layer comes out
         agent-minor and is transposed to agent-major, a copy of every activation that makes a
-        round 3-5% slower on CPU (README, Performance)."""
+        round 1-5% slower on CPU (README, Performance)."""
         kinds, agents = jax.tree_util.tree_leaves(critics)[0].shape[:2]
         one = lambda k, i: mlp_apply(Trainer.one_critic(critics, k, i), inp)[..., 0]  # noqa: E731
         return jnp.stack([jnp.stack([one(k, i) for i in range(agents)]) for k in range(kinds)])
