@@ -11,9 +11,12 @@ product of the round (forward, weight-gradient and input-gradient, of every laye
 actor and critic, batched over the seeds) as a jitted call of its own at its own shape,
 in every operand layout that forms it and compiled both ways the training program could
 be (XLA's defaults and its options, ``riskmarl.xla_options``), the fastest taken, summed.
-Shapes differ in rate here (8 seeds of a 64x64 layer's forward product runs at ~100-180
-GFLOP/s, its weight gradient at ~50, a 64x5 layer's weight gradient as x^T @ dy at ~5 and
-as (dy^T @ x)^T at ~35), so one rate for all would misstate the floor.
+The native kernels (riskmarl.kernels) count too, without the epilogues they fuse in: at a
+64-wide layer they form the products 1.5-2.5x faster than XLA, so a floor of XLA's products
+alone would be no floor. Shapes differ in rate here (8 seeds of a 64x64 layer's forward
+product runs at ~170 GFLOP/s by XLA and ~270 natively, its weight gradient at ~50 by XLA, a
+64x5 layer's weight gradient as x^T @ dy at ~5 and as (dy^T @ x)^T at ~35), so one rate for
+all would misstate the floor.
 
     python benchmarks/train_throughput.py            # full table
     python benchmarks/train_throughput.py --quick    # smoke run
@@ -56,18 +59,24 @@ def matmul_floor(matmuls: list, batch: int, reps: int = 20):
     ``networks.mlp_matmuls``), each done ``batch`` times at once as under vmap over seeds: the
     seconds they take when each is a jitted call of its own, back to back, at its own shape
     (best of 3). Each is timed in every operand layout that forms it (a weight gradient as
-    x^T @ dy or as (dy^T @ x)^T) and compiled both as XLA compiles by default and with the
-    training program's options; the fastest counts."""
+    x^T @ dy or as (dy^T @ x)^T), compiled both as XLA compiles by default and with the
+    training program's options, and by the native kernels where they apply (riskmarl.kernels,
+    without the bias, ReLU or mask they fuse in); the fastest counts."""
     import collections
 
     import jax
+    import jax.numpy as jnp
 
+    from riskmarl import kernels
     from riskmarl.xla_options import training_compiler_options
 
     # (lhs axes, rhs axes, dimension numbers) of x @ W, x^T @ dy or dy^T @ x, and dy @ W^T
     forms = {"forward": [("rk", "kn", (((2,), (1,)), ((0,), (0,))))],
              "weight_grad": [("rk", "rn", (((1,), (1,)), ((0,), (0,)))), ("rn", "rk", (((1,), (1,)), ((0,), (0,))))],
              "input_grad": [("rn", "kn", (((2,), (2,)), ((0,), (0,))))]}
+    native = {"forward": lambda x, w, dy: kernels.forward(x, w, jnp.zeros(w.shape[1:], w.dtype), False),
+              "weight_grad": lambda x, w, dy: kernels.backward(x, w, dy, False, False, True)[1],
+              "input_grad": lambda x, w, dy: kernels.backward(x, w, dy, False, True, False)[0]}
     timed = []
     for (kind, rows, k, n), count in collections.Counter(matmuls).items():
         size = {"r": rows, "k": k, "n": n}
@@ -77,8 +86,12 @@ def matmul_floor(matmuls: list, batch: int, reps: int = 20):
             y = jax.random.normal(jax.random.PRNGKey(1), (batch,) + tuple(size[c] for c in b))
             for options in ({}, training_compiler_options()):
                 f = jax.jit(lambda x, y, dims=dims: jax.lax.dot_general(x, y, dims), compiler_options=options)
-                f(x, y).block_until_ready()
-                calls.append((f, x, y))
+                calls.append((f, (x, y)))
+        args = [jax.random.normal(jax.random.PRNGKey(i), (batch,) + s) for i, s in enumerate([(rows, k), (k, n), (rows, n)])]
+        if kernels.applies(args[0][0], args[1][0], args[1][0, 0]):
+            calls.append((jax.jit(jax.vmap(native[kind])), tuple(args)))
+        for f, a in calls:
+            jax.block_until_ready(f(*a))
         timed.append((calls, count))
 
     def floor() -> float:
@@ -86,11 +99,11 @@ def matmul_floor(matmuls: list, batch: int, reps: int = 20):
         for calls, count in timed:
             best = float("inf")
             for _ in range(3):
-                for f, x, y in calls:
+                for f, args in calls:
                     t = time.perf_counter()
                     for _ in range(reps):
-                        out = f(x, y)
-                    out.block_until_ready()
+                        out = f(*args)
+                    jax.block_until_ready(out)
                     best = min(best, time.perf_counter() - t)
             total += count * best / reps
         return total

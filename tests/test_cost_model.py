@@ -1,5 +1,6 @@
 """The FLOP model of an update round (Trainer.update_matmuls) is exact: it equals the FLOPs of
-every dot_general JAX traces for the update, loops counted as often as they run."""
+every product JAX traces for the update (dot_general, and the native dense kernels' calls),
+loops counted as often as they run, with the native kernels on and off."""
 
 import math
 
@@ -8,7 +9,17 @@ import jax.extend.core
 import jax.numpy as jnp
 import pytest
 
+from riskmarl import kernels
 from riskmarl.maddpg import Config, Trainer
+
+
+def kernel_flops(eqn) -> int:
+    """A riskmarl_dense_* call: act(x) @ w forward; backward x^T g (``_params``), g @ w^T
+    (``_input``) or both."""
+    x, w = eqn.invars[0].aval.shape, eqn.invars[1].aval.shape
+    product = 2 * math.prod(x) * w[-1]
+    name = eqn.params["target_name"]
+    return product if "forward" in name or name.endswith(("_params", "_input")) else 2 * product
 
 
 def traced_dot_flops(jaxpr) -> int:
@@ -18,6 +29,8 @@ def traced_dot_flops(jaxpr) -> int:
             (contract, _), _ = eqn.params["dimension_numbers"]
             lhs = eqn.invars[0].aval.shape
             total += 2 * math.prod(eqn.outvars[0].aval.shape) * math.prod(lhs[i] for i in contract)
+        if eqn.primitive.name == "ffi_call" and eqn.params["target_name"].startswith("riskmarl_dense"):
+            total += kernel_flops(eqn)
         assert eqn.primitive.name not in ("while", "cond"), "trip counts unknown to this count"
         repeat = eqn.params.get("length", 1) if eqn.primitive.name == "scan" else 1
         for p in eqn.params.values():
@@ -42,7 +55,11 @@ RC = dict(algo="rc-maddpg", delta=(0.1,))
     {**RC, "constraint": "actor", "actor_variance": "state"},
     {**RC, "constraint": "actor", "actor_variance": "step", "variance_estimate": "rollout", "adversaries": 2},
 ])
-def test_update_flops_equal_the_traced_matmuls(extra):
+@pytest.mark.parametrize("native", ["1", "0"])
+def test_update_flops_equal_the_traced_matmuls(extra, native, monkeypatch):
+    monkeypatch.setenv(kernels.SWITCH, native)
+    kernels.available.cache_clear()
+    assert native == "0" or kernels.available(), "the native kernels should build on this machine"
     tr = Trainer(Config(**{**SMALL, **extra}))
     run = tr.init(jnp.int32(0))
     jaxpr = jax.make_jaxpr(tr.update)(run).jaxpr

@@ -22,7 +22,7 @@ import optax
 
 from riskmarl import prng, risk
 from riskmarl.keepaway import ACTION_DIM, EnvState, KeepAway, float_dtype
-from riskmarl.networks import matmul_flops, mlp_apply, mlp_from_first, mlp_init, mlp_matmuls
+from riskmarl.networks import dense, matmul_flops, mlp_apply, mlp_from_first, mlp_init, mlp_matmuls
 from riskmarl.replay import Replay, replay_add, replay_init, replay_sample
 
 
@@ -536,7 +536,7 @@ class Trainer:
             parts = []
             for i, r in enumerate(own_rows):
                 critic = self.one_critic(critics, kind, i)
-                base = x_batch @ critic[0]["w"] + critic[0]["b"]
+                base = dense(x_batch, critic[0]["w"], critic[0]["b"])
                 parts.append((critic, base, critic[0]["w"][r : r + ACTION_DIM]))
             return parts
 

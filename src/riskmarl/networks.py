@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
+
+from riskmarl import kernels
 
 
 def mlp_init(key: jax.Array, sizes: tuple[int, ...], dtype) -> list[dict]:
@@ -25,36 +29,56 @@ def mlp_from_first(layers: list[dict], pre: jax.Array) -> jax.Array:
     """The MLP's output from its first layer's pre-activation ``x @ w + b``, for callers that
     form that product their own way."""
     for layer in layers[1:]:
-        pre = dense(jax.nn.relu(pre), layer["w"], layer["b"])
+        pre = dense(pre, layer["w"], layer["b"], relu_in=True)
     return pre
 
 
-@jax.custom_vjp
-def dense(x: jax.Array, w: jax.Array, b: jax.Array) -> jax.Array:
-    """``x @ w + b`` over any leading axes of ``x``, with the backward pass below."""
-    return x @ w + b
+def dense(x: jax.Array, w: jax.Array, b: jax.Array, relu_in: bool = False) -> jax.Array:
+    """``act(x) @ w + b`` over any leading axes of ``x``, act = ReLU if ``relu_in`` else the
+    identity. The ReLU belongs to the input so that both passes fuse it into a product: the
+    forward pass applies it as it reads ``x``, the backward pass masks ``dx`` as it writes it."""
+    return _dense(x, w, b, relu_in)
 
 
-def _dense_fwd(x, w, b):
-    return x.value @ w.value + b.value, (x.value, w.value, x.perturbed, w.perturbed, b.perturbed)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def _dense(x, w, b, relu_in):
+    if kernels.applies(x, w, b):
+        return kernels.forward(x, w, b, relu_in)
+    return (jax.nn.relu(x) if relu_in else x) @ w + b
 
 
-def _dense_bwd(res, g):
-    """Autodiff's gradients, formed as XLA:CPU does them fastest: a layer narrower than its input
-    (64 -> 5 or 1) gets its weight gradient as (g^T x)^T, 7x faster for batch 1024 than x^T g
-    (README, Performance); the barrier keeps XLA from folding the transpose back. Gradients of
-    inputs without a tangent (observations, the critics' inputs) are not formed at all."""
-    x, w, x_perturbed, w_perturbed, b_perturbed = res
+def _dense_fwd(x, w, b, relu_in):
+    out = _dense(x.value, w.value, b.value, relu_in)
+    return out, (x.value, w.value, b.value, x.perturbed, w.perturbed, b.perturbed)
+
+
+def _dense_bwd(relu_in, res, g):
+    """Autodiff's gradients, by the native kernels where they apply, else formed as XLA:CPU does
+    them fastest: a layer narrower than its input (64 -> 5 or 1) gets its weight gradient as
+    (g^T x)^T, 7x faster for batch 1024 than x^T g (README, Performance); the barrier keeps XLA
+    from folding the transpose back. Gradients of inputs without a tangent (observations, the
+    critics' inputs) are not formed at all."""
+    x, w, b, x_perturbed, w_perturbed, b_perturbed = res
+    if kernels.applies(x, w, b) and (x_perturbed or w_perturbed):
+        dx, dw, db = kernels.backward(x, w, g, relu_in, x_perturbed, w_perturbed)
+        if db is None and b_perturbed:
+            db = g.sum(tuple(range(x.ndim - 1)))
+        return dx, dw, (db if b_perturbed else None)
     lead = tuple(range(x.ndim - 1))
+    a = jax.nn.relu(x) if relu_in else x
     dw = None
     if w_perturbed and w.shape[1] < w.shape[0]:
-        dw = jax.lax.optimization_barrier(jnp.tensordot(g, x, axes=(lead, lead))).T
+        dw = jax.lax.optimization_barrier(jnp.tensordot(g, a, axes=(lead, lead))).T
     elif w_perturbed:
-        dw = jnp.tensordot(x, g, axes=(lead, lead))
-    return (g @ w.T if x_perturbed else None), dw, (g.sum(lead) if b_perturbed else None)
+        dw = jnp.tensordot(a, g, axes=(lead, lead))
+    dx = None
+    if x_perturbed:
+        dx = g @ w.T
+        dx = jnp.where(x > 0, dx, 0.0) if relu_in else dx
+    return dx, dw, (g.sum(lead) if b_perturbed else None)
 
 
-dense.defvjp(_dense_fwd, _dense_bwd, symbolic_zeros=True)
+_dense.defvjp(_dense_fwd, _dense_bwd, symbolic_zeros=True)
 
 
 def mlp_matmuls(sizes: tuple[int, ...], batch: int, weight_grad: bool = False, input_grad: bool = False) -> list:

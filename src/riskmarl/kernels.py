@@ -1,0 +1,109 @@
+"""Native CPU kernels for dense layers: ``dense_kernels.cc`` through XLA's FFI.
+
+XLA:CPU forms a layer's product at about half of what this machine's cores can do at these
+shapes, and then makes separate passes over memory for the bias, the ReLU and its mask
+(README, Performance). The kernels here do the product with those steps fused into it. They
+are compiled with the system's C++ compiler the first time a process needs them and cached
+(``$RISKMARL_CACHE_DIR``, default ``~/.cache/riskmarl``), and used for float32 on the CPU
+backend of an x86-64 machine with AVX-512. Everywhere else, or with
+``RISKMARL_NATIVE_KERNELS=0``, or if the compiler is missing, ``riskmarl.networks`` uses
+plain XLA; the two agree to float32 rounding (tests/test_networks.py).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+SOURCE = Path(__file__).with_name("dense_kernels.cc")
+SWITCH = "RISKMARL_NATIVE_KERNELS"
+MIN_WIDTH = 16
+TARGETS = tuple(f"riskmarl_dense_{what}{relu}{part}" for what, parts in (("forward", ("",)), ("backward", ("", "_params", "_input")))
+                for relu in ("", "_relu") for part in parts)
+
+
+def cache_dir() -> Path:
+    """Where the compiled library is kept."""
+    if os.environ.get("RISKMARL_CACHE_DIR"):
+        return Path(os.environ["RISKMARL_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "riskmarl"
+
+
+def _compile() -> Path:
+    """The library for this source, jaxlib and compiler, built if not cached (atomically, so
+    processes building at once do not see each other's half-written file)."""
+    import jaxlib
+
+    cxx = os.environ.get("CXX", "c++")
+    tag = hashlib.sha256(SOURCE.read_bytes() + f"{jaxlib.__version__} {cxx}".encode()).hexdigest()[:16]
+    out = cache_dir() / f"dense_kernels-{tag}.so"
+    if out.exists():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".so.tmp")
+    os.close(fd)
+    try:
+        subprocess.run([cxx, "-O3", "-std=c++17", "-shared", "-fPIC", "-w", "-I", jax.ffi.include_dir(), str(SOURCE),
+                        "-o", tmp], check=True, capture_output=True, text=True)
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return out
+
+
+@functools.cache
+def available() -> bool:
+    """Whether the kernels can run here (compiling them on the first call)."""
+    if os.environ.get(SWITCH, "1") == "0" or platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    try:
+        lib = ctypes.CDLL(str(_compile()))
+    except (OSError, subprocess.CalledProcessError) as e:
+        detail = getattr(e, "stderr", None) or str(e)
+        warnings.warn(f"riskmarl: native CPU kernels not built, using XLA's products ({detail.strip()[:300]})",
+                      stacklevel=2)
+        return False
+    if not lib.riskmarl_dense_supported():
+        return False
+    for name in TARGETS:
+        jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, name)), platform="cpu")
+    return True
+
+
+def applies(x: jax.Array, w: jax.Array, b: jax.Array) -> bool:
+    """Whether ``dense(x, w, b)`` runs on the kernels: float32 on the CPU backend, one layer's
+    weight (K, N) and bias (N,) (vmap adds the batch axes), N >= 16, and the kernels available.
+    The kernels vectorise over N; XLA does a narrower layer (a critic's 1 output, an actor's 5)
+    faster."""
+    return (jax.default_backend() == "cpu" and w.ndim == 2 and b.ndim == 1 and x.ndim >= 1 and w.shape[1] >= MIN_WIDTH
+            and x.shape[-1] == w.shape[0] and b.shape[0] == w.shape[1]
+            and all(a.dtype == jnp.float32 for a in (x, w, b)) and available())
+
+
+def forward(x: jax.Array, w: jax.Array, b: jax.Array, relu_in: bool) -> jax.Array:
+    """``act(x) @ w + b``, act = ReLU if ``relu_in`` else the identity."""
+    name = "riskmarl_dense_forward_relu" if relu_in else "riskmarl_dense_forward"
+    out = jax.ShapeDtypeStruct(x.shape[:-1] + (w.shape[1],), x.dtype)
+    return jax.ffi.ffi_call(name, out, vmap_method="expand_dims")(x, w, b)
+
+
+def backward(x: jax.Array, w: jax.Array, g: jax.Array, relu_in: bool, need_dx: bool, need_params: bool):
+    """Gradients of ``forward`` for the output gradient ``g``: (dx, dw, db), None where not asked."""
+    part = "" if need_dx and need_params else "_input" if need_dx else "_params"
+    name = "riskmarl_dense_backward" + ("_relu" if relu_in else "") + part
+    outs = ([jax.ShapeDtypeStruct(x.shape, x.dtype)] if need_dx else []) + (
+        [jax.ShapeDtypeStruct(w.shape, w.dtype), jax.ShapeDtypeStruct(w.shape[1:], w.dtype)] if need_params else [])
+    res = iter(jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(x, w, g))
+    dx = next(res) if need_dx else None
+    return (dx, *res) if need_params else (dx, None, None)
