@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
+import math
 import os
 import platform
 import subprocess
@@ -28,6 +29,7 @@ import jax.numpy as jnp
 SOURCE = Path(__file__).with_name("dense_kernels.cc")
 SWITCH = "RISKMARL_NATIVE_KERNELS"
 MIN_WIDTH = 16
+MIN_ROWS = 64
 TARGETS = tuple(f"riskmarl_dense_{what}{relu}{part}" for what, parts in (("forward", ("",)), ("backward", ("", "_params", "_input")))
                 for relu in ("", "_relu") for part in parts)
 
@@ -83,10 +85,13 @@ def available() -> bool:
 
 def applies(x: jax.Array, w: jax.Array, b: jax.Array) -> bool:
     """Whether ``dense(x, w, b)`` runs on the kernels: float32 on the CPU backend, one layer's
-    weight (K, N) and bias (N,) (vmap adds the batch axes), N >= 16, and the kernels available.
-    The kernels vectorise over N; XLA does a narrower layer (a critic's 1 output, an actor's 5)
-    faster."""
+    weight (K, N) and bias (N,) (vmap adds the batch axes), N >= 16, at least 64 rows, and the
+    kernels available. The kernels vectorise over N, so XLA does a narrower layer (a critic's 1
+    output, an actor's 5) faster; and for a few rows (an environment frame's actions) the call
+    and its threads cost more than the arithmetic."""
+    rows = math.prod(x.shape[:-1])
     return (jax.default_backend() == "cpu" and w.ndim == 2 and b.ndim == 1 and x.ndim >= 1 and w.shape[1] >= MIN_WIDTH
+            and rows >= MIN_ROWS
             and x.shape[-1] == w.shape[0] and b.shape[0] == w.shape[1]
             and all(a.dtype == jnp.float32 for a in (x, w, b)) and available())
 

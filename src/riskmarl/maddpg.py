@@ -470,11 +470,14 @@ class Trainer:
             _, new_state, rewards, done, _ = self.env.step_to(fresh_t, state, actions)
             ep_ret = ep_ret + rewards
             finished = jnp.where(done, ep_ret, 0.0)
-            return (new_state, jnp.where(done, 0.0, ep_ret)), (state, actions, finished, done)
+            # the frame's output is the state after it, not before: a scan that outputs its
+            # carry's old value copies the whole carry every frame
+            return (new_state, jnp.where(done, 0.0, ep_ret)), (new_state, actions, finished, done)
 
-        (env_state, ep_ret), (states, actions, finished, done) = jax.lax.scan(
+        (env_state, ep_ret), (after, actions, finished, done) = jax.lax.scan(
             frame, (run.env_state, run.episode_return), (noise, fresh)
         )
+        states = jax.tree_util.tree_map(lambda s0, s: jnp.concatenate([s0[None], s[:-1]]), run.env_state, after)
         run = dataclasses.replace(
             run, env_state=env_state, episode_return=ep_ret, replay=replay_add(run.replay, states, actions), key=key
         )
