@@ -31,7 +31,7 @@ def _close(got, want, scale=1.0):
 
 
 @pytest.mark.parametrize("k, n", [(64, 5), (64, 1), (19, 64), (8, 8), (64, 64), (37, 70), (5, 16)])
-@pytest.mark.parametrize("lead", [(32,), (3, 33), (1,)])
+@pytest.mark.parametrize("lead", [(70,), (3, 33), (1,)])
 @pytest.mark.parametrize("relu_in", [False, True])
 def test_dense_gradients_equal_autodiffs(k, n, lead, relu_in, path):
     kx, kw, kb, kg = jax.random.split(jax.random.PRNGKey(0), 4)
@@ -39,7 +39,8 @@ def test_dense_gradients_equal_autodiffs(k, n, lead, relu_in, path):
     w = jax.random.normal(kw, (k, n))
     b = jax.random.normal(kb, (n,))
     g = jax.random.normal(kg, lead + (n,))
-    assert kernels.applies(x, w, b) == (path == "native" and n >= kernels.MIN_WIDTH)
+    native = path == "native" and n >= kernels.MIN_WIDTH and np.prod(lead) >= kernels.MIN_ROWS
+    assert kernels.applies(x, w, b) == native
     _close(dense(x, w, b, relu_in), _reference(x, w, b, relu_in), np.sqrt(k))
     for argnums in [(0, 1, 2), (1, 2), (0,), (2,)]:
         got = jax.grad(lambda *a: jnp.sum(dense(*a, relu_in) * g), argnums=argnums)(x, w, b)
@@ -52,7 +53,7 @@ def test_dense_under_nested_vmap_with_shared_operands(path):
     """As the actor loss uses it: an outer vmap over seeds (everything batched) and an inner one
     over action samples that batches x but shares w and b, so the kernels see broadcast batch
     axes and the gradients of the shared operands are summed over the inner axis."""
-    seeds, samples, rows, k, n = 3, 4, 40, 64, 64
+    seeds, samples, rows, k, n = 3, 4, 80, 64, 64
     ks = jax.random.split(jax.random.PRNGKey(3), 4)
     x = jax.random.normal(ks[0], (seeds, samples, rows, k))
     w = jax.random.normal(ks[1], (seeds, k, n)) / 8
@@ -72,7 +73,7 @@ def test_dense_under_nested_vmap_with_shared_operands(path):
 def test_mlp_gradients_under_vmap_and_jit_equal_autodiffs(path):
     """The way the trainer uses it: per-seed parameters under vmap, compiled with the training
     program's options."""
-    seeds, batch = 3, 64
+    seeds, batch = 3, 100
     params = jax.vmap(lambda k: mlp_init(k, (10, 16, 16, 5), jnp.float32))(jax.random.split(jax.random.PRNGKey(1), seeds))
     x = jax.random.normal(jax.random.PRNGKey(2), (seeds, batch, 10))
 
@@ -91,7 +92,7 @@ def test_mlp_gradients_under_vmap_and_jit_equal_autodiffs(path):
 
 def test_native_kernels_are_deterministic(path):
     """Same inputs, bitwise the same gradients (the split into tasks depends on shapes only)."""
-    x = jax.random.normal(jax.random.PRNGKey(4), (2, 1000, 64))
+    x = jax.random.normal(jax.random.PRNGKey(4), (2, 1000, 64))  # 1000 rows: chunks of 256 and a partial one
     w = jax.random.normal(jax.random.PRNGKey(5), (2, 64, 64))
     b = jnp.zeros((2, 64))
     f = jax.jit(jax.vmap(jax.grad(lambda x, w, b: jnp.sum(jnp.sin(dense(x, w, b, True))), argnums=(0, 1, 2))))
