@@ -48,8 +48,13 @@ def _dense(x, w, b, relu_in):
 
 
 def _dense_fwd(x, w, b, relu_in):
-    out = _dense(x.value, w.value, b.value, relu_in)
-    return out, (x.value, w.value, b.value, x.perturbed, w.perturbed, b.perturbed)
+    """Keeps x for the native backward pass, act(x) for XLA's (which then need not form it again)."""
+    perturbed = (x.perturbed, w.perturbed, b.perturbed)
+    x, w, b = x.value, w.value, b.value
+    if kernels.applies(x, w, b):
+        return kernels.forward(x, w, b, relu_in), (x, w, b, *perturbed)
+    a = jax.nn.relu(x) if relu_in else x
+    return a @ w + b, (a, w, b, *perturbed)
 
 
 def _dense_bwd(relu_in, res, g):
@@ -58,23 +63,22 @@ def _dense_bwd(relu_in, res, g):
     (g^T x)^T, 7x faster for batch 1024 than x^T g (README, Performance); the barrier keeps XLA
     from folding the transpose back. Gradients of inputs without a tangent (observations, the
     critics' inputs) are not formed at all."""
-    x, w, b, x_perturbed, w_perturbed, b_perturbed = res
-    if kernels.applies(x, w, b) and (x_perturbed or w_perturbed):
-        dx, dw, db = kernels.backward(x, w, g, relu_in, x_perturbed, w_perturbed)
+    xa, w, b, x_perturbed, w_perturbed, b_perturbed = res  # x or act(x), as _dense_fwd kept it
+    lead = tuple(range(xa.ndim - 1))
+    if kernels.applies(xa, w, b) and (x_perturbed or w_perturbed):
+        dx, dw, db = kernels.backward(xa, w, g, relu_in, x_perturbed, w_perturbed)
         if db is None and b_perturbed:
-            db = g.sum(tuple(range(x.ndim - 1)))
+            db = g.sum(lead)
         return dx, dw, (db if b_perturbed else None)
-    lead = tuple(range(x.ndim - 1))
-    a = jax.nn.relu(x) if relu_in else x
     dw = None
     if w_perturbed and w.shape[1] < w.shape[0]:
-        dw = jax.lax.optimization_barrier(jnp.tensordot(g, a, axes=(lead, lead))).T
+        dw = jax.lax.optimization_barrier(jnp.tensordot(g, xa, axes=(lead, lead))).T
     elif w_perturbed:
-        dw = jnp.tensordot(a, g, axes=(lead, lead))
+        dw = jnp.tensordot(xa, g, axes=(lead, lead))
     dx = None
     if x_perturbed:
         dx = g @ w.T
-        dx = jnp.where(x > 0, dx, 0.0) if relu_in else dx
+        dx = jnp.where(xa > 0, dx, 0.0) if relu_in else dx
     return dx, dw, (g.sum(lead) if b_perturbed else None)
 
 
