@@ -64,6 +64,9 @@ def _compile() -> Path:
     return out
 
 
+_registered = None  # the library whose kernels XLA calls
+
+
 @functools.cache
 def available() -> bool:
     """Whether the kernels can run here (compiling them on the first call)."""
@@ -71,15 +74,18 @@ def available() -> bool:
         return False
     try:
         lib = ctypes.CDLL(str(_compile()))
-    except (OSError, subprocess.CalledProcessError) as e:
+    except (OSError, subprocess.CalledProcessError, AttributeError) as e:  # AttributeError: a jax without jax.ffi
         detail = getattr(e, "stderr", None) or str(e)
         warnings.warn(f"riskmarl: native CPU kernels not built, using XLA's products ({detail.strip()[:300]})",
                       stacklevel=2)
         return False
     if not lib.riskmarl_dense_supported():
         return False
-    for name in TARGETS:
-        jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, name)), platform="cpu")
+    global _registered
+    if _registered is None:  # XLA takes a target name once per process
+        for name in TARGETS:
+            jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, name)), platform="cpu")
+        _registered = lib
     return True
 
 
