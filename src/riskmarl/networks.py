@@ -40,21 +40,23 @@ def dense(x: jax.Array, w: jax.Array, b: jax.Array, relu_in: bool = False) -> ja
     return _dense(x, w, b, relu_in)
 
 
+def _forward(x, w, b, relu_in):
+    """The layer's output and what its backward pass keeps: x for the native kernels, act(x)
+    for XLA's (which then need not form it again)."""
+    if kernels.applies(x, w, b):
+        return kernels.forward(x, w, b, relu_in), x
+    a = jax.nn.relu(x) if relu_in else x
+    return a @ w + b, a
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
 def _dense(x, w, b, relu_in):
-    if kernels.applies(x, w, b):
-        return kernels.forward(x, w, b, relu_in)
-    return (jax.nn.relu(x) if relu_in else x) @ w + b
+    return _forward(x, w, b, relu_in)[0]
 
 
 def _dense_fwd(x, w, b, relu_in):
-    """Keeps x for the native backward pass, act(x) for XLA's (which then need not form it again)."""
-    perturbed = (x.perturbed, w.perturbed, b.perturbed)
-    x, w, b = x.value, w.value, b.value
-    if kernels.applies(x, w, b):
-        return kernels.forward(x, w, b, relu_in), (x, w, b, *perturbed)
-    a = jax.nn.relu(x) if relu_in else x
-    return a @ w + b, (a, w, b, *perturbed)
+    out, kept = _forward(x.value, w.value, b.value, relu_in)
+    return out, (kept, w.value, b.value, x.perturbed, w.perturbed, b.perturbed)
 
 
 def _dense_bwd(relu_in, res, g):
@@ -63,23 +65,22 @@ def _dense_bwd(relu_in, res, g):
     (g^T x)^T, 7x faster for batch 1024 than x^T g (README, Performance); the barrier keeps XLA
     from folding the transpose back. Gradients of inputs without a tangent (observations, the
     critics' inputs) are not formed at all."""
-    xa, w, b, x_perturbed, w_perturbed, b_perturbed = res  # x or act(x), as _dense_fwd kept it
+    xa, w, b, x_perturbed, w_perturbed, b_perturbed = res  # x or act(x), as _forward kept it
     lead = tuple(range(xa.ndim - 1))
+    dx = dw = db = None
     if kernels.applies(xa, w, b) and (x_perturbed or w_perturbed):
         dx, dw, db = kernels.backward(xa, w, g, relu_in, x_perturbed, w_perturbed)
-        if db is None and b_perturbed:
-            db = g.sum(lead)
-        return dx, dw, (db if b_perturbed else None)
-    dw = None
-    if w_perturbed and w.shape[1] < w.shape[0]:
-        dw = jax.lax.optimization_barrier(jnp.tensordot(g, xa, axes=(lead, lead))).T
-    elif w_perturbed:
-        dw = jnp.tensordot(xa, g, axes=(lead, lead))
-    dx = None
-    if x_perturbed:
-        dx = g @ w.T
-        dx = jnp.where(xa > 0, dx, 0.0) if relu_in else dx
-    return dx, dw, (g.sum(lead) if b_perturbed else None)
+    else:
+        if w_perturbed and w.shape[1] < w.shape[0]:
+            dw = jax.lax.optimization_barrier(jnp.tensordot(g, xa, axes=(lead, lead))).T
+        elif w_perturbed:
+            dw = jnp.tensordot(xa, g, axes=(lead, lead))
+        if x_perturbed:
+            dx = g @ w.T
+            dx = jnp.where(xa > 0, dx, 0.0) if relu_in else dx
+    if b_perturbed and db is None:
+        db = g.sum(lead)
+    return dx, dw, (db if b_perturbed else None)
 
 
 _dense.defvjp(_dense_fwd, _dense_bwd, symbolic_zeros=True)
