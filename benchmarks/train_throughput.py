@@ -18,6 +18,11 @@ product runs at ~170 GFLOP/s by XLA and ~270 natively, its weight gradient at ~5
 64x5 layer's weight gradient as x^T @ dy at ~5 and as (dy^T @ x)^T at ~35), so one rate for
 all would misstate the floor.
 
+The machine is shared and its contention comes in bursts, so both sides are best-of timings:
+a round's cost is the median of 5 timings, each the fastest of 5 runs of 10 rounds, and each
+timing is followed by a measurement of the floor (each product the fastest of 3 runs); the
+ratio is the median of the 5 pairs' ratios. The median run's cost and ratio are printed too.
+
     python benchmarks/train_throughput.py            # full table
     python benchmarks/train_throughput.py --quick    # smoke run
     python benchmarks/train_throughput.py --json out.json
@@ -39,7 +44,8 @@ import sys
 import time
 
 BENCHMARL_FPS = (2000, 2650)
-REPEATS = 5  # timed chunks per configuration, each followed by a matmul measurement
+REPEATS = 5  # timings of a round per configuration, each followed by a measurement of the floor
+CHUNKS = 5  # a timing of a round is the fastest of this many runs of rounds / CHUNKS rounds
 
 
 def variant_config(name: str) -> dict:
@@ -128,19 +134,27 @@ def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: i
     frame = jnp.int32(0)
     runs, frame, _ = step(runs, frame, 11)  # fills past warm-up and compiles
     jax.block_until_ready(runs)
-    runs, frame, _ = step(runs, frame, rounds)  # compiles the timed length
+    chunk = max(1, rounds // CHUNKS)
+    runs, frame, _ = step(runs, frame, chunk)  # compiles the timed length
     jax.block_until_ready(runs)
     flops = tr.update_flops()
     measure_floor = matmul_floor(tr.update_matmuls(), seeds)
-    # the machine is shared: alternate the two measurements and keep the median of each pair's ratio
-    rounds_s, floors, ratios = [], [], []
+    # The machine is shared: alternate the two measurements and keep the median of each pair's
+    # ratio. Its contention comes in bursts, and the floor takes each product's fastest of three
+    # short runs, so a round is timed the same way, as its fastest of CHUNKS short runs; the
+    # median run is reported too.
+    rounds_s, medians, floors = [], [], []
     for _ in range(REPEATS):
-        t = time.perf_counter()
-        runs, frame, _ = step(runs, frame, rounds)
-        jax.block_until_ready(runs)
-        rounds_s.append((time.perf_counter() - t) / rounds)
+        runs_s = []
+        for _ in range(CHUNKS):
+            t = time.perf_counter()
+            runs, frame, _ = step(runs, frame, chunk)
+            jax.block_until_ready(runs)
+            runs_s.append((time.perf_counter() - t) / chunk)
+        rounds_s.append(min(runs_s))
+        medians.append(float(np.median(runs_s)))
         floors.append(measure_floor())
-        ratios.append(rounds_s[-1] / floors[-1])
+    ratios = [r / f for r, f in zip(rounds_s, floors)]
     per_round, floor = float(np.median(rounds_s)), float(np.median(floors))
     rate = flops * seeds / floor / 1e9
     fps_seed = cfg.train_every / per_round
@@ -150,6 +164,8 @@ def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: i
         "gflop_per_round_per_seed": flops / 1e9, "achieved_gflops": flops * seeds / per_round / 1e9,
         "matmul_gflops": rate, "cost_over_floor": float(np.median(ratios)),
         "cost_over_floor_range": [float(min(ratios)), float(max(ratios))],
+        "ms_per_round_median_run": float(np.median(medians)) * 1e3,
+        "cost_over_floor_median_run": float(np.median([m / f for m, f in zip(medians, floors)])),
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2,
     }
 
@@ -182,7 +198,8 @@ def main() -> None:
               f"{x['frames_per_s_total']:>8,.0f} total  {x['ms_per_round']:7.2f} ms/round (floor {x['floor_ms']:.2f})  "
               f"{x['gflop_per_round_per_seed']:.3f} GFLOP/round/seed  achieved {x['achieved_gflops']:5.1f} GFLOP/s  "
               f"matmul {x['matmul_gflops']:5.1f} GFLOP/s  cost/floor {x['cost_over_floor']:.2f} "
-              f"({x['cost_over_floor_range'][0]:.2f}-{x['cost_over_floor_range'][1]:.2f})  "
+              f"({x['cost_over_floor_range'][0]:.2f}-{x['cost_over_floor_range'][1]:.2f}; median run "
+              f"{x['cost_over_floor_median_run']:.2f})  "
               f"peak {x['peak_rss_gb']:.2f} GB", flush=True)
     import jax
 

@@ -15,10 +15,13 @@ from riskmarl.maddpg import Config, Trainer
 
 def kernel_flops(eqn) -> int:
     """A riskmarl_dense_* call: act(x) @ w forward; backward x^T g (``_params``), g @ w^T
-    (``_input``) or both."""
-    x, w = eqn.invars[0].aval.shape, eqn.invars[1].aval.shape
-    product = 2 * math.prod(x) * w[-1]
+    (``_input``) or both. A riskmarl_mlp_forward call: every layer's forward product."""
+    shapes = [v.aval.shape for v in eqn.invars]
     name = eqn.params["target_name"]
+    if name == "riskmarl_mlp_forward":
+        rows = math.prod(shapes[0][:-1])
+        return sum(2 * rows * w[-2] * w[-1] for w in shapes[1::2])
+    product = 2 * math.prod(shapes[0]) * shapes[1][-1]
     return product if "forward" in name or name.endswith(("_params", "_input")) else 2 * product
 
 
@@ -29,7 +32,7 @@ def traced_dot_flops(jaxpr) -> int:
             (contract, _), _ = eqn.params["dimension_numbers"]
             lhs = eqn.invars[0].aval.shape
             total += 2 * math.prod(eqn.outvars[0].aval.shape) * math.prod(lhs[i] for i in contract)
-        if eqn.primitive.name == "ffi_call" and eqn.params["target_name"].startswith("riskmarl_dense"):
+        if eqn.primitive.name == "ffi_call" and eqn.params["target_name"].startswith("riskmarl_"):
             total += kernel_flops(eqn)
         assert eqn.primitive.name not in ("while", "cond"), "trip counts unknown to this count"
         repeat = eqn.params.get("length", 1) if eqn.primitive.name == "scan" else 1

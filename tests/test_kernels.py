@@ -36,6 +36,6 @@ def test_the_build_is_cached(fresh):
     kernels.available.cache_clear()
     assert kernels.available() and sorted(fresh.iterdir()) == built
     assert kernels.applies(jnp.ones((100, 64)), jnp.ones((64, 64)), jnp.ones(64))
-    assert not kernels.applies(jnp.ones((100, 64)), jnp.ones((64, 5)), jnp.ones(5)), "narrow layers stay on XLA"
+    assert kernels.applies(jnp.ones((100, 64)), jnp.ones((64, 5)), jnp.ones(5)), "narrow layers too"
     assert not kernels.applies(jnp.ones((8, 64)), jnp.ones((64, 64)), jnp.ones(64)), "so do a few rows"
     assert jax.default_backend() == "cpu"

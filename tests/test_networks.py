@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from riskmarl import kernels
-from riskmarl.networks import dense, mlp_apply, mlp_init
+from riskmarl.networks import dense, mlp_apply, mlp_inference, mlp_init
 from riskmarl.xla_options import training_compiler_options
 
 
@@ -30,7 +30,7 @@ def _close(got, want, scale=1.0):
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5 * scale)
 
 
-@pytest.mark.parametrize("k, n", [(64, 5), (64, 1), (19, 64), (8, 8), (64, 64), (37, 70), (5, 16)])
+@pytest.mark.parametrize("k, n", [(64, 5), (64, 1), (19, 64), (8, 8), (64, 64), (37, 70), (5, 16), (37, 15), (20, 3)])
 @pytest.mark.parametrize("lead", [(70,), (3, 33), (1,)])
 @pytest.mark.parametrize("relu_in", [False, True])
 def test_dense_gradients_equal_autodiffs(k, n, lead, relu_in, path):
@@ -39,7 +39,7 @@ def test_dense_gradients_equal_autodiffs(k, n, lead, relu_in, path):
     w = jax.random.normal(kw, (k, n))
     b = jax.random.normal(kb, (n,))
     g = jax.random.normal(kg, lead + (n,))
-    native = path == "native" and n >= kernels.MIN_WIDTH and np.prod(lead) >= kernels.MIN_ROWS
+    native = path == "native" and np.prod(lead) >= kernels.MIN_ROWS
     assert kernels.applies(x, w, b) == native
     _close(dense(x, w, b, relu_in), _reference(x, w, b, relu_in), np.sqrt(k))
     for argnums in [(0, 1, 2), (1, 2), (0,), (2,)]:
@@ -49,11 +49,12 @@ def test_dense_gradients_equal_autodiffs(k, n, lead, relu_in, path):
             _close(a, e, np.sqrt(max(lead[-1], n)))
 
 
-def test_dense_under_nested_vmap_with_shared_operands(path):
+@pytest.mark.parametrize("n", [64, 5])
+def test_dense_under_nested_vmap_with_shared_operands(n, path):
     """As the actor loss uses it: an outer vmap over seeds (everything batched) and an inner one
     over action samples that batches x but shares w and b, so the kernels see broadcast batch
     axes and the gradients of the shared operands are summed over the inner axis."""
-    seeds, samples, rows, k, n = 3, 4, 80, 64, 64
+    seeds, samples, rows, k = 3, 4, 80, 64
     ks = jax.random.split(jax.random.PRNGKey(3), 4)
     x = jax.random.normal(ks[0], (seeds, samples, rows, k))
     w = jax.random.normal(ks[1], (seeds, k, n)) / 8
@@ -100,3 +101,51 @@ def test_native_kernels_are_deterministic(path):
     for _ in range(3):
         for a, e in zip(f(x, w, b), first):
             np.testing.assert_array_equal(a, e)
+
+
+@pytest.mark.parametrize("k, n", [(5, 64), (64, 5), (37, 70)])
+@pytest.mark.parametrize("relu_in", [False, True])
+def test_dense_with_an_addend_equals_autodiffs(k, n, relu_in, path):
+    """``add`` completes a pre-activation formed in parts (the actor loss's critics): under a vmap
+    over seeds its gradient is the output's, and the others are as without it."""
+    ks = jax.random.split(jax.random.PRNGKey(6), 5)
+    x, w, b = (jax.random.normal(ks[0], (3, 100, k)), jax.random.normal(ks[1], (3, k, n)), jax.random.normal(ks[2], (3, n)))
+    add, g = jax.random.normal(ks[3], (3, 100, n)), jax.random.normal(ks[4], (3, 100, n))
+
+    def run(apply):
+        loss = lambda x, w, b, a, g: jnp.sum(apply(x, w, b, a) * g)  # noqa: E731
+        return jax.jit(jax.vmap(jax.value_and_grad(loss, argnums=(0, 1, 2, 3))))(x, w, b, add, g)
+
+    (got_v, got_g), (want_v, want_g) = (run(lambda x, w, b, a: dense(x, w, b, relu_in, add=a)),
+                                        run(lambda x, w, b, a: _reference(x, w, b, relu_in) + a))
+    _close(got_v, want_v, 100.0)
+    for a, e in zip(got_g, want_g):
+        _close(a, e, 30.0)
+    only_x = jax.vmap(jax.grad(lambda x, w, b, a, g: jnp.sum(dense(x, w, b, relu_in, add=a) * g)))(x, w, b, add, g)
+    _close(only_x, want_g[0], 30.0)
+
+
+@pytest.mark.parametrize("sizes, lead", [((8, 64, 64, 5), ()), ((19, 64, 64, 1), (3,)), ((10, 16, 70, 3), (2, 5)),
+                                         ((7, 5), (1,)), ((4, 20, 20, 20, 20, 2), ())])
+def test_mlp_inference_is_mlp_apply(sizes, lead, path):
+    """An environment frame's few rows, as the frame loop runs them (vmapped over seeds, jitted):
+    in one native call, the same outputs as layer by layer, and the same gradients if asked."""
+    seeds = 3
+    params = jax.vmap(lambda k: mlp_init(k, sizes, jnp.float32))(jax.random.split(jax.random.PRNGKey(7), seeds))
+    params = jax.tree_util.tree_map(lambda p: p + 0.1, params)  # nonzero biases
+    x = jax.random.normal(jax.random.PRNGKey(8), (seeds,) + lead + (sizes[0],))
+    one = jax.tree_util.tree_map(lambda p: p[0], params)
+    assert kernels.mlp_applies(x[0], one) == (path == "native")
+    got = jax.jit(jax.vmap(mlp_inference))(params, x)
+    want = jax.vmap(mlp_apply)(params, x)
+    _close(got, want, 10.0)
+    grads = lambda apply: jax.vmap(jax.grad(lambda p, x: jnp.sum(jnp.sin(apply(p, x))), argnums=(0, 1)))(params, x)  # noqa: E731
+    for a, e in zip(jax.tree_util.tree_leaves(grads(mlp_inference)), jax.tree_util.tree_leaves(grads(mlp_apply))):
+        _close(a, e, 10.0)
+
+
+def test_mlp_inference_takes_few_rows_only():
+    layers = mlp_init(jax.random.PRNGKey(0), (8, 64, 5), jnp.float32)
+    assert not kernels.mlp_applies(jnp.ones((kernels.MIN_ROWS, 8)), layers), "many rows: the dense kernels' threads"
+    assert not kernels.mlp_applies(jnp.ones((3, 7)), layers), "shapes that do not chain"
+    assert not kernels.mlp_applies(jnp.ones((3, 8), jnp.int32), layers)

@@ -68,3 +68,27 @@ def test_extreme_words_give_finite_noise(monkeypatch, word):
     for draw in (prng.uniform, prng.gumbel, prng.normal):
         x = np.asarray(draw(key, (4,), jnp.float32))
         assert np.all(np.isfinite(x)), draw.__name__
+
+
+@pytest.mark.parametrize("seed", [0, 1, 12345])
+def test_keys_indices_and_start_state_draws_are_jax_randoms(seed):
+    """The written-out draws give jax.random's values bit for bit, so the program's results do not
+    depend on which of the two draws them."""
+    assert jax.config.jax_threefry_partitionable, "jax.random's default stream"
+    key = jax.random.PRNGKey(seed)
+    for n in (1, 2, 3, 6, 100):
+        np.testing.assert_array_equal(np.asarray(prng.split(key, n)), np.asarray(jax.random.split(key, n)))
+    for data in (0, 1, 2, 7, 2**31 + 5):
+        np.testing.assert_array_equal(np.asarray(prng.fold_in(key, data)), np.asarray(jax.random.fold_in(key, data)))
+    for maxval in (1, 7, 1000, 25_600, 1_000_000, 2**31 - 1):
+        np.testing.assert_array_equal(np.asarray(jax.jit(lambda k, m: prng.randint(k, (1024,), m))(key, maxval)),
+                                      np.asarray(jax.random.randint(key, (1024,), 0, maxval)))
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    for shape, lo, hi in [((6, 2), -1.0, 1.0), ((1000,), 0.0, 1.0), ((), 0.0, 1.0)]:
+        np.testing.assert_array_equal(np.asarray(prng.uniform_range(key, shape, dtype, lo, hi)),
+                                      np.asarray(jax.random.uniform(key, shape, dtype, lo, hi)))
+    for k in jax.random.split(key, 20):
+        assert bool(prng.bernoulli(k, dtype)) == bool(jax.random.bernoulli(k))
+    batched = jax.vmap(lambda k: prng.randint(k, (16,), 100))(jax.random.split(key, 3))
+    for i, k in enumerate(jax.random.split(key, 3)):
+        np.testing.assert_array_equal(np.asarray(batched[i]), np.asarray(jax.random.randint(k, (16,), 0, 100)))

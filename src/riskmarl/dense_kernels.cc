@@ -10,7 +10,9 @@
 // Shapes (the Python side checks them): x (xb..., rows..., K), w (wb..., K, N), b (wb..., N),
 // with the leading batch dims of x and w broadcasting against each other to (ob...); the
 // output y is (ob..., rows..., N). The backward pass takes g = dL/dy and returns
-// dx (ob..., rows..., K) when asked, dw (ob..., K, N) and db (ob..., N).
+// dx (ob..., rows..., K) when asked, dw (ob..., K, N) and db (ob..., N). The forward pass may
+// add an addend c (y's shape), the rest of a pre-activation formed in parts. mlp_forward runs a
+// whole MLP for a few rows.
 
 #include <immintrin.h>
 
@@ -68,10 +70,11 @@ RISKMARL_AVX512 inline void outer_accumulate(__m512 (&acc)[R][NV], const float* 
 }
 
 // out[i, 0:n] = epilogue(sum_k a[i, k] * m[k, 0:n]) for R rows; n = 16 (NV - 1) + popcount(tail).
-// Epilogue: + bias (bias != null), or * (mask_src[i, :] > 0) (mask_src != null), or none.
+// Epilogue: + bias (bias != null); then, with src != null, * (src[i, :] > 0) if src_masks (the
+// ReLU's derivative) else + src[i, :] (an addend), src with the leading dim of out.
 template <int NV, int R>
 RISKMARL_AVX512 inline void rows_kernel(const float* a, int64_t lda, const float* m, int64_t ldm, int64_t kdim,
-                                        const float* bias, const float* mask_src, int64_t ldmask, float* out,
+                                        const float* bias, const float* src, bool src_masks, float* out,
                                         int64_t ldo, __mmask16 tail) {
   __m512 acc[R][NV];
   _Pragma("GCC unroll 32") for (int j = 0; j < NV; ++j) {
@@ -83,9 +86,9 @@ RISKMARL_AVX512 inline void rows_kernel(const float* a, int64_t lda, const float
   _Pragma("GCC unroll 32") for (int i = 0; i < R; ++i) {
     _Pragma("GCC unroll 32") for (int j = 0; j < NV; ++j) {
       __m512 v = acc[i][j];
-      if (mask_src) {
-        __mmask16 pos = _mm512_cmp_ps_mask(load(mask_src + i * ldmask, j, NV, tail), zero, _CMP_GT_OQ);
-        v = _mm512_maskz_mov_ps(pos, v);
+      if (src) {
+        const __m512 sv = load(src + i * ldo, j, NV, tail);
+        v = src_masks ? _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(sv, zero, _CMP_GT_OQ), v) : _mm512_add_ps(v, sv);
       }
       store(out + i * ldo, j, NV, tail, v);
     }
@@ -119,15 +122,15 @@ RISKMARL_AVX512 void by_width(int nv, Args... args) {
 template <int NV>
 struct RowsPanel {
   RISKMARL_AVX512 static void run(const float* a, int64_t lda, const float* m, int64_t ldm, int64_t kdim,
-                                  const float* bias, const float* mask_src, int64_t ldmask, float* out, int64_t ldo,
+                                  const float* bias, const float* src, bool src_masks, float* out, int64_t ldo,
                                   int64_t rows, __mmask16 tail) {
     constexpr int R = 24 / NV;
     int64_t i = 0;
     for (; i + R <= rows; i += R)
-      rows_kernel<NV, R>(a + i * lda, lda, m, ldm, kdim, bias, mask_src ? mask_src + i * ldmask : nullptr, ldmask,
+      rows_kernel<NV, R>(a + i * lda, lda, m, ldm, kdim, bias, src ? src + i * ldo : nullptr, src_masks,
                          out + i * ldo, ldo, tail);
     for (; i < rows; ++i)
-      rows_kernel<NV, 1>(a + i * lda, lda, m, ldm, kdim, bias, mask_src ? mask_src + i * ldmask : nullptr, ldmask,
+      rows_kernel<NV, 1>(a + i * lda, lda, m, ldm, kdim, bias, src ? src + i * ldo : nullptr, src_masks,
                          out + i * ldo, ldo, tail);
   }
 };
@@ -145,12 +148,13 @@ RISKMARL_AVX512 void relu_copy(const float* a, int64_t lda, int64_t rows, int64_
   }
 }
 
-// out (rows x n) = epilogue(a (rows x kdim) @ m (kdim x n)), n split into panels of 64.
+// out (rows x n) = epilogue(a (rows x kdim) @ m (kdim x n)), n split into panels of 64; src, if
+// any, (rows x n) as out.
 RISKMARL_AVX512 void product(const float* a, int64_t lda, const float* m, int64_t kdim, int64_t n, const float* bias,
-                             const float* mask_src, float* out, int64_t rows) {
+                             const float* src, bool src_masks, float* out, int64_t rows) {
   for (int64_t c = 0; c < n; c += kPanel) {
     const Panel p = panel_of(std::min(kPanel, n - c));
-    by_width<RowsPanel>(p.nv, a, lda, m + c, n, kdim, bias ? bias + c : nullptr, mask_src ? mask_src + c : nullptr, n,
+    by_width<RowsPanel>(p.nv, a, lda, m + c, n, kdim, bias ? bias + c : nullptr, src ? src + c : nullptr, src_masks,
                         out + c, n, rows, p.tail);
   }
 }
@@ -191,33 +195,175 @@ RISKMARL_AVX512 void bias_grad(const float* g, int64_t n, int64_t rows, float* d
     for (int64_t c = 0; c < n; ++c) db[c] += g[r * n + c];
 }
 
+// ------------------------------------------------------------------ narrow layers
+// A layer with n < 16 outputs (an actor's 5 logits, a critic's 1 value) fills less than one
+// vector of the kernels above; these vectorise over k instead, each thread reading x once.
+
+constexpr int64_t kNarrow = 16;
+
+// Row i's k-chunk c (16 floats, the last masked to what is left; full = kdim / 16 chunks are whole).
+RISKMARL_AVX512 inline __m512 chunk(const float* row, int64_t c, int64_t full, __mmask16 tail) {
+  return c < full ? _mm512_loadu_ps(row + 16 * c) : _mm512_maskz_loadu_ps(tail, row + 16 * c);
+}
+
+inline __mmask16 tail_of(int64_t kdim) { return static_cast<__mmask16>((1u << (kdim % 16)) - 1u); }
+
+// y[r, :] = act(x[r, :]) @ w + b (+ addend[r, :] if any) for R rows from r, w given transposed (N, kdim).
+template <int N, int R, bool RELU>
+RISKMARL_AVX512 inline void narrow_forward_rows(const float* x, const float* wt, const float* bias,
+                                                const float* addend, int64_t kdim, float* y) {
+  const int64_t full = kdim / 16, nk = (kdim + 15) / 16;
+  const __mmask16 tail = tail_of(kdim);
+  const __m512 zero = _mm512_setzero_ps();
+  __m512 acc[R][N];
+  _Pragma("GCC unroll 16") for (int i = 0; i < R; ++i)
+    _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) acc[i][j] = zero;
+  for (int64_t c = 0; c < nk; ++c) {
+    __m512 wv[N];
+    _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) wv[j] = chunk(wt + j * kdim, c, full, tail);
+    _Pragma("GCC unroll 16") for (int i = 0; i < R; ++i) {
+      __m512 xv = chunk(x + i * kdim, c, full, tail);
+      if (RELU) xv = _mm512_max_ps(xv, zero);
+      _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) acc[i][j] = _mm512_fmadd_ps(xv, wv[j], acc[i][j]);
+    }
+  }
+  _Pragma("GCC unroll 16") for (int i = 0; i < R; ++i)
+    _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j)
+      y[i * N + j] = _mm512_reduce_add_ps(acc[i][j]) + bias[j] + (addend ? addend[i * N + j] : 0.0f);
+}
+
+// Rows of a narrow layer's forward pass, a few at a time so that the row's vector chains overlap.
+template <int N, bool RELU>
+struct NarrowForward {
+  RISKMARL_AVX512 static void run(const float* x, const float* wt, const float* bias, const float* addend,
+                                  int64_t kdim, float* y, int64_t rows) {
+    constexpr int R = N == 1 ? 4 : N <= 3 ? 2 : 1;
+    int64_t r = 0;
+    for (; r + R <= rows; r += R)
+      narrow_forward_rows<N, R, RELU>(x + r * kdim, wt, bias, addend ? addend + r * N : nullptr, kdim, y + r * N);
+    for (; r < rows; ++r)
+      narrow_forward_rows<N, 1, RELU>(x + r * kdim, wt, bias, addend ? addend + r * N : nullptr, kdim, y + r * N);
+  }
+};
+
+// dx[r, :] = (g[r, :] @ w^T) masked by x > 0 for rows of a narrow layer, w given transposed (N, kdim).
+template <int N, bool RELU>
+struct NarrowInputGrad {
+  RISKMARL_AVX512 static void run(const float* x, const float* wt, const float* g, int64_t kdim, float* dx,
+                                  int64_t rows) {
+    const int64_t full = kdim / 16, nk = (kdim + 15) / 16;
+    const __mmask16 tail = tail_of(kdim);
+    const __m512 zero = _mm512_setzero_ps();
+    for (int64_t r = 0; r < rows; ++r) {
+      __m512 gb[N];
+      _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) gb[j] = _mm512_set1_ps(g[r * N + j]);
+      for (int64_t c = 0; c < nk; ++c) {
+        __m512 d = zero;
+        _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) d = _mm512_fmadd_ps(gb[j], chunk(wt + j * kdim, c, full, tail), d);
+        if (RELU) d = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(chunk(x + r * kdim, c, full, tail), zero, _CMP_GT_OQ), d);
+        if (c < full) {
+          _mm512_storeu_ps(dx + r * kdim + 16 * c, d);
+        } else {
+          _mm512_mask_storeu_ps(dx + r * kdim + 16 * c, tail, d);
+        }
+      }
+    }
+  }
+};
+
+// dw[chunk c, :] = act(x)[:, chunk c]^T g over all rows, for the k-chunk c of a narrow layer.
+// Chunks are independent, so a task per chunk needs no partial sums.
+template <int N, bool RELU>
+struct NarrowWeightGrad {
+  RISKMARL_AVX512 static void run(const float* x, const float* g, int64_t kdim, int64_t rows, int64_t c, float* dw) {
+    const int64_t full = kdim / 16;
+    const __mmask16 tail = tail_of(kdim);
+    const int64_t cols = c < full ? 16 : kdim % 16, k0 = 16 * c;
+    const __m512 zero = _mm512_setzero_ps();
+    __m512 acc[N];
+    _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) acc[j] = zero;
+    for (int64_t r = 0; r < rows; ++r) {
+      __m512 a = chunk(x + r * kdim, c, full, tail);
+      if (RELU) a = _mm512_max_ps(a, zero);
+      _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) acc[j] = _mm512_fmadd_ps(a, _mm512_set1_ps(g[r * N + j]), acc[j]);
+    }
+    alignas(64) float lanes[16];
+    _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) {
+      _mm512_store_ps(lanes, acc[j]);
+      for (int64_t l = 0; l < cols; ++l) dw[(k0 + l) * N + j] = lanes[l];
+    }
+  }
+};
+
+// w^T (N, K) of a weight w (K, N).
+std::vector<float> transposed(const float* w, int64_t k, int64_t n) {
+  std::vector<float> wt(static_cast<size_t>(k * n));
+  for (int64_t i = 0; i < k; ++i)
+    for (int64_t j = 0; j < n; ++j) wt[j * k + i] = w[i * n + j];
+  return wt;
+}
+
+// Op<N, RELU>::run(args...) for the layer's width n < 16.
+template <template <int, bool> class Op, bool RELU, class... Args>
+RISKMARL_AVX512 void by_narrow_width(int64_t n, Args... args) {
+  switch (n) {
+#define RISKMARL_CASE(W) case W: Op<W, RELU>::run(args...); break;
+    RISKMARL_CASE(1) RISKMARL_CASE(2) RISKMARL_CASE(3) RISKMARL_CASE(4) RISKMARL_CASE(5)
+    RISKMARL_CASE(6) RISKMARL_CASE(7) RISKMARL_CASE(8) RISKMARL_CASE(9) RISKMARL_CASE(10)
+    RISKMARL_CASE(11) RISKMARL_CASE(12) RISKMARL_CASE(13) RISKMARL_CASE(14) RISKMARL_CASE(15)
+#undef RISKMARL_CASE
+  }
+}
+
 // ------------------------------------------------------------------ batching and threads
 
-// For every element of the broadcast batch (ob...) of some operands, the index of each
-// operand's own batch element (a size-1 dim of an operand broadcasts).
-std::vector<std::vector<int64_t>> broadcast_batch(std::initializer_list<ffi::Span<const int64_t>> operands,
-                                                  size_t nb) {
-  std::vector<int64_t> sizes(nb, 1);
-  for (auto dims : operands)
-    for (size_t d = 0; d < nb; ++d) sizes[d] = std::max(sizes[d], dims[d]);
-  int64_t count = 1;
-  for (int64_t size : sizes) count *= size;
-  std::vector<std::vector<int64_t>> out;
-  for (auto dims : operands) {
-    std::vector<int64_t> index(count);
-    for (int64_t e = 0; e < count; ++e) {
-      int64_t rest = e, offset = 0, stride = 1;
-      for (size_t d = nb; d-- > 0;) {  // row-major: the last batch dim varies fastest
-        const int64_t i = rest % sizes[d];
-        rest /= sizes[d];
-        offset += (dims[d] == 1 ? 0 : i) * stride;
-        stride *= dims[d];
-      }
-      index[e] = offset;
-    }
-    out.push_back(std::move(index));
+// The broadcast batch (ob...) of some operands' leading nb dims: for its element e, the index of
+// each operand's own batch element (a size-1 dim of an operand broadcasts). Computed when asked,
+// with nothing allocated: a frame's small calls would otherwise spend more on the allocator
+// than on their arithmetic.
+class Batch {
+ public:
+  static constexpr size_t kMaxDims = 8, kMaxOperands = 2 * 8 + 1;
+
+  explicit Batch(size_t nb) : nb_(nb) { std::fill(sizes_, sizes_ + kMaxDims, 1); }
+
+  // False if there are too many operands or batch dims (riskmarl.kernels keeps within them).
+  bool add(ffi::Span<const int64_t> dims) {
+    if (operands_ == kMaxOperands || nb_ > kMaxDims || dims.size() < nb_) return false;
+    dims_[operands_++] = dims.begin();
+    for (size_t d = 0; d < nb_; ++d) sizes_[d] = std::max(sizes_[d], dims[d]);
+    return true;
   }
-  return out;
+
+  int64_t count() const {
+    int64_t count = 1;
+    for (size_t d = 0; d < nb_; ++d) count *= sizes_[d];
+    return count;
+  }
+
+  int64_t operator()(size_t operand, int64_t e) const {
+    const int64_t* dims = dims_[operand];
+    int64_t offset = 0, stride = 1;
+    for (size_t d = nb_; d-- > 0;) {  // row-major: the last batch dim varies fastest
+      const int64_t i = e % sizes_[d];
+      e /= sizes_[d];
+      offset += (dims[d] == 1 ? 0 : i) * stride;
+      stride *= dims[d];
+    }
+    return offset;
+  }
+
+ private:
+  size_t nb_, operands_ = 0;
+  int64_t sizes_[kMaxDims];
+  const int64_t* dims_[kMaxOperands];
+};
+
+// A Batch of these operands, or false.
+bool batch_of(std::initializer_list<ffi::Span<const int64_t>> operands, size_t nb, Batch* batch) {
+  for (auto dims : operands)
+    if (!batch->add(dims)) return false;
+  return true;
 }
 
 struct Tasks {
@@ -262,30 +408,83 @@ bool dims_of(ffi::Span<const int64_t> xd, ffi::Span<const int64_t> wd, Dims* d) 
 
 // ------------------------------------------------------------------ handlers
 
+// y = act(x) @ w + b, plus the addend c (y's shape, batch axes broadcasting) if c is given.
 template <bool RELU>
-ffi::Error forward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Buffer<ffi::F32> w, ffi::Buffer<ffi::F32> b,
-                   ffi::ResultBuffer<ffi::F32> y) {
+ffi::Error forward_impl(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Buffer<ffi::F32>& w,
+                        ffi::Buffer<ffi::F32>& b, ffi::Buffer<ffi::F32>* c, ffi::ResultBuffer<ffi::F32>& y) {
   Dims d;
   if (!dims_of(x.dimensions(), w.dimensions(), &d)) return ffi::Error::InvalidArgument("riskmarl dense: bad shapes");
-  const auto batch = broadcast_batch({x.dimensions(), w.dimensions(), b.dimensions()}, d.nb);
-  const int64_t elems = static_cast<int64_t>(batch[0].size());
+  Batch batch(d.nb);
+  if (!batch_of({x.dimensions(), w.dimensions(), b.dimensions()}, d.nb, &batch) || (c && !batch.add(c->dimensions())))
+    return ffi::Error::InvalidArgument("riskmarl dense: bad batch shapes");
+  const int64_t elems = batch.count();
   const int64_t chunks = (d.rows + kRowChunk - 1) / kRowChunk;
   const float *xp = x.typed_data(), *wp = w.typed_data(), *bp = b.typed_data();
+  const float* cp = c ? c->typed_data() : nullptr;
   float* yp = y->typed_data();
   std::function<void(int64_t)> body = [&](int64_t t) {
     const int64_t e = t / chunks, r0 = (t % chunks) * kRowChunk, rows = std::min(kRowChunk, d.rows - r0);
-    const float* xe = xp + (batch[0][e] * d.rows + r0) * d.k;
+    const float* xe = xp + (batch(0, e) * d.rows + r0) * d.k;
+    const float* we = wp + batch(1, e) * d.k * d.n;
+    const float* ce = cp ? cp + (batch(3, e) * d.rows + r0) * d.n : nullptr;
+    if (d.n < kNarrow) {
+      const std::vector<float> wt = transposed(we, d.k, d.n);
+      by_narrow_width<NarrowForward, RELU>(d.n, xe, wt.data(), bp + batch(2, e) * d.n, ce, d.k,
+                                           yp + (e * d.rows + r0) * d.n, rows);
+      return;
+    }
     std::vector<float> act;
     if (RELU) {
       act.resize(static_cast<size_t>(rows * d.k));
       relu_copy(xe, d.k, rows, d.k, act.data());
       xe = act.data();
     }
-    product(xe, d.k, wp + batch[1][e] * d.k * d.n, d.k, d.n, bp + batch[2][e] * d.n, nullptr,
-            yp + (e * d.rows + r0) * d.n, rows);
+    product(xe, d.k, we, d.k, d.n, bp + batch(2, e) * d.n, ce, false, yp + (e * d.rows + r0) * d.n, rows);
   };
   parallel_for(pool, elems * chunks, body);
   return ffi::Error::Success();
+}
+
+template <bool RELU>
+ffi::Error forward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Buffer<ffi::F32> w, ffi::Buffer<ffi::F32> b,
+                   ffi::ResultBuffer<ffi::F32> y) {
+  return forward_impl<RELU>(pool, x, w, b, nullptr, y);
+}
+
+template <bool RELU>
+ffi::Error forward_add(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Buffer<ffi::F32> w,
+                       ffi::Buffer<ffi::F32> b, ffi::Buffer<ffi::F32> c, ffi::ResultBuffer<ffi::F32> y) {
+  return forward_impl<RELU>(pool, x, w, b, &c, y);
+}
+
+// backward() for a narrow layer: dx by tasks of rows, dw by tasks of k-chunks (db with chunk 0).
+template <bool RELU>
+void narrow_backward(ffi::ThreadPool& pool, const Dims& d, const Batch& batch,
+                     const float* xp, const float* wp, const float* gp, float* dxp, float* dwp, float* dbp) {
+  const int64_t elems = batch.count(), nk = (d.k + 15) / 16;
+  const int64_t chunks = (d.rows + kRowChunk - 1) / kRowChunk;
+  const int64_t dx_tasks = dxp ? elems * chunks : 0;
+  std::function<void(int64_t)> body = [&](int64_t t) {
+    const bool dx_task = t < dx_tasks;
+    const int64_t e = dx_task ? t / chunks : (t - dx_tasks) / nk;
+    const float* xe = xp + batch(0, e) * d.rows * d.k;
+    const float* ge = gp + batch(2, e) * d.rows * d.n;
+    if (dx_task) {
+      const int64_t r0 = (t % chunks) * kRowChunk, rows = std::min(kRowChunk, d.rows - r0);
+      const std::vector<float> wt = transposed(wp + batch(1, e) * d.k * d.n, d.k, d.n);
+      by_narrow_width<NarrowInputGrad, RELU>(d.n, xe + r0 * d.k, wt.data(), ge + r0 * d.n, d.k,
+                                             dxp + (e * d.rows + r0) * d.k, rows);
+      return;
+    }
+    const int64_t c = (t - dx_tasks) % nk;
+    by_narrow_width<NarrowWeightGrad, RELU>(d.n, xe, ge, d.k, d.rows, c, dwp + e * d.k * d.n);
+    if (c == 0) {
+      float* db = dbp + e * d.n;
+      std::memset(db, 0, sizeof(float) * d.n);
+      bias_grad(ge, d.n, d.rows, db);
+    }
+  };
+  parallel_for(pool, dx_tasks + (dwp ? elems * nk : 0), body);
 }
 
 // The gradients asked for (dx if dxp, dw and db if dwp). With dw, one task per batch element
@@ -296,8 +495,14 @@ ffi::Error backward(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Buffer
                     ffi::Buffer<ffi::F32>& g, float* dxp, float* dwp, float* dbp) {
   Dims d;
   if (!dims_of(x.dimensions(), w.dimensions(), &d)) return ffi::Error::InvalidArgument("riskmarl dense: bad shapes");
-  const auto batch = broadcast_batch({x.dimensions(), w.dimensions(), g.dimensions()}, d.nb);
-  const int64_t elems = static_cast<int64_t>(batch[0].size());
+  Batch batch(d.nb);
+  if (!batch_of({x.dimensions(), w.dimensions(), g.dimensions()}, d.nb, &batch))
+    return ffi::Error::InvalidArgument("riskmarl dense: bad batch shapes");
+  if (d.n < kNarrow) {
+    narrow_backward<RELU>(pool, d, batch, x.typed_data(), w.typed_data(), g.typed_data(), dxp, dwp, dbp);
+    return ffi::Error::Success();
+  }
+  const int64_t elems = batch.count();
   const bool whole = dwp && elems >= 4;
   const int64_t chunk_rows = whole ? d.rows : kRowChunk;
   const int64_t chunks = (d.rows + chunk_rows - 1) / chunk_rows;
@@ -308,15 +513,13 @@ ffi::Error backward(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Buffer
   std::function<void(int64_t)> body = [&](int64_t t) {
     const int64_t e = t / chunks, r0 = (t % chunks) * chunk_rows;
     const int64_t rows = std::min(chunk_rows, d.rows - r0);
-    const float* xe = xp + (batch[0][e] * d.rows + r0) * d.k;
-    const float* we = wp + batch[1][e] * kn;
-    const float* ge = gp + (batch[2][e] * d.rows + r0) * d.n;
+    const float* xe = xp + (batch(0, e) * d.rows + r0) * d.k;
+    const float* we = wp + batch(1, e) * kn;
+    const float* ge = gp + (batch(2, e) * d.rows + r0) * d.n;
     if (dxp) {
-      std::vector<float> wt(static_cast<size_t>(kn));  // w^T, (N, K)
-      for (int64_t i = 0; i < d.k; ++i)
-        for (int64_t j = 0; j < d.n; ++j) wt[j * d.k + i] = we[i * d.n + j];
+      const std::vector<float> wt = transposed(we, d.k, d.n);
       // relu's derivative: dx = 0 where x <= 0
-      product(ge, d.n, wt.data(), d.n, d.k, nullptr, RELU ? xe : nullptr, dxp + (e * d.rows + r0) * d.k, rows);
+      product(ge, d.n, wt.data(), d.n, d.k, nullptr, RELU ? xe : nullptr, true, dxp + (e * d.rows + r0) * d.k, rows);
     }
     if (!dwp) return;
     float* dw = partials ? partial.data() + t * (kn + d.n) : dwp + e * kn;
@@ -351,6 +554,84 @@ ffi::Error backward(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Buffer
   return ffi::Error::Success();
 }
 
+// out[0:n] = a[0:kdim] @ m[:, 0:n] + bias for one row and a panel of n <= 64 columns (leading dim
+// ldm), with two partial sums over k: one row's product would otherwise be NV chains of kdim
+// dependent multiply-adds, too few to keep the FMA units busy.
+template <int NV>
+struct RowPanel {
+  RISKMARL_AVX512 static void run(const float* a, const float* m, int64_t ldm, int64_t kdim, const float* bias,
+                                  float* out, __mmask16 tail) {
+    __m512 acc[2][NV];
+    _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j) acc[0][j] = acc[1][j] = _mm512_setzero_ps();
+    int64_t k = 0;
+    for (; k + 2 <= kdim; k += 2)
+      _Pragma("GCC unroll 2") for (int p = 0; p < 2; ++p) {
+        const __m512 s = _mm512_set1_ps(a[k + p]);
+        _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j)
+          acc[p][j] = _mm512_fmadd_ps(s, load(m + (k + p) * ldm, j, NV, tail), acc[p][j]);
+      }
+    if (k < kdim) {
+      const __m512 s = _mm512_set1_ps(a[k]);
+      _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j) acc[0][j] = _mm512_fmadd_ps(s, load(m + k * ldm, j, NV, tail), acc[0][j]);
+    }
+    _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j)
+      store(out, j, NV, tail, _mm512_add_ps(_mm512_add_ps(acc[0][j], acc[1][j]), load(bias, j, NV, tail)));
+  }
+};
+
+// A whole MLP for a few rows (an environment frame's actions): y = L_n(...L_1(x)), L_l(h) =
+// act(h) @ w_l + b_l with act the ReLU for l > 1, layer by layer through a small buffer on the
+// calling thread. One call in place of XLA's several small kernels per layer, whose fixed cost
+// is most of a frame's. Operands: x, then w_1, b_1, ..., w_n, b_n.
+ffi::Error mlp_forward(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs params, ffi::ResultBuffer<ffi::F32> y) {
+  constexpr size_t kMaxLayers = (Batch::kMaxOperands - 1) / 2;
+  const size_t layers = params.size() / 2;
+  if (layers == 0 || layers > kMaxLayers || params.size() % 2)
+    return ffi::Error::InvalidArgument("riskmarl mlp: bad operands");
+  const float* data[2 * kMaxLayers];
+  int64_t width[kMaxLayers];
+  Dims d;
+  Batch batch(0);
+  for (size_t i = 0; i < 2 * layers; ++i) {
+    auto buffer = params.get<ffi::Buffer<ffi::F32>>(i);
+    if (!buffer.has_value()) return ffi::Error::InvalidArgument("riskmarl mlp: bad operand");
+    auto dims = buffer->dimensions();
+    if (i == 0) {
+      if (!dims_of(x.dimensions(), dims, &d)) return ffi::Error::InvalidArgument("riskmarl mlp: bad shapes");
+      batch = Batch(d.nb);
+      batch.add(x.dimensions());
+    }
+    const bool weight = i % 2 == 0;
+    if (weight && (dims.size() != d.nb + 2 || dims[d.nb] != (i == 0 ? d.k : width[i / 2 - 1])))
+      return ffi::Error::InvalidArgument("riskmarl mlp: bad shapes");
+    if (weight) width[i / 2] = dims.back();
+    if (!batch.add(dims)) return ffi::Error::InvalidArgument("riskmarl mlp: bad batch shapes");
+    data[i] = buffer->typed_data();
+  }
+  const int64_t widest = *std::max_element(width, width + layers);
+  thread_local std::vector<float> h;  // the hidden activations, kept for the next call
+  h.resize(std::max(h.size(), static_cast<size_t>(2 * d.rows * widest)));
+  for (int64_t e = 0; e < batch.count(); ++e) {
+    const float* in = x.typed_data() + batch(0, e) * d.rows * d.k;
+    int64_t k = d.k;
+    for (size_t l = 0; l < layers; ++l) {
+      const int64_t n = width[l];
+      float* out = l + 1 == layers ? y->typed_data() + e * d.rows * n : h.data() + (l % 2) * d.rows * widest;
+      const float* w = data[2 * l] + batch(1 + 2 * l, e) * k * n;
+      const float* b = data[2 * l + 1] + batch(2 + 2 * l, e) * n;
+      for (int64_t r = 0; r < d.rows; ++r)
+        for (int64_t c = 0; c < n; c += kPanel) {
+          const Panel panel = panel_of(std::min(kPanel, n - c));
+          by_width<RowPanel>(panel.nv, in + r * k, w + c, n, k, b + c, out + r * n + c, panel.tail);
+        }
+      if (l + 1 < layers) relu_copy(out, n, d.rows, n, out);  // the next layer's act, in place
+      in = out;
+      k = n;
+    }
+  }
+  return ffi::Error::Success();
+}
+
 using In = ffi::Buffer<ffi::F32>;
 using Out = ffi::ResultBuffer<ffi::F32>;
 
@@ -371,18 +652,25 @@ ffi::Error backward_input(ffi::ThreadPool pool, In x, In w, In g, Out dx) {
 
 }  // namespace
 
-#define RISKMARL_ARGS                   \
+#define RISKMARL_INPUTS                 \
   ffi::Ffi::Bind()                      \
       .Ctx<ffi::ThreadPool>()           \
       .Arg<ffi::Buffer<ffi::F32>>()     \
       .Arg<ffi::Buffer<ffi::F32>>()     \
-      .Arg<ffi::Buffer<ffi::F32>>()     \
-      .Ret<ffi::Buffer<ffi::F32>>()
+      .Arg<ffi::Buffer<ffi::F32>>()
+#define RISKMARL_ARGS RISKMARL_INPUTS.Ret<ffi::Buffer<ffi::F32>>()
 
 #define RISKMARL_FORWARD(NAME, RELU) XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, forward<RELU>, RISKMARL_ARGS);
 
 RISKMARL_FORWARD(riskmarl_dense_forward, false)
 RISKMARL_FORWARD(riskmarl_dense_forward_relu, true)
+
+#define RISKMARL_FORWARD_ADD(NAME, RELU) \
+  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, forward_add<RELU>, \
+                                RISKMARL_INPUTS.Arg<ffi::Buffer<ffi::F32>>().Ret<ffi::Buffer<ffi::F32>>());
+
+RISKMARL_FORWARD_ADD(riskmarl_dense_forward_add, false)
+RISKMARL_FORWARD_ADD(riskmarl_dense_forward_relu_add, true)
 
 #define RISKMARL_BACKWARD(NAME, FN, RETS) XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, FN, RISKMARL_ARGS RETS);
 #define RISKMARL_RET .Ret<ffi::Buffer<ffi::F32>>()
@@ -393,3 +681,6 @@ RISKMARL_BACKWARD(riskmarl_dense_backward_params, backward_params<false>, RISKMA
 RISKMARL_BACKWARD(riskmarl_dense_backward_relu_params, backward_params<true>, RISKMARL_RET)
 RISKMARL_BACKWARD(riskmarl_dense_backward_input, backward_input<false>, )
 RISKMARL_BACKWARD(riskmarl_dense_backward_relu_input, backward_input<true>, )
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(riskmarl_mlp_forward, mlp_forward,
+                              ffi::Ffi::Bind().Arg<ffi::Buffer<ffi::F32>>().RemainingArgs().Ret<ffi::Buffer<ffi::F32>>());

@@ -26,6 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from riskmarl import prng
+
 DT = 0.1
 DAMPING = 0.25
 CONTACT_FORCE = 100.0
@@ -180,8 +182,8 @@ class KeepAway:
     def reset_state(self, key: jax.Array) -> EnvState:
         """Draw a start state: positions ~ U(-1,1)^2, velocities 0, goal ~ U{0,1}."""
         dtype = float_dtype()
-        u = jax.random.uniform(key, (self.n_agents + 2, 2), dtype, -1.0, 1.0)
-        goal = jax.random.bernoulli(jax.random.fold_in(key, 1)).astype(jnp.int32)
+        u = prng.uniform_range(key, (self.n_agents + 2, 2), dtype, -1.0, 1.0)  # jax.random's, as one kernel
+        goal = prng.bernoulli(prng.fold_in(key, 1), dtype).astype(jnp.int32)
         return EnvState(
             agent_pos=u[: self.n_agents],
             agent_vel=jnp.zeros((self.n_agents, 2), dtype),

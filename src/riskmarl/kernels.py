@@ -2,8 +2,10 @@
 
 XLA:CPU forms a layer's product at about half of what this machine's cores can do at these
 shapes, and then makes separate passes over memory for the bias, the ReLU and its mask
-(README, Performance). The kernels here do the product with those steps fused into it. They
-are compiled with the system's C++ compiler the first time a process needs them and cached
+(README, Performance). The kernels here do the product with those steps fused into it: a
+layer of 64 or more rows in one call per pass (``forward``, ``backward``; a layer narrower than
+16 outputs vectorised over its inputs instead), and a policy's whole MLP for the few rows of an
+environment frame in one call (``mlp_forward``). They are compiled with the system's C++ compiler the first time a process needs them and cached
 (``$RISKMARL_CACHE_DIR``, default ``~/.cache/riskmarl``), and used for float32 on the CPU
 backend of an x86-64 machine with AVX-512. Everywhere else, or with
 ``RISKMARL_NATIVE_KERNELS=0``, or if the compiler is missing, ``riskmarl.networks`` uses
@@ -28,10 +30,10 @@ import jax.numpy as jnp
 
 SOURCE = Path(__file__).with_name("dense_kernels.cc")
 SWITCH = "RISKMARL_NATIVE_KERNELS"
-MIN_WIDTH = 16
 MIN_ROWS = 64
-TARGETS = tuple(f"riskmarl_dense_{what}{relu}{part}" for what, parts in (("forward", ("",)), ("backward", ("", "_params", "_input")))
-                for relu in ("", "_relu") for part in parts)
+MAX_LAYERS = 8  # of an MLP in one call (dense_kernels.cc: Batch::kMaxOperands)
+TARGETS = tuple(f"riskmarl_dense_{what}{relu}{part}" for what, parts in (("forward", ("", "_add")), ("backward", ("", "_params", "_input")))
+                for relu in ("", "_relu") for part in parts) + ("riskmarl_mlp_forward",)
 
 
 def cache_dir() -> Path:
@@ -89,24 +91,40 @@ def available() -> bool:
     return True
 
 
+def _native(arrays) -> bool:
+    return jax.default_backend() == "cpu" and all(a.dtype == jnp.float32 for a in arrays) and available()
+
+
 def applies(x: jax.Array, w: jax.Array, b: jax.Array) -> bool:
     """Whether ``dense(x, w, b)`` runs on the kernels: float32 on the CPU backend, one layer's
-    weight (K, N) and bias (N,) (vmap adds the batch axes), N >= 16, at least 64 rows, and the
-    kernels available. The kernels vectorise over N, so XLA does a narrower layer (a critic's 1
-    output, an actor's 5) faster; and for a few rows (an environment frame's actions) the call
-    and its threads cost more than the arithmetic."""
-    rows = math.prod(x.shape[:-1])
-    return (jax.default_backend() == "cpu" and w.ndim == 2 and b.ndim == 1 and x.ndim >= 1 and w.shape[1] >= MIN_WIDTH
-            and rows >= MIN_ROWS
-            and x.shape[-1] == w.shape[0] and b.shape[0] == w.shape[1]
-            and all(a.dtype == jnp.float32 for a in (x, w, b)) and available())
+    weight (K, N) and bias (N,) (vmap adds the batch axes), at least 64 rows, and the kernels
+    available. A few rows (an environment frame's actions) go through ``mlp_forward`` instead."""
+    return (w.ndim == 2 and b.ndim == 1 and x.ndim >= 1 and math.prod(x.shape[:-1]) >= MIN_ROWS
+            and x.shape[-1] == w.shape[0] and b.shape[0] == w.shape[1] and _native((x, w, b)))
 
 
-def forward(x: jax.Array, w: jax.Array, b: jax.Array, relu_in: bool) -> jax.Array:
-    """``act(x) @ w + b``, act = ReLU if ``relu_in`` else the identity."""
-    name = "riskmarl_dense_forward_relu" if relu_in else "riskmarl_dense_forward"
+def mlp_applies(x: jax.Array, layers: list[dict]) -> bool:
+    """Whether ``mlp_forward`` takes this MLP: fewer than 64 rows, shapes that chain, and the
+    conditions of ``applies``."""
+    widths = [x.shape[-1]] + [layer["w"].shape[1] for layer in layers] if x.ndim >= 1 else []
+    return (x.ndim >= 1 and math.prod(x.shape[:-1]) < MIN_ROWS and 1 <= len(layers) <= MAX_LAYERS
+            and all(layer["w"].shape == (k, n) and layer["b"].shape == (n,) for layer, k, n in zip(layers, widths, widths[1:]))
+            and _native([x] + [p for layer in layers for p in (layer["w"], layer["b"])]))
+
+
+def mlp_forward(x: jax.Array, layers: list[dict]) -> jax.Array:
+    """The MLP of ``riskmarl.networks.mlp_apply`` (ReLU hidden layers, linear output) in one call."""
+    out = jax.ShapeDtypeStruct(x.shape[:-1] + (layers[-1]["w"].shape[1],), x.dtype)
+    params = [p for layer in layers for p in (layer["w"], layer["b"])]
+    return jax.ffi.ffi_call("riskmarl_mlp_forward", out, vmap_method="expand_dims")(x, *params)
+
+
+def forward(x: jax.Array, w: jax.Array, b: jax.Array, relu_in: bool, add: jax.Array | None = None) -> jax.Array:
+    """``act(x) @ w + b``, act = ReLU if ``relu_in`` else the identity, plus ``add`` (the output's
+    shape) if given."""
+    name = "riskmarl_dense_forward" + ("_relu" if relu_in else "") + ("" if add is None else "_add")
     out = jax.ShapeDtypeStruct(x.shape[:-1] + (w.shape[1],), x.dtype)
-    return jax.ffi.ffi_call(name, out, vmap_method="expand_dims")(x, w, b)
+    return jax.ffi.ffi_call(name, out, vmap_method="expand_dims")(x, w, b, *(() if add is None else (add,)))
 
 
 def backward(x: jax.Array, w: jax.Array, g: jax.Array, relu_in: bool, need_dx: bool, need_params: bool):

@@ -22,7 +22,7 @@ import optax
 
 from riskmarl import prng, risk
 from riskmarl.keepaway import ACTION_DIM, EnvState, KeepAway, float_dtype
-from riskmarl.networks import dense, matmul_flops, mlp_apply, mlp_from_first, mlp_init, mlp_matmuls
+from riskmarl.networks import dense, matmul_flops, mlp_apply, mlp_from_first, mlp_inference, mlp_init, mlp_matmuls
 from riskmarl.replay import Replay, replay_add, replay_init, replay_sample
 
 
@@ -330,9 +330,10 @@ class Trainer:
         return self.heads(raw, key, mode), raw
 
     @staticmethod
-    def actor_outputs(actors, obs) -> list:
-        """Every actor's raw output (logits, or the Gaussian head's pre-tanh mean) on its observation."""
-        return [mlp_apply(p, o) for p, o in zip(actors, obs)]
+    def actor_outputs(actors, obs, apply=mlp_inference) -> list:
+        """Every actor's raw output (logits, or the Gaussian head's pre-tanh mean) on its observation;
+        ``apply`` is ``mlp_apply`` where the outputs are differentiated (the actor loss)."""
+        return [apply(p, o) for p, o in zip(actors, obs)]
 
     def heads(self, raw, key, mode):
         """The joint action (..., A, 5) from the actors' outputs (see ``policy``)."""
@@ -394,7 +395,7 @@ class Trainer:
     def state_variance(self, critics, actors, obs, t, key):
         """Lambda(x) of every agent at each state, averaged over K sampled joint actions (SPEC 3)."""
         K = self.cfg.variance_samples
-        keys = jax.random.split(key, K)
+        keys = prng.split(key, K)
         acts = jax.vmap(lambda k: self.policy(actors, obs, k, "sample")[0])(keys)  # (K, *batch, A, 5)
         inp = jax.vmap(lambda a: self.critic_input(obs, a, t))(acts)
         pair = jax.tree_util.tree_map(lambda p: p[self.q_moment :], critics)  # the (Q, W) moment critics
@@ -409,8 +410,8 @@ class Trainer:
 
     def start_state_variance(self, critics, actors, key, n_states: int):
         """Lambda_hat(s0): the critics' variance estimate averaged over fresh start states, (A,)."""
-        k_states, k_act = jax.random.split(key)
-        states = jax.vmap(self.env.reset_state)(jax.random.split(k_states, n_states))
+        k_states, k_act = prng.split(key)
+        states = jax.vmap(self.env.reset_state)(prng.split(k_states, n_states))
         obs = jax.vmap(self.env.observations)(states)
         return jnp.mean(self.state_variance(critics, actors, obs, states.t, k_act), axis=-1)
 
@@ -446,9 +447,9 @@ class Trainer:
         """Monte Carlo Lambda_hat(s0), (A,): the ``vor`` of the policies (SPEC 4) from ``n_states``
         fresh start states x ``n_rollouts`` rollouts (``mode`` as in ``heads_from_noise``)."""
         S, K = n_states, n_rollouts
-        k_states, k_roll = jax.random.split(key)
-        states = jax.vmap(self.env.reset_state)(jax.random.split(k_states, S))
-        keys = jax.random.split(k_roll, S * K).reshape((S, K) + k_roll.shape)
+        k_states, k_roll = prng.split(key)
+        states = jax.vmap(self.env.reset_state)(prng.split(k_states, S))
+        keys = prng.split(k_roll, S * K).reshape((S, K) + k_roll.shape)
         per_state = lambda st, ks: jax.vmap(lambda k: self.rollout(actors, st, k, self.T, mode)[0])(ks)  # noqa: E731
         return risk.monte_carlo_vor(jax.vmap(per_state)(states, keys))
 
@@ -457,10 +458,10 @@ class Trainer:
         """``train_every`` frames of the behaviour policy, stored in the replay buffer."""
         # the round's randomness in two draws, not two per frame: small random ops in a
         # sequential loop cost far more than their arithmetic on a CPU
-        key, k_noise, k_fresh = jax.random.split(run.key, 3)
+        key, k_noise, k_fresh = prng.split(run.key, 3)
         n = self.cfg.train_every
         noise = self.action_noise(k_noise, (n,))
-        fresh = jax.vmap(self.env.reset_state)(jax.random.split(k_fresh, n))
+        fresh = jax.vmap(self.env.reset_state)(prng.split(k_fresh, n))
 
         def frame(carry, xs):
             state, ep_ret = carry
@@ -487,7 +488,7 @@ class Trainer:
     def update(self, run: RunState) -> tuple[RunState, dict]:
         """One critic step, one actor step and one multiplier step for every agent."""
         c = self.cfg
-        key, k_batch, k_next, k_var, k_actor, k_s0 = jax.random.split(run.key, 6)
+        key, k_batch, k_next, k_var, k_actor, k_s0 = prng.split(run.key, 6)
         s, a = replay_sample(run.replay, k_batch, c.batch_size)
         obs = jax.vmap(self.env.observations)(s)
         s_next = jax.vmap(self.env.physics_step)(s, a)
@@ -526,8 +527,8 @@ class Trainer:
             others = jax.lax.stop_gradient(others)
         else:
             others = a
-        k_own = jax.random.fold_in(k_actor, 1)
-        own_keys = jnp.concatenate([k_own[None], jax.random.split(jax.random.fold_in(k_actor, 2), self.own_samples - 1)])
+        k_own = prng.fold_in(k_actor, 1)
+        own_keys = jnp.concatenate([k_own[None], prng.split(prng.fold_in(k_actor, 2), self.own_samples - 1)])
         # Critic i sees the batch's joint action with agent i's own replaced by its policy's. The
         # first layer is linear, so its pre-activation is the batch input's plus the own-action
         # change times agent i's five rows of the weight: the batch input's product is formed
@@ -540,19 +541,19 @@ class Trainer:
             for i, r in enumerate(own_rows):
                 critic = self.one_critic(critics, kind, i)
                 base = dense(x_batch, critic[0]["w"], critic[0]["b"])
-                parts.append((critic, base, critic[0]["w"][r : r + ACTION_DIM]))
+                parts.append((critic, base, critic[0]["w"][r : r + ACTION_DIM], jnp.zeros_like(critic[0]["b"])))
             return parts
 
         def critic_of_sample(critic_parts, raw, key):
             change = self.heads(raw, key, "sample") - others  # (B, A, 5)
-            return jnp.stack([mlp_from_first(critic, base + change[..., i, :] @ w_own)[..., 0]
-                              for i, (critic, base, w_own) in enumerate(critic_parts)])  # (A, B)
+            return jnp.stack([mlp_from_first(critic, dense(change[..., i, :], w_own, zero, add=base))[..., 0]
+                              for i, (critic, base, w_own, zero) in enumerate(critic_parts)])  # (A, B)
 
         q_critic = own_action_critics(0)
         w_critic = own_action_critics(self.w_moment) if self.actor_uses_w else None
 
         def actor_loss(actors):
-            raw = self.actor_outputs(actors, obs)
+            raw = self.actor_outputs(actors, obs, mlp_apply)
             samples = lambda parts: jax.vmap(lambda k: critic_of_sample(parts, raw, k))(own_keys)  # noqa: E731
             q = samples(q_critic)  # (K, A, B)
             if self.actor_term == "step":

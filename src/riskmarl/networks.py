@@ -25,6 +25,31 @@ def mlp_apply(layers: list[dict], x: jax.Array) -> jax.Array:
     return mlp_from_first(layers, dense(x, layers[0]["w"], layers[0]["b"]))
 
 
+def mlp_inference(layers: list[dict], x: jax.Array) -> jax.Array:
+    """``mlp_apply`` for a policy that acts: a few rows (an environment frame's actions) run on the
+    native kernels in one call where they apply (riskmarl.kernels.mlp_forward), in place of XLA's
+    several small kernels per layer. Its gradient, if asked, is mlp_apply's."""
+    if kernels.mlp_applies(x, layers):
+        return _mlp_in_one_call(layers, x)
+    return mlp_apply(layers, x)
+
+
+@jax.custom_vjp
+def _mlp_in_one_call(layers, x):
+    return kernels.mlp_forward(x, layers)
+
+
+def _mlp_in_one_call_fwd(layers, x):
+    return jax.vjp(mlp_apply, layers, x)  # differentiated, layer by layer: no work done twice
+
+
+def _mlp_in_one_call_bwd(vjp, g):
+    return vjp(g)
+
+
+_mlp_in_one_call.defvjp(_mlp_in_one_call_fwd, _mlp_in_one_call_bwd)
+
+
 def mlp_from_first(layers: list[dict], pre: jax.Array) -> jax.Array:
     """The MLP's output from its first layer's pre-activation ``x @ w + b``, for callers that
     form that product their own way."""
@@ -33,30 +58,32 @@ def mlp_from_first(layers: list[dict], pre: jax.Array) -> jax.Array:
     return pre
 
 
-def dense(x: jax.Array, w: jax.Array, b: jax.Array, relu_in: bool = False) -> jax.Array:
+def dense(x: jax.Array, w: jax.Array, b: jax.Array, relu_in: bool = False, add: jax.Array | None = None) -> jax.Array:
     """``act(x) @ w + b`` over any leading axes of ``x``, act = ReLU if ``relu_in`` else the
-    identity. The ReLU belongs to the input so that both passes fuse it into a product: the
+    identity, plus ``add`` (of the output's shape) if given: the rest of a pre-activation formed
+    in parts. The ReLU belongs to the input so that both passes fuse it into a product: the
     forward pass applies it as it reads ``x``, the backward pass masks ``dx`` as it writes it."""
-    return _dense(x, w, b, relu_in)
+    return _dense(x, w, b, add, relu_in)
 
 
-def _forward(x, w, b, relu_in):
+def _forward(x, w, b, add, relu_in):
     """The layer's output and what its backward pass keeps: x for the native kernels, act(x)
     for XLA's (which then need not form it again)."""
     if kernels.applies(x, w, b):
-        return kernels.forward(x, w, b, relu_in), x
+        return kernels.forward(x, w, b, relu_in, add), x
     a = jax.nn.relu(x) if relu_in else x
-    return a @ w + b, a
+    out = a @ w + b
+    return (out if add is None else out + add), a
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
-def _dense(x, w, b, relu_in):
-    return _forward(x, w, b, relu_in)[0]
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4,))
+def _dense(x, w, b, add, relu_in):
+    return _forward(x, w, b, add, relu_in)[0]
 
 
-def _dense_fwd(x, w, b, relu_in):
-    out, kept = _forward(x.value, w.value, b.value, relu_in)
-    return out, (kept, w.value, b.value, x.perturbed, w.perturbed, b.perturbed)
+def _dense_fwd(x, w, b, add, relu_in):
+    out, kept = _forward(x.value, w.value, b.value, None if add is None else add.value, relu_in)
+    return out, (kept, w.value, b.value, x.perturbed, w.perturbed, b.perturbed, add is not None and add.perturbed)
 
 
 def _dense_bwd(relu_in, res, g):
@@ -65,7 +92,7 @@ def _dense_bwd(relu_in, res, g):
     (g^T x)^T, 7x faster for batch 1024 than x^T g (README, Performance); the barrier keeps XLA
     from folding the transpose back. Gradients of inputs without a tangent (observations, the
     critics' inputs) are not formed at all."""
-    xa, w, b, x_perturbed, w_perturbed, b_perturbed = res  # x or act(x), as _forward kept it
+    xa, w, b, x_perturbed, w_perturbed, b_perturbed, add_perturbed = res  # x or act(x), as _forward kept it
     lead = tuple(range(xa.ndim - 1))
     dx = dw = db = None
     if kernels.applies(xa, w, b) and (x_perturbed or w_perturbed):
@@ -80,7 +107,7 @@ def _dense_bwd(relu_in, res, g):
             dx = jnp.where(xa > 0, dx, 0.0) if relu_in else dx
     if b_perturbed and db is None:
         db = g.sum(lead)
-    return dx, dw, (db if b_perturbed else None)
+    return dx, dw, (db if b_perturbed else None), (g if add_perturbed else None)
 
 
 _dense.defvjp(_dense_fwd, _dense_bwd, symbolic_zeros=True)

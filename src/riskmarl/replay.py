@@ -13,6 +13,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from riskmarl import prng
 from riskmarl.keepaway import EnvState
 
 
@@ -46,5 +47,5 @@ def replay_add(replay: Replay, states: EnvState, actions: jax.Array) -> Replay:
 
 def replay_sample(replay: Replay, key: jax.Array, batch_size: int) -> tuple[EnvState, jax.Array]:
     """Uniform sample with replacement, as openai/maddpg's ``make_index``."""
-    idx = jax.random.randint(key, (batch_size,), 0, replay.size)
+    idx = prng.randint(key, (batch_size,), replay.size)
     return jax.tree_util.tree_map(lambda x: x[idx], replay.states), replay.actions[idx]
