@@ -105,7 +105,8 @@ def applies(x: jax.Array, w: jax.Array, b: jax.Array) -> bool:
 
 def mlp_applies(x: jax.Array, layers: list[dict]) -> bool:
     """Whether ``mlp_forward`` takes this MLP: fewer than 64 rows, shapes that chain, and the
-    conditions of ``applies``."""
+    conditions of ``applies``. It runs on one thread, an element of vmap's batch after another, so
+    it is for a few rows in all, batch axes included: the frame loop's one row per seed."""
     widths = [x.shape[-1]] + [layer["w"].shape[1] for layer in layers] if x.ndim >= 1 else []
     return (x.ndim >= 1 and math.prod(x.shape[:-1]) < MIN_ROWS and 1 <= len(layers) <= MAX_LAYERS
             and all(layer["w"].shape == (k, n) and layer["b"].shape == (n,) for layer, k, n in zip(layers, widths, widths[1:]))

@@ -330,9 +330,9 @@ class Trainer:
         return self.heads(raw, key, mode), raw
 
     @staticmethod
-    def actor_outputs(actors, obs, apply=mlp_inference) -> list:
+    def actor_outputs(actors, obs, apply=mlp_apply) -> list:
         """Every actor's raw output (logits, or the Gaussian head's pre-tanh mean) on its observation;
-        ``apply`` is ``mlp_apply`` where the outputs are differentiated (the actor loss)."""
+        ``apply`` is ``mlp_inference`` in the frame loop, whose one row per seed it runs in one call."""
         return [apply(p, o) for p, o in zip(actors, obs)]
 
     def heads(self, raw, key, mode):
@@ -466,8 +466,8 @@ class Trainer:
         def frame(carry, xs):
             state, ep_ret = carry
             noise_t, fresh_t = xs
-            actions = self.heads_from_noise(self.actor_outputs(run.actors, self.env.observations(state)), noise_t,
-                                            "explore")
+            outputs = self.actor_outputs(run.actors, self.env.observations(state), mlp_inference)
+            actions = self.heads_from_noise(outputs, noise_t, "explore")
             _, new_state, rewards, done, _ = self.env.step_to(fresh_t, state, actions)
             ep_ret = ep_ret + rewards
             finished = jnp.where(done, ep_ret, 0.0)
@@ -553,7 +553,7 @@ class Trainer:
         w_critic = own_action_critics(self.w_moment) if self.actor_uses_w else None
 
         def actor_loss(actors):
-            raw = self.actor_outputs(actors, obs, mlp_apply)
+            raw = self.actor_outputs(actors, obs)
             samples = lambda parts: jax.vmap(lambda k: critic_of_sample(parts, raw, k))(own_keys)  # noqa: E731
             q = samples(q_critic)  # (K, A, B)
             if self.actor_term == "step":

@@ -26,9 +26,10 @@ def mlp_apply(layers: list[dict], x: jax.Array) -> jax.Array:
 
 
 def mlp_inference(layers: list[dict], x: jax.Array) -> jax.Array:
-    """``mlp_apply`` for a policy that acts: a few rows (an environment frame's actions) run on the
-    native kernels in one call where they apply (riskmarl.kernels.mlp_forward), in place of XLA's
-    several small kernels per layer. Its gradient, if asked, is mlp_apply's."""
+    """``mlp_apply`` for a policy that acts in the frame loop: its few rows in all, vmap's batch
+    included (one per seed), run on the native kernels in one call where they apply
+    (riskmarl.kernels.mlp_forward), in place of XLA's several small kernels per layer. Its
+    gradient, if asked, is mlp_apply's."""
     if kernels.mlp_applies(x, layers):
         return _mlp_in_one_call(layers, x)
     return mlp_apply(layers, x)
