@@ -5,7 +5,8 @@ shapes, and then makes separate passes over memory for the bias, the ReLU and it
 (README, Performance). The kernels here do the product with those steps fused into it: a
 layer of 64 or more rows in one call per pass (``forward``, ``backward``; a layer narrower than
 16 outputs vectorised over its inputs instead), and a policy's whole MLP for the few rows of an
-environment frame in one call (``mlp_forward``). They are compiled with the system's C++ compiler the first time a process needs them and cached
+environment frame in one call (``mlp_forward``). They are compiled with the system's C++
+compiler the first time a process needs them and cached
 (``$RISKMARL_CACHE_DIR``, default ``~/.cache/riskmarl``), and used for float32 on the CPU
 backend of an x86-64 machine with AVX-512. Everywhere else, or with
 ``RISKMARL_NATIVE_KERNELS=0``, or if the compiler is missing, ``riskmarl.networks`` uses
@@ -98,7 +99,8 @@ def _native(arrays) -> bool:
 def applies(x: jax.Array, w: jax.Array, b: jax.Array) -> bool:
     """Whether ``dense(x, w, b)`` runs on the kernels: float32 on the CPU backend, one layer's
     weight (K, N) and bias (N,) (vmap adds the batch axes), at least 64 rows, and the kernels
-    available. A few rows (an environment frame's actions) go through ``mlp_forward`` instead."""
+    available. Fewer rows stay with XLA, whose call costs less than waking a thread (the frame
+    loop's, one per seed, go through ``mlp_forward``)."""
     return (w.ndim == 2 and b.ndim == 1 and x.ndim >= 1 and math.prod(x.shape[:-1]) >= MIN_ROWS
             and x.shape[-1] == w.shape[0] and b.shape[0] == w.shape[1] and _native((x, w, b)))
 
@@ -107,8 +109,10 @@ def mlp_applies(x: jax.Array, layers: list[dict]) -> bool:
     """Whether ``mlp_forward`` takes this MLP: fewer than 64 rows, shapes that chain, and the
     conditions of ``applies``. It runs on one thread, an element of vmap's batch after another, so
     it is for a few rows in all, batch axes included: the frame loop's one row per seed."""
-    widths = [x.shape[-1]] + [layer["w"].shape[1] for layer in layers] if x.ndim >= 1 else []
-    return (x.ndim >= 1 and math.prod(x.shape[:-1]) < MIN_ROWS and 1 <= len(layers) <= MAX_LAYERS
+    if x.ndim == 0:
+        return False
+    widths = [x.shape[-1]] + [layer["w"].shape[-1] for layer in layers]
+    return (math.prod(x.shape[:-1]) < MIN_ROWS and 1 <= len(layers) <= MAX_LAYERS
             and all(layer["w"].shape == (k, n) and layer["b"].shape == (n,) for layer, k, n in zip(layers, widths, widths[1:]))
             and _native([x] + [p for layer in layers for p in (layer["w"], layer["b"])]))
 
