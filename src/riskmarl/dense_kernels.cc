@@ -95,7 +95,8 @@ RISKMARL_AVX512 inline void rows_kernel(const float* a, int64_t lda, const float
   }
 }
 
-// A panel of n <= 64 output columns: NV vectors per row, the last masked to ``tail``.
+// n floats as nv vectors, the last masked to ``tail``: a panel of n <= 64 output columns, or a
+// row of a narrow layer's inputs.
 struct Panel {
   int nv;
   __mmask16 tail;
@@ -201,28 +202,20 @@ RISKMARL_AVX512 void bias_grad(const float* g, int64_t n, int64_t rows, float* d
 
 constexpr int64_t kNarrow = 16;
 
-// Row i's k-chunk c (16 floats, the last masked to what is left; full = kdim / 16 chunks are whole).
-RISKMARL_AVX512 inline __m512 chunk(const float* row, int64_t c, int64_t full, __mmask16 tail) {
-  return c < full ? _mm512_loadu_ps(row + 16 * c) : _mm512_maskz_loadu_ps(tail, row + 16 * c);
-}
-
-inline __mmask16 tail_of(int64_t kdim) { return static_cast<__mmask16>((1u << (kdim % 16)) - 1u); }
-
 // y[r, :] = act(x[r, :]) @ w + b (+ addend[r, :] if any) for R rows from r, w given transposed (N, kdim).
 template <int N, int R, bool RELU>
 RISKMARL_AVX512 inline void narrow_forward_rows(const float* x, const float* wt, const float* bias,
                                                 const float* addend, int64_t kdim, float* y) {
-  const int64_t full = kdim / 16, nk = (kdim + 15) / 16;
-  const __mmask16 tail = tail_of(kdim);
+  const Panel row = panel_of(kdim);  // the k-chunks of 16
   const __m512 zero = _mm512_setzero_ps();
   __m512 acc[R][N];
   _Pragma("GCC unroll 16") for (int i = 0; i < R; ++i)
     _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) acc[i][j] = zero;
-  for (int64_t c = 0; c < nk; ++c) {
+  for (int c = 0; c < row.nv; ++c) {
     __m512 wv[N];
-    _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) wv[j] = chunk(wt + j * kdim, c, full, tail);
+    _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) wv[j] = load(wt + j * kdim, c, row.nv, row.tail);
     _Pragma("GCC unroll 16") for (int i = 0; i < R; ++i) {
-      __m512 xv = chunk(x + i * kdim, c, full, tail);
+      __m512 xv = load(x + i * kdim, c, row.nv, row.tail);
       if (RELU) xv = _mm512_max_ps(xv, zero);
       _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) acc[i][j] = _mm512_fmadd_ps(xv, wv[j], acc[i][j]);
     }
@@ -251,21 +244,16 @@ template <int N, bool RELU>
 struct NarrowInputGrad {
   RISKMARL_AVX512 static void run(const float* x, const float* wt, const float* g, int64_t kdim, float* dx,
                                   int64_t rows) {
-    const int64_t full = kdim / 16, nk = (kdim + 15) / 16;
-    const __mmask16 tail = tail_of(kdim);
+    const Panel row = panel_of(kdim);  // the k-chunks of 16
     const __m512 zero = _mm512_setzero_ps();
     for (int64_t r = 0; r < rows; ++r) {
       __m512 gb[N];
       _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) gb[j] = _mm512_set1_ps(g[r * N + j]);
-      for (int64_t c = 0; c < nk; ++c) {
+      for (int c = 0; c < row.nv; ++c) {
         __m512 d = zero;
-        _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) d = _mm512_fmadd_ps(gb[j], chunk(wt + j * kdim, c, full, tail), d);
-        if (RELU) d = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(chunk(x + r * kdim, c, full, tail), zero, _CMP_GT_OQ), d);
-        if (c < full) {
-          _mm512_storeu_ps(dx + r * kdim + 16 * c, d);
-        } else {
-          _mm512_mask_storeu_ps(dx + r * kdim + 16 * c, tail, d);
-        }
+        _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) d = _mm512_fmadd_ps(gb[j], load(wt + j * kdim, c, row.nv, row.tail), d);
+        if (RELU) d = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(load(x + r * kdim, c, row.nv, row.tail), zero, _CMP_GT_OQ), d);
+        store(dx + r * kdim, c, row.nv, row.tail, d);
       }
     }
   }
@@ -276,14 +264,13 @@ struct NarrowInputGrad {
 template <int N, bool RELU>
 struct NarrowWeightGrad {
   RISKMARL_AVX512 static void run(const float* x, const float* g, int64_t kdim, int64_t rows, int64_t c, float* dw) {
-    const int64_t full = kdim / 16;
-    const __mmask16 tail = tail_of(kdim);
-    const int64_t cols = c < full ? 16 : kdim % 16, k0 = 16 * c;
+    const Panel row = panel_of(kdim);  // the k-chunks of 16
+    const int64_t cols = c + 1 < row.nv ? 16 : __builtin_popcount(row.tail), k0 = 16 * c;
     const __m512 zero = _mm512_setzero_ps();
     __m512 acc[N];
     _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) acc[j] = zero;
     for (int64_t r = 0; r < rows; ++r) {
-      __m512 a = chunk(x + r * kdim, c, full, tail);
+      __m512 a = load(x + r * kdim, static_cast<int>(c), row.nv, row.tail);
       if (RELU) a = _mm512_max_ps(a, zero);
       _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) acc[j] = _mm512_fmadd_ps(a, _mm512_set1_ps(g[r * N + j]), acc[j]);
     }
@@ -360,7 +347,7 @@ class Batch {
 };
 
 // A Batch of these operands, or false.
-bool batch_of(std::initializer_list<ffi::Span<const int64_t>> operands, size_t nb, Batch* batch) {
+bool batch_of(std::initializer_list<ffi::Span<const int64_t>> operands, Batch* batch) {
   for (auto dims : operands)
     if (!batch->add(dims)) return false;
   return true;
@@ -415,7 +402,7 @@ ffi::Error forward_impl(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Bu
   Dims d;
   if (!dims_of(x.dimensions(), w.dimensions(), &d)) return ffi::Error::InvalidArgument("riskmarl dense: bad shapes");
   Batch batch(d.nb);
-  if (!batch_of({x.dimensions(), w.dimensions(), b.dimensions()}, d.nb, &batch) || (c && !batch.add(c->dimensions())))
+  if (!batch_of({x.dimensions(), w.dimensions(), b.dimensions()}, &batch) || (c && !batch.add(c->dimensions())))
     return ffi::Error::InvalidArgument("riskmarl dense: bad batch shapes");
   const int64_t elems = batch.count();
   const int64_t chunks = (d.rows + kRowChunk - 1) / kRowChunk;
@@ -496,7 +483,7 @@ ffi::Error backward(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Buffer
   Dims d;
   if (!dims_of(x.dimensions(), w.dimensions(), &d)) return ffi::Error::InvalidArgument("riskmarl dense: bad shapes");
   Batch batch(d.nb);
-  if (!batch_of({x.dimensions(), w.dimensions(), g.dimensions()}, d.nb, &batch))
+  if (!batch_of({x.dimensions(), w.dimensions(), g.dimensions()}, &batch))
     return ffi::Error::InvalidArgument("riskmarl dense: bad batch shapes");
   if (d.n < kNarrow) {
     narrow_backward<RELU>(pool, d, batch, x.typed_data(), w.typed_data(), g.typed_data(), dxp, dwp, dbp);
@@ -599,7 +586,7 @@ ffi::Error mlp_forward(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs params, ffi::
     if (i == 0) {
       if (!dims_of(x.dimensions(), dims, &d)) return ffi::Error::InvalidArgument("riskmarl mlp: bad shapes");
       batch = Batch(d.nb);
-      batch.add(x.dimensions());
+      if (!batch.add(x.dimensions())) return ffi::Error::InvalidArgument("riskmarl mlp: bad batch shapes");
     }
     const bool weight = i % 2 == 0;
     if (weight && (dims.size() != d.nb + 2 || dims[d.nb] != (i == 0 ? d.k : width[i / 2 - 1])))

@@ -76,6 +76,14 @@ def _bits(key: jax.Array, shape: tuple[int, ...], width: int) -> jax.Array:
     return (y0 ^ y1).reshape(shape)
 
 
+def _unit_floats(bits: jax.Array, dtype) -> jax.Array:
+    """Floats in [0, 1) from the high bits of unsigned words as wide as ``dtype``: those bits as
+    the mantissa of a number in [1, 2), minus 1 (jax.random's mapping)."""
+    width, nmant = jnp.dtype(dtype).itemsize * 8, jnp.finfo(dtype).nmant
+    one = jnp.asarray(jnp.array(1.0, dtype).view(bits.dtype))
+    return jax.lax.bitcast_convert_type((bits >> (width - nmant)) | one, dtype) - jnp.asarray(1.0, dtype)
+
+
 def randint(key: jax.Array, shape: tuple[int, ...], maxval: jax.Array) -> jax.Array:
     """``jax.random.randint(key, shape, 0, maxval)`` in the default integer dtype, for 0 < maxval."""
     dtype = jax.dtypes.canonicalize_dtype(int)
@@ -91,12 +99,7 @@ def randint(key: jax.Array, shape: tuple[int, ...], maxval: jax.Array) -> jax.Ar
 
 def uniform_range(key: jax.Array, shape: tuple[int, ...], dtype, minval: float = 0.0, maxval: float = 1.0) -> jax.Array:
     """``jax.random.uniform(key, shape, dtype, minval, maxval)`` for float32 or float64."""
-    width = jnp.dtype(dtype).itemsize * 8
-    bits = _bits(key, shape, width)
-    nmant = jnp.finfo(dtype).nmant
-    unsigned = jnp.uint64 if width == 64 else jnp.uint32
-    one = jnp.asarray(jnp.array(1.0, dtype).view(unsigned))
-    floats = jax.lax.bitcast_convert_type((bits >> (width - nmant)) | one, dtype) - jnp.asarray(1.0, dtype)
+    floats = _unit_floats(_bits(key, shape, jnp.dtype(dtype).itemsize * 8), dtype)
     lo, hi = jnp.asarray(minval, dtype), jnp.asarray(maxval, dtype)
     return jnp.maximum(lo, floats * (hi - lo) + lo)
 
@@ -111,11 +114,10 @@ def uniform(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
     n = math.prod(shape)
     if jnp.dtype(dtype) == jnp.float64:
         w = threefry_bits(key, 2 * n).astype(jnp.uint64).reshape(n, 2)
-        bits, nmant, one = (w[:, 0] << 32) | w[:, 1], 52, jnp.uint64(0x3FF0000000000000)
+        bits = (w[:, 0] << 32) | w[:, 1]
     else:
-        bits, nmant, one = threefry_bits(key, n), 23, jnp.uint32(0x3F800000)
-    floats = jax.lax.bitcast_convert_type((bits >> (bits.dtype.itemsize * 8 - nmant)) | one, dtype) - 1.0
-    return jnp.maximum(floats, jnp.finfo(dtype).tiny).reshape(shape)
+        bits = threefry_bits(key, n)
+    return jnp.maximum(_unit_floats(bits, dtype), jnp.finfo(dtype).tiny).reshape(shape)
 
 
 def gumbel(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
