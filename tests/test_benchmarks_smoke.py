@@ -1,15 +1,18 @@
-"""The throughput benchmark runs and returns sensible numbers (no timing assertions)."""
+"""The benchmarks run and return sensible numbers (no timing assertions)."""
 
 import importlib.util
 import pathlib
 
 import numpy as np
+import pytest
 
-BENCHMARK = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "env_throughput.py"
+from riskmarl import kernels
+
+BENCHMARKS = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
 
 
-def _load():
-    spec = importlib.util.spec_from_file_location("env_throughput", BENCHMARK)
+def _load(name="env_throughput"):
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -23,3 +26,15 @@ def test_benchmark_measures():
     mpe2_row = bench.measure_mpe2(seconds=0.2)
     assert mpe2_row["steps"] > 25 and mpe2_row["steps_per_s"] > 0  # at least one reset happened
     assert bench.machine()["jax_backend"]
+
+
+def test_update_working_set_grows_with_the_seeds():
+    bench = _load("kernel_cache")
+    one, two = bench.update_working_set(1, 1, 1), bench.update_working_set(1, 1, 2)
+    assert 0 < one < two < 3 * one
+
+
+@pytest.mark.skipif(not kernels.available(), reason="native kernels do not run here")
+def test_layer_times_measure():
+    forward, backward = _load("kernel_cache").layer_times(seeds=1, arrays=2, reps=2)
+    assert 0 < forward and 0 < backward

@@ -15,9 +15,12 @@ from riskmarl.maddpg import Config, Trainer
 
 def kernel_flops(eqn) -> int:
     """A riskmarl_dense_* call: act(x) @ w forward; backward x^T g (``_params``), g @ w^T
-    (``_input``) or both. A riskmarl_mlp_forward call: every layer's forward product."""
+    (``_input``) or both. A riskmarl_mlp_forward call: every layer's forward product. The
+    Gumbel noise kernel forms none."""
     shapes = [v.aval.shape for v in eqn.invars]
     name = eqn.params["target_name"]
+    if name == "riskmarl_gumbel":
+        return 0
     if name == "riskmarl_mlp_forward":
         rows = math.prod(shapes[0][:-1])
         return sum(2 * rows * w[-2] * w[-1] for w in shapes[1::2])

@@ -1,16 +1,18 @@
-"""Native CPU kernels for dense layers: ``dense_kernels.cc`` through XLA's FFI.
+"""Native CPU kernels for dense layers (``dense_kernels.cc``) and Gumbel noise
+(``noise_kernels.cc``) through XLA's FFI.
 
 XLA:CPU forms a layer's product at about half of what this machine's cores can do at these
 shapes, and then makes separate passes over memory for the bias, the ReLU and its mask
 (README, Performance). The kernels here do the product with those steps fused into it: a
 layer of 64 or more rows in one call per pass (``forward``, ``backward``; a layer narrower than
 16 outputs vectorised over its inputs instead), and a policy's whole MLP for the few rows of an
-environment frame in one call (``mlp_forward``). They are compiled with the system's C++
-compiler the first time a process needs them and cached
-(``$RISKMARL_CACHE_DIR``, default ``~/.cache/riskmarl``), and used for float32 on the CPU
-backend of an x86-64 machine with AVX-512. Everywhere else, or with
-``RISKMARL_NATIVE_KERNELS=0``, or if the compiler is missing, ``riskmarl.networks`` uses
-plain XLA; the two agree to float32 rounding (tests/test_networks.py).
+environment frame in one call (``mlp_forward``); ``gumbel`` draws ``riskmarl.prng.gumbel``'s
+noise on both cores. They are compiled with the system's C++ compiler the first time a process
+needs them and cached (``$RISKMARL_CACHE_DIR``, default ``~/.cache/riskmarl``), and used for
+float32 on the CPU backend of an x86-64 machine with AVX-512. Everywhere else, or with
+``RISKMARL_NATIVE_KERNELS=0``, or if the compiler is missing, ``riskmarl.networks`` and
+``riskmarl.prng`` use plain XLA; the two agree to float32 rounding (tests/test_networks.py,
+tests/test_prng.py).
 """
 
 from __future__ import annotations
@@ -29,12 +31,12 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-SOURCE = Path(__file__).with_name("dense_kernels.cc")
+SOURCES = tuple(Path(__file__).with_name(f) for f in ("dense_kernels.cc", "noise_kernels.cc", "parallel.h"))
 SWITCH = "RISKMARL_NATIVE_KERNELS"
 MIN_ROWS = 64
 MAX_LAYERS = 8  # of an MLP in one call (dense_kernels.cc: Batch::kMaxOperands)
 TARGETS = tuple(f"riskmarl_dense_{what}{relu}{part}" for what, parts in (("forward", ("", "_add")), ("backward", ("", "_params", "_input")))
-                for relu in ("", "_relu") for part in parts) + ("riskmarl_mlp_forward",)
+                for relu in ("", "_relu") for part in parts) + ("riskmarl_mlp_forward", "riskmarl_gumbel")
 
 
 def cache_dir() -> Path:
@@ -50,15 +52,17 @@ def _compile() -> Path:
     import jaxlib
 
     cxx = os.environ.get("CXX", "c++")
-    tag = hashlib.sha256(SOURCE.read_bytes() + f"{jaxlib.__version__} {cxx}".encode()).hexdigest()[:16]
-    out = cache_dir() / f"dense_kernels-{tag}.so"
+    source = b"".join(f.read_bytes() for f in SOURCES)
+    tag = hashlib.sha256(source + f"{jaxlib.__version__} {cxx}".encode()).hexdigest()[:16]
+    out = cache_dir() / f"kernels-{tag}.so"
     if out.exists():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".so.tmp")
     os.close(fd)
     try:
-        subprocess.run([cxx, "-O3", "-std=c++17", "-shared", "-fPIC", "-w", "-I", jax.ffi.include_dir(), str(SOURCE),
+        subprocess.run([cxx, "-O3", "-std=c++17", "-shared", "-fPIC", "-w", "-I", jax.ffi.include_dir(),
+                        *(str(f) for f in SOURCES if f.suffix == ".cc"),
                         "-o", tmp], check=True, capture_output=True, text=True)
         os.replace(tmp, out)
     finally:
@@ -141,3 +145,16 @@ def backward(x: jax.Array, w: jax.Array, g: jax.Array, relu_in: bool, need_dx: b
     res = iter(jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(x, w, g))
     dx = next(res) if need_dx else None
     return (dx, *res) if need_params else (dx, None, None)
+
+
+def gumbel_applies(key: jax.Array, dtype) -> bool:
+    """Whether ``gumbel`` takes this draw: a raw (2,) uint32 key (vmap adds the batch axes) for
+    float32 noise on the CPU backend, and the kernels available."""
+    return (key.shape == (2,) and key.dtype == jnp.uint32 and jnp.dtype(dtype) == jnp.float32
+            and jax.default_backend() == "cpu" and available())
+
+
+def gumbel(key: jax.Array, n: int) -> jax.Array:
+    """``n`` draws of ``riskmarl.prng.gumbel``'s noise from the raw key ``key``."""
+    out = jax.ShapeDtypeStruct((n,), jnp.float32)
+    return jax.ffi.ffi_call("riskmarl_gumbel", out, vmap_method="expand_dims")(key)

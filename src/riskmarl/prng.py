@@ -21,6 +21,8 @@ import math
 import jax
 import jax.numpy as jnp
 
+from riskmarl import kernels
+
 ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))  # Threefry-2x32 (Salmon et al. 2011)
 KEY_PARITY = 0x1BD11BDA
 
@@ -121,7 +123,10 @@ def uniform(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
 
 
 def gumbel(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
-    """Standard Gumbel noise, -log(-log u)."""
+    """Standard Gumbel noise, -log(-log u): drawn by a native kernel where it applies
+    (riskmarl.kernels.gumbel: the same u, logarithms within float32 rounding of XLA's)."""
+    if kernels.gumbel_applies(_key_data(key), dtype):
+        return kernels.gumbel(_key_data(key), math.prod(shape)).reshape(shape)
     return -jnp.log(-jnp.log(uniform(key, shape, dtype)))
 
 
