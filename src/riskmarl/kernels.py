@@ -96,8 +96,9 @@ def available() -> bool:
     return True
 
 
-def _native(arrays) -> bool:
-    return jax.default_backend() == "cpu" and all(a.dtype == jnp.float32 for a in arrays) and available()
+def _native(dtypes) -> bool:
+    """The kernels' common condition: float32 throughout, the CPU backend, the kernels available."""
+    return jax.default_backend() == "cpu" and all(jnp.dtype(d) == jnp.float32 for d in dtypes) and available()
 
 
 def applies(x: jax.Array, w: jax.Array, b: jax.Array) -> bool:
@@ -106,7 +107,7 @@ def applies(x: jax.Array, w: jax.Array, b: jax.Array) -> bool:
     available. Fewer rows stay with XLA, whose call costs less than waking a thread (the frame
     loop's, one per seed, go through ``mlp_forward``)."""
     return (w.ndim == 2 and b.ndim == 1 and x.ndim >= 1 and math.prod(x.shape[:-1]) >= MIN_ROWS
-            and x.shape[-1] == w.shape[0] and b.shape[0] == w.shape[1] and _native((x, w, b)))
+            and x.shape[-1] == w.shape[0] and b.shape[0] == w.shape[1] and _native((x.dtype, w.dtype, b.dtype)))
 
 
 def mlp_applies(x: jax.Array, layers: list[dict]) -> bool:
@@ -118,7 +119,7 @@ def mlp_applies(x: jax.Array, layers: list[dict]) -> bool:
     widths = [x.shape[-1]] + [layer["w"].shape[-1] for layer in layers]
     return (math.prod(x.shape[:-1]) < MIN_ROWS and 1 <= len(layers) <= MAX_LAYERS
             and all(layer["w"].shape == (k, n) and layer["b"].shape == (n,) for layer, k, n in zip(layers, widths, widths[1:]))
-            and _native([x] + [p for layer in layers for p in (layer["w"], layer["b"])]))
+            and _native([x.dtype] + [p.dtype for layer in layers for p in (layer["w"], layer["b"])]))
 
 
 def mlp_forward(x: jax.Array, layers: list[dict]) -> jax.Array:
@@ -150,8 +151,7 @@ def backward(x: jax.Array, w: jax.Array, g: jax.Array, relu_in: bool, need_dx: b
 def gumbel_applies(key: jax.Array, dtype) -> bool:
     """Whether ``gumbel`` takes this draw: a raw (2,) uint32 key (vmap adds the batch axes) for
     float32 noise on the CPU backend, and the kernels available."""
-    return (key.shape == (2,) and key.dtype == jnp.uint32 and jnp.dtype(dtype) == jnp.float32
-            and jax.default_backend() == "cpu" and available())
+    return key.shape == (2,) and key.dtype == jnp.uint32 and _native((dtype,))
 
 
 def gumbel(key: jax.Array, n: int) -> jax.Array:

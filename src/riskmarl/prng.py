@@ -125,9 +125,10 @@ def uniform(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
 def gumbel(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
     """Standard Gumbel noise, -log(-log u): drawn by a native kernel where it applies
     (riskmarl.kernels.gumbel: the same u, logarithms within float32 rounding of XLA's)."""
-    if kernels.gumbel_applies(_key_data(key), dtype):
-        return kernels.gumbel(_key_data(key), math.prod(shape)).reshape(shape)
-    return -jnp.log(-jnp.log(uniform(key, shape, dtype)))
+    raw = _key_data(key)
+    if kernels.gumbel_applies(raw, dtype):
+        return kernels.gumbel(raw, math.prod(shape)).reshape(shape)
+    return -jnp.log(-jnp.log(uniform(raw, shape, dtype)))
 
 
 def normal(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
