@@ -15,15 +15,26 @@ from riskmarl.maddpg import Config, Trainer
 
 def kernel_flops(eqn) -> int:
     """A riskmarl_dense_* call: act(x) @ w forward; backward x^T g (``_params``), g @ w^T
-    (``_input``) or both. A riskmarl_mlp_forward call: every layer's forward product. The
+    (``_input``) or both. A riskmarl_chain_forward call: every layer's forward product; a
+    riskmarl_chain_backward call: every layer's weight gradient if it returns them, every
+    layer's input gradient but the first's, and the first's if it returns dx; a
+    riskmarl_chain_regression call: both passes, with weight gradients and without dx. The
     Gumbel noise kernel forms none."""
     shapes = [v.aval.shape for v in eqn.invars]
     name = eqn.params["target_name"]
     if name == "riskmarl_gumbel":
         return 0
-    if name == "riskmarl_mlp_forward":
+    if name.startswith("riskmarl_chain_"):
         rows = math.prod(shapes[0][:-1])
-        return sum(2 * rows * w[-2] * w[-1] for w in shapes[1::2])
+        weights = {"forward": shapes[1::2], "regression": shapes[1:-1:2]}.get(name.split("_")[2], shapes[1 : len(shapes) // 2 + 1])
+        layers = [2 * rows * w[-2] * w[-1] for w in weights]
+        if "forward" in name:
+            return sum(layers)
+        if "regression" in name:  # forward, weight gradients, input gradients but the first's
+            return 2 * sum(layers) + sum(layers[1:])
+        results = len(eqn.outvars)
+        with_params, with_dx = results >= 2 * len(layers), results % 2 == 1
+        return (sum(layers) if with_params else 0) + sum(layers[1:]) + (layers[0] if with_dx else 0)
     product = 2 * math.prod(shapes[0]) * shapes[1][-1]
     return product if "forward" in name or name.endswith(("_params", "_input")) else 2 * product
 

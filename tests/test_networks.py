@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from riskmarl import kernels
-from riskmarl.networks import dense, mlp_apply, mlp_inference, mlp_init
+from riskmarl.networks import chain, dense, mlp_apply, mlp_from_first, mlp_init, mlp_mse
 from riskmarl.xla_options import training_compiler_options
 
 
@@ -125,27 +125,91 @@ def test_dense_with_an_addend_equals_autodiffs(k, n, relu_in, path):
     _close(only_x, want_g[0], 30.0)
 
 
-@pytest.mark.parametrize("sizes, lead", [((8, 64, 64, 5), ()), ((19, 64, 64, 1), (3,)), ((10, 16, 70, 3), (2, 5)),
-                                         ((7, 5), (1,)), ((4, 20, 20, 20, 20, 2), ())])
-def test_mlp_inference_is_mlp_apply(sizes, lead, path):
-    """An environment frame's few rows, as the frame loop runs them (vmapped over seeds, jitted):
-    in one native call, the same outputs as layer by layer, and the same gradients if asked."""
-    seeds = 3
+def _layer_by_layer(layers, x, relu_first=False):
+    for i, layer in enumerate(layers):
+        x = _reference(x, layer["w"], layer["b"], relu_first or i > 0)
+    return x
+
+
+@pytest.mark.parametrize("sizes, lead", [
+    ((8, 64, 64, 5), ()),  # an environment frame's row per seed: the calling thread alone
+    ((19, 64, 64, 1), (3,)),
+    ((10, 16, 70, 3), (2, 5)),
+    ((7, 5), (1,)),
+    ((4, 20, 20, 20, 20, 2), ()),
+    ((37, 64, 64, 1), (1000,)),  # chunks of 256 rows and a partial one
+    ((12, 64, 64, 5), (2, 300)),
+])
+@pytest.mark.parametrize("seeds", [3, 5])  # per chunk with partial sums (< 4 batch elements), per element
+@pytest.mark.parametrize("relu_first", [False, True])
+def test_chain_equals_layer_by_layer(sizes, lead, seeds, relu_first, path):
+    """A whole MLP in one call per pass (riskmarl.kernels.chain_forward, chain_backward), as the
+    trainer runs it (vmapped over seeds, jitted): the outputs and every gradient of the layers
+    formed one by one, with or without a ReLU on the input (``mlp_from_first``)."""
     params = jax.vmap(lambda k: mlp_init(k, sizes, jnp.float32))(jax.random.split(jax.random.PRNGKey(7), seeds))
     params = jax.tree_util.tree_map(lambda p: p + 0.1, params)  # nonzero biases
     x = jax.random.normal(jax.random.PRNGKey(8), (seeds,) + lead + (sizes[0],))
-    one = jax.tree_util.tree_map(lambda p: p[0], params)
-    assert kernels.mlp_applies(x[0], one) == (path == "native")
-    got = jax.jit(jax.vmap(mlp_inference))(params, x)
-    want = jax.vmap(mlp_apply)(params, x)
+    assert kernels.chain_applies(x[0], jax.tree_util.tree_map(lambda p: p[0], params)) == (path == "native")
+    apply = lambda p, x: chain(p, x, relu_first)  # noqa: E731
+    got = jax.jit(jax.vmap(apply))(params, x)
+    want = jax.vmap(lambda p, x: _layer_by_layer(p, x, relu_first))(params, x)
     _close(got, want, 10.0)
-    grads = lambda apply: jax.vmap(jax.grad(lambda p, x: jnp.sum(jnp.sin(apply(p, x))), argnums=(0, 1)))(params, x)  # noqa: E731
-    for a, e in zip(jax.tree_util.tree_leaves(grads(mlp_inference)), jax.tree_util.tree_leaves(grads(mlp_apply))):
-        _close(a, e, 10.0)
+    for argnums in [(0, 1), (0,), (1,)]:
+        grads = lambda f: jax.jit(jax.vmap(jax.grad(lambda p, x: jnp.sum(jnp.sin(f(p, x))), argnums=argnums)))(params, x)  # noqa: E731
+        for a, e in zip(jax.tree_util.tree_leaves(grads(apply)),
+                        jax.tree_util.tree_leaves(grads(lambda p, x: _layer_by_layer(p, x, relu_first)))):
+            _close(a, e, max(30.0, float(jnp.abs(e).max())))  # sums over up to 1000 rows: float32 rounding of the largest
 
 
-def test_mlp_inference_takes_few_rows_only():
+@pytest.mark.parametrize("sizes, rows", [((37, 64, 64, 1), 1000), ((10, 16, 70, 1), 100), ((4, 20, 20, 20, 1), 300)])
+@pytest.mark.parametrize("seeds", [3, 5])
+def test_mlp_mse_equals_autodiffs(sizes, rows, seeds, path):
+    """A critic's regression in one pass (riskmarl.kernels.chain_regression), vmapped and jitted
+    as in the critic step: the loss and its gradients of the layer-by-layer formula, scaled by
+    the loss's cotangent; with a gradient asked for the inputs too, autodiff's."""
+    ks = jax.random.split(jax.random.PRNGKey(9), 3)
+    params = jax.vmap(lambda k: mlp_init(k, sizes, jnp.float32))(jax.random.split(ks[0], seeds))
+    params = jax.tree_util.tree_map(lambda p: p + 0.1, params)
+    x = jax.random.normal(ks[1], (seeds, rows, sizes[0]))
+    y = jax.random.normal(ks[2], (seeds, rows))
+    assert kernels.regression_applies(x[0], jax.tree_util.tree_map(lambda p: p[0], params), y[0]) == (path == "native")
+    want_loss = lambda p, x, y: 3.0 * jnp.mean((_layer_by_layer(p, x)[..., 0] - y) ** 2)  # noqa: E731
+    got_loss = lambda p, x, y: 3.0 * mlp_mse(p, x, y)  # noqa: E731
+    for argnums in [0, (0, 1, 2)]:
+        (got_v, got_g), (want_v, want_g) = (jax.jit(jax.vmap(jax.value_and_grad(f, argnums=argnums)))(params, x, y)
+                                            for f in (got_loss, want_loss))
+        _close(got_v, want_v, 10.0)
+        for a, e in zip(jax.tree_util.tree_leaves(got_g), jax.tree_util.tree_leaves(want_g)):
+            _close(a, e, max(10.0, float(jnp.abs(e).max())))
+    assert not kernels.regression_applies(x[0], mlp_init(ks[0], sizes[:-1] + (2,), jnp.float32), y[0]), "one output only"
+    assert not kernels.regression_applies(x[0], jax.tree_util.tree_map(lambda p: p[0], params), y[0, :-1])
+
+
+def test_chain_kernels_are_deterministic(path):
+    """Same inputs, bitwise the same gradients, through the one-call MLP and the regression."""
+    params = jax.vmap(lambda k: mlp_init(k, (37, 64, 64, 1), jnp.float32))(jax.random.split(jax.random.PRNGKey(4), 2))
+    x = jax.random.normal(jax.random.PRNGKey(5), (2, 1000, 37))
+    y = jax.random.normal(jax.random.PRNGKey(6), (2, 1000))
+    f = jax.jit(jax.vmap(jax.grad(lambda p, x, y: jnp.sum(jnp.sin(mlp_apply(p, x))) + mlp_mse(p, x, y))))
+    first = f(params, x, y)
+    for _ in range(3):
+        for a, e in zip(jax.tree_util.tree_leaves(f(params, x, y)), jax.tree_util.tree_leaves(first)):
+            np.testing.assert_array_equal(a, e)
+
+
+def test_mlp_from_first_is_the_mlp():
+    layers = mlp_init(jax.random.PRNGKey(0), (8, 64, 64, 5), jnp.float32)
+    x = jax.random.normal(jax.random.PRNGKey(1), (100, 8))
+    pre = x @ layers[0]["w"] + layers[0]["b"]
+    _close(mlp_from_first(layers, pre), mlp_apply(layers, x), 10.0)
+
+
+def test_chain_applies_to_chaining_float32_layers_only():
     layers = mlp_init(jax.random.PRNGKey(0), (8, 64, 5), jnp.float32)
-    assert not kernels.mlp_applies(jnp.ones((kernels.MIN_ROWS, 8)), layers), "many rows: the dense kernels' threads"
-    assert not kernels.mlp_applies(jnp.ones((3, 7)), layers), "shapes that do not chain"
-    assert not kernels.mlp_applies(jnp.ones((3, 8), jnp.int32), layers)
+    native = kernels.available()
+    assert kernels.chain_applies(jnp.ones((3, 8)), layers) == native, "few rows: on the calling thread"
+    assert kernels.chain_applies(jnp.ones((kernels.MIN_ROWS, 8)), layers) == native
+    assert not kernels.chain_applies(jnp.ones((3, 7)), layers), "shapes that do not chain"
+    assert not kernels.chain_applies(jnp.ones((3, 8), jnp.int32), layers)
+    assert not kernels.chain_applies(jnp.ones((3, 8)), []), "no layers"
+    assert not kernels.chain_applies(jnp.ones((3, 8)), mlp_init(jax.random.PRNGKey(0), (8,) * 10, jnp.float32))

@@ -260,7 +260,7 @@ struct NarrowInputGrad {
   }
 };
 
-// dw[chunk c, :] = act(x)[:, chunk c]^T g over all rows, for the k-chunk c of a narrow layer.
+// dw[chunk c, :] += act(x)[:, chunk c]^T g over the rows, for the k-chunk c of a narrow layer.
 // Chunks are independent, so a task per chunk needs no partial sums.
 template <int N, bool RELU>
 struct NarrowWeightGrad {
@@ -278,17 +278,15 @@ struct NarrowWeightGrad {
     alignas(64) float lanes[16];
     _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) {
       _mm512_store_ps(lanes, acc[j]);
-      for (int64_t l = 0; l < cols; ++l) dw[(k0 + l) * N + j] = lanes[l];
+      for (int64_t l = 0; l < cols; ++l) dw[(k0 + l) * N + j] += lanes[l];
     }
   }
 };
 
-// w^T (N, K) of a weight w (K, N).
-std::vector<float> transposed(const float* w, int64_t k, int64_t n) {
-  std::vector<float> wt(static_cast<size_t>(k * n));
+// w^T (N, K) of a weight w (K, N), into wt.
+void transpose_into(const float* w, int64_t k, int64_t n, float* wt) {
   for (int64_t i = 0; i < k; ++i)
     for (int64_t j = 0; j < n; ++j) wt[j * k + i] = w[i * n + j];
-  return wt;
 }
 
 // Op<N, RELU>::run(args...) for the layer's width n < 16.
@@ -303,6 +301,115 @@ RISKMARL_AVX512 void by_narrow_width(int64_t n, Args... args) {
   }
 }
 
+// ------------------------------------------------------------------ one layer on some rows
+
+constexpr size_t kMaxLayers = 8;  // of a chain (riskmarl.kernels.MAX_LAYERS)
+constexpr int64_t kMinRows = 64;  // rows in all from which a call's work pays for waking a thread
+
+// A thread's working buffers, kept from call to call (a frame's small calls would otherwise spend
+// more on the allocator than on their arithmetic), one per use so that those in use at once are
+// distinct.
+enum Slot { kActivated, kNarrowTransposed, kTransposed, kBiasSums, kPing, kPong, kOutput, kHidden,
+            kSlots = kHidden + kMaxLayers };
+
+float* scratch(int slot, int64_t floats) {
+  thread_local std::vector<float> buffers[kSlots];
+  std::vector<float>& b = buffers[slot];
+  if (b.size() < static_cast<size_t>(floats)) b.resize(static_cast<size_t>(floats));
+  return b.data();
+}
+
+// out[0:n] = a[0:kdim] @ m[:, 0:n] + bias for one row and a panel of n <= 64 columns (leading dim
+// ldm), with two partial sums over k: one row's product would otherwise be NV chains of kdim
+// dependent multiply-adds, too few to keep the FMA units busy.
+template <int NV>
+struct RowPanel {
+  RISKMARL_AVX512 static void run(const float* a, const float* m, int64_t ldm, int64_t kdim, const float* bias,
+                                  float* out, __mmask16 tail) {
+    __m512 acc[2][NV];
+    _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j) acc[0][j] = acc[1][j] = _mm512_setzero_ps();
+    int64_t k = 0;
+    for (; k + 2 <= kdim; k += 2)
+      _Pragma("GCC unroll 2") for (int p = 0; p < 2; ++p) {
+        const __m512 s = _mm512_set1_ps(a[k + p]);
+        _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j)
+          acc[p][j] = _mm512_fmadd_ps(s, load(m + (k + p) * ldm, j, NV, tail), acc[p][j]);
+      }
+    if (k < kdim) {
+      const __m512 s = _mm512_set1_ps(a[k]);
+      _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j) acc[0][j] = _mm512_fmadd_ps(s, load(m + k * ldm, j, NV, tail), acc[0][j]);
+    }
+    _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j)
+      store(out, j, NV, tail, _mm512_add_ps(_mm512_add_ps(acc[0][j], acc[1][j]), load(bias, j, NV, tail)));
+  }
+};
+
+// y = act(x) @ w + b (+ addend, y's shape, if given) for rows of x (rows, k), w (k, n); act the
+// ReLU if relu.
+RISKMARL_AVX512 void layer_forward(const float* x, int64_t k, const float* w, const float* b, int64_t n, bool relu,
+                                   const float* addend, float* y, int64_t rows) {
+  const float* a = x;
+  if (relu && (rows == 1 || n >= kNarrow)) {  // the narrow kernels take the ReLU as they read
+    float* act = scratch(kActivated, rows * k);
+    relu_copy(x, k, rows, k, act);
+    a = act;
+  }
+  if (rows == 1 && !addend) {  // an environment frame's row
+    for (int64_t c = 0; c < n; c += kPanel) {
+      const Panel p = panel_of(std::min(kPanel, n - c));
+      by_width<RowPanel>(p.nv, a, w + c, n, k, b + c, y + c, p.tail);
+    }
+  } else if (n < kNarrow) {
+    float* wt = scratch(kNarrowTransposed, k * n);
+    transpose_into(w, k, n, wt);
+    if (relu)
+      by_narrow_width<NarrowForward, true>(n, x, wt, b, addend, k, y, rows);
+    else
+      by_narrow_width<NarrowForward, false>(n, x, wt, b, addend, k, y, rows);
+  } else {
+    product(a, k, w, k, n, b, addend, false, y, rows);
+  }
+}
+
+// dx = (g @ w^T), masked by x > 0 if relu (the ReLU's derivative), for rows of g (rows, n);
+// wt = w^T (n, k).
+RISKMARL_AVX512 void layer_input_grad(const float* x, int64_t k, const float* wt, const float* g, int64_t n, bool relu,
+                                      int64_t rows, float* dx) {
+  if (n >= kNarrow)
+    product(g, n, wt, n, k, nullptr, relu ? x : nullptr, true, dx, rows);
+  else if (relu)
+    by_narrow_width<NarrowInputGrad, true>(n, x, wt, g, k, dx, rows);
+  else
+    by_narrow_width<NarrowInputGrad, false>(n, x, wt, g, k, dx, rows);
+}
+
+// dw += act(x)^T g and db += g's column sums, over rows of x (rows, k) and g (rows, n). The
+// column sums are the rows' own, then added, so that gradients summed over chunks of rows do not
+// depend on whether one task or several sum them.
+RISKMARL_AVX512 void layer_weight_grad(const float* x, int64_t k, const float* g, int64_t n, bool relu, int64_t rows,
+                                       float* dw, float* db) {
+  if (n < kNarrow) {
+    for (int64_t c = 0; c < (k + 15) / 16; ++c) {
+      if (relu)
+        by_narrow_width<NarrowWeightGrad, true>(n, x, g, k, rows, c, dw);
+      else
+        by_narrow_width<NarrowWeightGrad, false>(n, x, g, k, rows, c, dw);
+    }
+  } else {
+    const float* a = x;
+    if (relu) {
+      float* act = scratch(kActivated, rows * k);
+      relu_copy(x, k, rows, k, act);
+      a = act;
+    }
+    weight_grad(a, k, g, n, rows, dw);
+  }
+  float* sums = scratch(kBiasSums, n);
+  std::memset(sums, 0, sizeof(float) * n);
+  bias_grad(g, n, rows, sums);
+  for (int64_t c = 0; c < n; ++c) db[c] += sums[c];
+}
+
 // ------------------------------------------------------------------ batching and threads
 
 // The broadcast batch (ob...) of some operands' leading nb dims: for its element e, the index of
@@ -311,7 +418,7 @@ RISKMARL_AVX512 void by_narrow_width(int64_t n, Args... args) {
 // than on their arithmetic.
 class Batch {
  public:
-  static constexpr size_t kMaxDims = 8, kMaxOperands = 2 * 8 + 1;
+  static constexpr size_t kMaxDims = 8, kMaxOperands = 2 * kMaxLayers + 1;
 
   explicit Batch(size_t nb) : nb_(nb) { std::fill(sizes_, sizes_ + kMaxDims, 1); }
 
@@ -369,6 +476,15 @@ bool dims_of(ffi::Span<const int64_t> xd, ffi::Span<const int64_t> wd, Dims* d) 
 
 // ------------------------------------------------------------------ handlers
 
+// body(0..count-1) for a call of ``rows`` rows in all: on this thread alone below kMinRows.
+void run_tasks(ffi::ThreadPool& pool, int64_t count, int64_t rows, const std::function<void(int64_t)>& body) {
+  if (rows >= kMinRows) {
+    parallel_for(pool, count, body);
+    return;
+  }
+  for (int64_t t = 0; t < count; ++t) body(t);
+}
+
 // y = act(x) @ w + b, plus the addend c (y's shape, batch axes broadcasting) if c is given.
 template <bool RELU>
 ffi::Error forward_impl(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Buffer<ffi::F32>& w,
@@ -385,22 +501,8 @@ ffi::Error forward_impl(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Bu
   float* yp = y->typed_data();
   std::function<void(int64_t)> body = [&](int64_t t) {
     const int64_t e = t / chunks, r0 = (t % chunks) * kRowChunk, rows = std::min(kRowChunk, d.rows - r0);
-    const float* xe = xp + (batch(0, e) * d.rows + r0) * d.k;
-    const float* we = wp + batch(1, e) * d.k * d.n;
-    const float* ce = cp ? cp + (batch(3, e) * d.rows + r0) * d.n : nullptr;
-    if (d.n < kNarrow) {
-      const std::vector<float> wt = transposed(we, d.k, d.n);
-      by_narrow_width<NarrowForward, RELU>(d.n, xe, wt.data(), bp + batch(2, e) * d.n, ce, d.k,
-                                           yp + (e * d.rows + r0) * d.n, rows);
-      return;
-    }
-    std::vector<float> act;
-    if (RELU) {
-      act.resize(static_cast<size_t>(rows * d.k));
-      relu_copy(xe, d.k, rows, d.k, act.data());
-      xe = act.data();
-    }
-    product(xe, d.k, we, d.k, d.n, bp + batch(2, e) * d.n, ce, false, yp + (e * d.rows + r0) * d.n, rows);
+    layer_forward(xp + (batch(0, e) * d.rows + r0) * d.k, d.k, wp + batch(1, e) * d.k * d.n, bp + batch(2, e) * d.n,
+                  d.n, RELU, cp ? cp + (batch(3, e) * d.rows + r0) * d.n : nullptr, yp + (e * d.rows + r0) * d.n, rows);
   };
   parallel_for(pool, elems * chunks, body);
   return ffi::Error::Success();
@@ -432,13 +534,15 @@ void narrow_backward(ffi::ThreadPool& pool, const Dims& d, const Batch& batch,
     const float* ge = gp + batch(2, e) * d.rows * d.n;
     if (dx_task) {
       const int64_t r0 = (t % chunks) * kRowChunk, rows = std::min(kRowChunk, d.rows - r0);
-      const std::vector<float> wt = transposed(wp + batch(1, e) * d.k * d.n, d.k, d.n);
-      by_narrow_width<NarrowInputGrad, RELU>(d.n, xe + r0 * d.k, wt.data(), ge + r0 * d.n, d.k,
-                                             dxp + (e * d.rows + r0) * d.k, rows);
+      float* wt = scratch(kTransposed, d.k * d.n);
+      transpose_into(wp + batch(1, e) * d.k * d.n, d.k, d.n, wt);
+      layer_input_grad(xe + r0 * d.k, d.k, wt, ge + r0 * d.n, d.n, RELU, rows, dxp + (e * d.rows + r0) * d.k);
       return;
     }
     const int64_t c = (t - dx_tasks) % nk;
-    by_narrow_width<NarrowWeightGrad, RELU>(d.n, xe, ge, d.k, d.rows, c, dwp + e * d.k * d.n);
+    float* dw = dwp + e * d.k * d.n;
+    std::memset(dw + 16 * c * d.n, 0, sizeof(float) * std::min<int64_t>(16, d.k - 16 * c) * d.n);
+    by_narrow_width<NarrowWeightGrad, RELU>(d.n, xe, ge, d.k, d.rows, c, dw);
     if (c == 0) {
       float* db = dbp + e * d.n;
       std::memset(db, 0, sizeof(float) * d.n);
@@ -446,6 +550,24 @@ void narrow_backward(ffi::ThreadPool& pool, const Dims& d, const Batch& batch,
     }
   };
   parallel_for(pool, dx_tasks + (dwp ? elems * nk : 0), body);
+}
+
+// out_j[e] = sum over c of part_j of partial[(e, c)], in chunk order, for the parts (out_j,
+// size_j) laid out one after another in each task's partial sums of ``size`` floats.
+void sum_partials(const float* partial, int64_t elems, int64_t chunks, int64_t size,
+                  std::initializer_list<std::pair<float*, int64_t>> parts) {
+  int64_t offset = 0;
+  for (auto [out, n] : parts) {
+    for (int64_t e = 0; e < elems; ++e) {
+      float* o = out + e * n;
+      std::memset(o, 0, sizeof(float) * n);
+      for (int64_t c = 0; c < chunks; ++c) {
+        const float* p = partial + (e * chunks + c) * size + offset;
+        for (int64_t i = 0; i < n; ++i) o[i] += p[i];
+      }
+    }
+    offset += n;
+  }
 }
 
 // The gradients asked for (dx if dxp, dw and db if dwp). With dw, one task per batch element
@@ -475,12 +597,11 @@ ffi::Error backward(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Buffer
     const int64_t e = t / chunks, r0 = (t % chunks) * chunk_rows;
     const int64_t rows = std::min(chunk_rows, d.rows - r0);
     const float* xe = xp + (batch(0, e) * d.rows + r0) * d.k;
-    const float* we = wp + batch(1, e) * kn;
     const float* ge = gp + (batch(2, e) * d.rows + r0) * d.n;
     if (dxp) {
-      const std::vector<float> wt = transposed(we, d.k, d.n);
-      // relu's derivative: dx = 0 where x <= 0
-      product(ge, d.n, wt.data(), d.n, d.k, nullptr, RELU ? xe : nullptr, true, dxp + (e * d.rows + r0) * d.k, rows);
+      float* wt = scratch(kTransposed, kn);
+      transpose_into(wp + batch(1, e) * kn, d.k, d.n, wt);
+      layer_input_grad(xe, d.k, wt, ge, d.n, RELU, rows, dxp + (e * d.rows + r0) * d.k);
     }
     if (!dwp) return;
     float* dw = partials ? partial.data() + t * (kn + d.n) : dwp + e * kn;
@@ -489,106 +610,237 @@ ffi::Error backward(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Buffer
       std::memset(dw, 0, sizeof(float) * kn);
       std::memset(db, 0, sizeof(float) * d.n);
     }
-    std::vector<float> act;
-    if (RELU) {
-      act.resize(static_cast<size_t>(rows * d.k));
-      relu_copy(xe, d.k, rows, d.k, act.data());
-      xe = act.data();
-    }
-    weight_grad(xe, d.k, ge, d.n, rows, dw);
-    bias_grad(ge, d.n, rows, db);
+    layer_weight_grad(xe, d.k, ge, d.n, RELU, rows, dw, db);
   };
   parallel_for(pool, elems * chunks, body);
-  if (partials) {
-    for (int64_t e = 0; e < elems; ++e) {
-      float* dw = dwp + e * kn;
-      float* db = dbp + e * d.n;
-      std::memset(dw, 0, sizeof(float) * kn);
-      std::memset(db, 0, sizeof(float) * d.n);
-      for (int64_t c = 0; c < chunks; ++c) {
-        const float* p = partial.data() + (e * chunks + c) * (kn + d.n);
-        for (int64_t i = 0; i < kn; ++i) dw[i] += p[i];
-        for (int64_t i = 0; i < d.n; ++i) db[i] += p[kn + i];
-      }
-    }
-  }
+  if (partials) sum_partials(partial.data(), elems, chunks, kn + d.n, {{dwp, kn}, {dbp, d.n}});
   return ffi::Error::Success();
 }
 
-// out[0:n] = a[0:kdim] @ m[:, 0:n] + bias for one row and a panel of n <= 64 columns (leading dim
-// ldm), with two partial sums over k: one row's product would otherwise be NV chains of kdim
-// dependent multiply-adds, too few to keep the FMA units busy.
-template <int NV>
-struct RowPanel {
-  RISKMARL_AVX512 static void run(const float* a, const float* m, int64_t ldm, int64_t kdim, const float* bias,
-                                  float* out, __mmask16 tail) {
-    __m512 acc[2][NV];
-    _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j) acc[0][j] = acc[1][j] = _mm512_setzero_ps();
-    int64_t k = 0;
-    for (; k + 2 <= kdim; k += 2)
-      _Pragma("GCC unroll 2") for (int p = 0; p < 2; ++p) {
-        const __m512 s = _mm512_set1_ps(a[k + p]);
-        _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j)
-          acc[p][j] = _mm512_fmadd_ps(s, load(m + (k + p) * ldm, j, NV, tail), acc[p][j]);
+// ------------------------------------------------------------------ whole MLPs
+
+// A chain y = L_n(...L_1(x)), L_l(h) = act_l(h) @ w_l + b_l, act_l the ReLU for l > 1 and for
+// l = 1 if RELU_FIRST: an MLP, or (RELU_FIRST) its layers above the first from the first's
+// pre-activation. A task takes a chunk of rows through every layer, so that its activations stay
+// in cache from one layer to the next instead of going to memory and back between the calls of
+// layer-by-layer kernels; the backward pass does the same from the output's gradient down.
+struct Chain {
+  size_t n = 0;
+  Dims d{};                         // x's batch dims, rows and width
+  int64_t width[kMaxLayers + 1]{};  // width[0] = d.k, width[l + 1] the outputs of L_{l+1}
+  const float* w[kMaxLayers]{};
+  Batch batch{0};                   // operands: x, then w_1..w_n, then the handler's others
+
+  // Reads x and n weights, w_l = ops[stride * (l - 1)], checking that their shapes chain.
+  bool read(const ffi::Buffer<ffi::F32>& x, const ffi::RemainingArgs& ops, size_t layers, size_t stride) {
+    n = layers;
+    if (n == 0 || n > kMaxLayers) return false;
+    for (size_t l = 0; l < n; ++l) {
+      auto wl = ops.get<ffi::Buffer<ffi::F32>>(stride * l);
+      if (!wl.has_value()) return false;
+      auto wd = wl->dimensions();
+      if (l == 0) {
+        if (!dims_of(x.dimensions(), wd, &d)) return false;
+        batch = Batch(d.nb);
+        width[0] = d.k;
+        if (!batch.add(x.dimensions())) return false;
       }
-    if (k < kdim) {
-      const __m512 s = _mm512_set1_ps(a[k]);
-      _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j) acc[0][j] = _mm512_fmadd_ps(s, load(m + k * ldm, j, NV, tail), acc[0][j]);
+      if (wd.size() != d.nb + 2 || wd[d.nb] != width[l] || !batch.add(wd)) return false;
+      width[l + 1] = wd.back();
+      w[l] = wl->typed_data();
     }
-    _Pragma("GCC unroll 8") for (int j = 0; j < NV; ++j)
-      store(out, j, NV, tail, _mm512_add_ps(_mm512_add_ps(acc[0][j], acc[1][j]), load(bias, j, NV, tail)));
+    return true;
   }
+
+  // Operand i of ops (after x) added to the batch (its data) or null; widths checked by the caller.
+  const float* add(const ffi::RemainingArgs& ops, size_t i) {
+    auto op = ops.get<ffi::Buffer<ffi::F32>>(i);
+    return op.has_value() && batch.add(op->dimensions()) ? op->typed_data() : nullptr;
+  }
+
+  int64_t chunks() const { return (d.rows + kRowChunk - 1) / kRowChunk; }
 };
 
-// A whole MLP for a few rows (an environment frame's actions): y = L_n(...L_1(x)), L_l(h) =
-// act(h) @ w_l + b_l with act the ReLU for l > 1, layer by layer through a small buffer on the
-// calling thread. One call in place of XLA's several small kernels per layer, whose fixed cost
-// is most of a frame's. Operands: x, then w_1, b_1, ..., w_n, b_n.
-ffi::Error mlp_forward(ffi::Buffer<ffi::F32> x, ffi::RemainingArgs params, ffi::ResultBuffer<ffi::F32> y) {
-  constexpr size_t kMaxLayers = (Batch::kMaxOperands - 1) / 2;
-  const size_t layers = params.size() / 2;
-  if (layers == 0 || layers > kMaxLayers || params.size() % 2)
-    return ffi::Error::InvalidArgument("riskmarl mlp: bad operands");
-  const float* data[2 * kMaxLayers];
-  int64_t width[kMaxLayers];
-  Dims d;
-  Batch batch(0);
-  for (size_t i = 0; i < 2 * layers; ++i) {
-    auto buffer = params.get<ffi::Buffer<ffi::F32>>(i);
-    if (!buffer.has_value()) return ffi::Error::InvalidArgument("riskmarl mlp: bad operand");
-    auto dims = buffer->dimensions();
-    if (i == 0) {
-      if (!dims_of(x.dimensions(), dims, &d)) return ffi::Error::InvalidArgument("riskmarl mlp: bad shapes");
-      batch = Batch(d.nb);
-      if (!batch.add(x.dimensions())) return ffi::Error::InvalidArgument("riskmarl mlp: bad batch shapes");
+// Result i of outs, or null.
+float* result(const ffi::RemainingRets& outs, size_t i) {
+  auto r = outs.get<ffi::Buffer<ffi::F32>>(i);
+  return r.has_value() ? r.value()->typed_data() : nullptr;
+}
+
+// The chain's output y; with the hidden outputs h_1..h_{n-1} too (the pre-activations that the
+// backward pass takes) when asked for them. Operands: x, then w_1, b_1, ..., w_n, b_n; results:
+// y, then h_1, ..., h_{n-1} if kept. Few rows in all (an environment frame's) run on the calling
+// thread.
+template <bool RELU_FIRST>
+ffi::Error chain_forward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::RemainingArgs params,
+                         ffi::RemainingRets outs) {
+  Chain c;
+  const float* b[kMaxLayers];
+  float* out[kMaxLayers];  // out[l]: the output of L_{l+1}, kept or not
+  const size_t n = params.size() / 2;
+  bool ok = params.size() % 2 == 0 && c.read(x, params, n, 2) && (outs.size() == 1 || outs.size() == n);
+  for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(params, 2 * l + 1)) != nullptr;
+  for (size_t i = 0; ok && i < outs.size(); ++i) ok = (out[i == 0 ? n - 1 : i - 1] = result(outs, i)) != nullptr;
+  if (!ok) return ffi::Error::InvalidArgument("riskmarl chain: bad operands");
+  const bool keep = outs.size() == n;
+  const int64_t rows_all = c.d.rows, chunks = c.chunks(), elems = c.batch.count();
+  const float* xp = x.typed_data();
+  std::function<void(int64_t)> body = [&](int64_t t) {
+    const int64_t e = t / chunks, r0 = (t % chunks) * kRowChunk, rows = std::min(kRowChunk, rows_all - r0);
+    const float* in = xp + (c.batch(0, e) * rows_all + r0) * c.width[0];
+    for (size_t l = 0; l < n; ++l) {
+      const int64_t k = c.width[l], m = c.width[l + 1];
+      float* y = l + 1 == n || keep ? out[l] + (e * rows_all + r0) * m : scratch(l % 2 ? kPong : kPing, rows * m);
+      layer_forward(in, k, c.w[l] + c.batch(1 + l, e) * k * m, b[l] + c.batch(1 + n + l, e) * m, m,
+                    RELU_FIRST || l > 0, nullptr, y, rows);
+      in = y;
     }
-    const bool weight = i % 2 == 0;
-    if (weight && (dims.size() != d.nb + 2 || dims[d.nb] != (i == 0 ? d.k : width[i / 2 - 1])))
-      return ffi::Error::InvalidArgument("riskmarl mlp: bad shapes");
-    if (weight) width[i / 2] = dims.back();
-    if (!batch.add(dims)) return ffi::Error::InvalidArgument("riskmarl mlp: bad batch shapes");
-    data[i] = buffer->typed_data();
+  };
+  run_tasks(pool, elems * chunks, elems * rows_all, body);
+  return ffi::Error::Success();
+}
+
+// One chunk's gradients, from d_out (the gradient of the chain's output, rows x width[n]) down
+// through the layers: dw_l, db_l added into gw[l], gb[l] (gw null: not asked), and dx (null: not
+// asked). in[l] is the chunk's input of L_{l+1}, wt[l] the transposed w_{l+1}.
+RISKMARL_AVX512 void chunk_backward(const Chain& c, bool relu_first, const float* const* in, const float* const* wt,
+                                    const float* d_out, int64_t rows, float* const* gw, float* const* gb, float* dx) {
+  for (size_t l = c.n; l-- > 0;) {
+    const int64_t k = c.width[l], m = c.width[l + 1];
+    const bool relu = relu_first || l > 0;
+    if (gw) layer_weight_grad(in[l], k, d_out, m, relu, rows, gw[l], gb[l]);
+    if (l == 0 && !dx) break;
+    float* d_in = l == 0 ? dx : scratch(l % 2 ? kPong : kPing, rows * k);
+    layer_input_grad(in[l], k, wt[l], d_out, m, relu, rows, d_in);
+    d_out = d_in;
   }
-  const int64_t widest = *std::max_element(width, width + layers);
-  thread_local std::vector<float> h;  // the hidden activations, kept for the next call
-  h.resize(std::max(h.size(), static_cast<size_t>(2 * d.rows * widest)));
-  for (int64_t e = 0; e < batch.count(); ++e) {
-    const float* in = x.typed_data() + batch(0, e) * d.rows * d.k;
-    int64_t k = d.k;
-    for (size_t l = 0; l < layers; ++l) {
-      const int64_t n = width[l];
-      float* out = l + 1 == layers ? y->typed_data() + e * d.rows * n : h.data() + (l % 2) * d.rows * widest;
-      const float* w = data[2 * l] + batch(1 + 2 * l, e) * k * n;
-      const float* b = data[2 * l + 1] + batch(2 + 2 * l, e) * n;
-      for (int64_t r = 0; r < d.rows; ++r)
-        for (int64_t c = 0; c < n; c += kPanel) {
-          const Panel panel = panel_of(std::min(kPanel, n - c));
-          by_width<RowPanel>(panel.nv, in + r * k, w + c, n, k, b + c, out + r * n + c, panel.tail);
-        }
-      if (l + 1 < layers) relu_copy(out, n, d.rows, n, out);  // the next layer's act, in place
-      in = out;
-      k = n;
+}
+
+// Runs chunk(e, r0, wt, gw, gb) for every chunk of rows (from r0) of every batch element e, with
+// the transposed weights of e (the first layer's only if with_dx) and where its parameter
+// gradients go (gw null if dw is): one task per batch element when there are 4 or more (its
+// chunks summed in order into dw, db), else one per chunk into partial sums added in the same
+// order after. So the result depends on the shapes only, not on the split or the threads.
+template <class Chunk>
+void gradient_tasks(ffi::ThreadPool& pool, const Chain& c, bool with_dx, float* const* dw, float* const* db,
+                    const Chunk& chunk) {
+  const int64_t rows_all = c.d.rows, chunks = c.chunks(), elems = c.batch.count();
+  const bool per_element = elems >= 4, partials = dw && !per_element && chunks > 1;
+  int64_t offset[kMaxLayers], size = 0, transposed = 0;  // of each layer's gradients in a task's partial sums
+  for (size_t l = 0; l < c.n; ++l) {
+    offset[l] = size;
+    size += c.width[l] * c.width[l + 1] + c.width[l + 1];
+    transposed += c.width[l] * c.width[l + 1];
+  }
+  std::vector<float> partial(partials ? static_cast<size_t>(elems * chunks * size) : 0, 0.0f);
+  std::function<void(int64_t)> body = [&](int64_t t) {
+    const int64_t e = per_element ? t : t / chunks;
+    const float* wt[kMaxLayers];
+    float* wt_all = scratch(kTransposed, transposed);
+    for (size_t l = with_dx ? 0 : 1; l < c.n; ++l) {
+      const int64_t k = c.width[l], m = c.width[l + 1];
+      transpose_into(c.w[l] + c.batch(1 + l, e) * k * m, k, m, wt_all);
+      wt[l] = wt_all;
+      wt_all += k * m;
     }
+    float *gw[kMaxLayers], *gb[kMaxLayers];
+    for (size_t l = 0; dw && l < c.n; ++l) {
+      const int64_t km = c.width[l] * c.width[l + 1], m = c.width[l + 1];
+      gw[l] = partials ? partial.data() + t * size + offset[l] : dw[l] + e * km;
+      gb[l] = partials ? gw[l] + km : db[l] + e * m;
+      if (!partials) {
+        std::memset(gw[l], 0, sizeof(float) * km);
+        std::memset(gb[l], 0, sizeof(float) * m);
+      }
+    }
+    for (int64_t ch = per_element ? 0 : t % chunks; ch < (per_element ? chunks : t % chunks + 1); ++ch)
+      chunk(e, ch * kRowChunk, wt, dw ? gw : nullptr, gb);
+  };
+  run_tasks(pool, per_element ? elems : elems * chunks, elems * rows_all, body);
+  for (size_t l = 0; partials && l < c.n; ++l)  // each layer's (dw, db) sits at offset[l] of a task's sums
+    sum_partials(partial.data() + offset[l], elems, chunks, size,
+                 {{dw[l], c.width[l] * c.width[l + 1]}, {db[l], c.width[l + 1]}});
+}
+
+// The chain's gradients for the output's gradient g: dx, and dw_l, db_l of every layer, or
+// either part. Operands: x, then w_1, ..., w_n, h_1, ..., h_{n-1} (chain_forward's kept
+// outputs), g; results: dx (if asked), then dw_1, db_1, ..., dw_n, db_n (if asked).
+template <bool RELU_FIRST>
+ffi::Error chain_backward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::RemainingArgs ops,
+                          ffi::RemainingRets outs) {
+  Chain c;
+  const size_t n = ops.size() / 2;
+  const float* kept[kMaxLayers];  // kept[l]: the input of L_{l+1}, kept[0] = x
+  const float* gp = nullptr;
+  float *dxp = nullptr, *dw[kMaxLayers], *db[kMaxLayers];
+  const bool want_dx = outs.size() % 2 == 1, want_params = outs.size() >= 2 * n;
+  bool ok = ops.size() % 2 == 0 && c.read(x, ops, n, 1) && (outs.size() == 1 || want_params) && outs.size() <= 2 * n + 1;
+  kept[0] = x.typed_data();
+  for (size_t l = 1; ok && l < n; ++l) ok = (kept[l] = c.add(ops, n + l - 1)) != nullptr;
+  ok = ok && (gp = c.add(ops, 2 * n - 1)) != nullptr && (!want_dx || (dxp = result(outs, 0)) != nullptr);
+  for (size_t l = 0; ok && want_params && l < n; ++l)
+    ok = (dw[l] = result(outs, want_dx + 2 * l)) != nullptr && (db[l] = result(outs, want_dx + 2 * l + 1)) != nullptr;
+  if (!ok) return ffi::Error::InvalidArgument("riskmarl chain: bad operands");
+  const int64_t rows_all = c.d.rows;
+  gradient_tasks(pool, c, want_dx, want_params ? dw : nullptr, db,
+                 [&](int64_t e, int64_t r0, const float* const* wt, float* const* gw, float* const* gb) {
+                   const float* in[kMaxLayers];
+                   for (size_t l = 0; l < n; ++l)
+                     in[l] = kept[l] + (c.batch(l == 0 ? 0 : n + l, e) * rows_all + r0) * c.width[l];
+                   chunk_backward(c, RELU_FIRST, in, wt, gp + (c.batch(2 * n, e) * rows_all + r0) * c.width[n],
+                                  std::min(kRowChunk, rows_all - r0), gw, gb,
+                                  dxp ? dxp + (e * rows_all + r0) * c.width[0] : nullptr);
+                 });
+  return ffi::Error::Success();
+}
+
+// An MLP's regression on targets y in one pass: its loss mean_r (f(x_r) - y_r)^2 for an MLP f of
+// one output, and the loss's gradients dw_l, db_l, each chunk of rows taken forward and back
+// while its activations are in cache (nothing is kept for a backward pass, which this is).
+// Operands: x, then w_1, b_1, ..., w_n, b_n, then y (x's rows); results: the loss (the batch's
+// shape), then dw_1, db_1, ..., dw_n, db_n.
+ffi::Error chain_regression(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::RemainingArgs ops,
+                            ffi::RemainingRets outs) {
+  Chain c;
+  const size_t n = ops.size() / 2;
+  const float* b[kMaxLayers];
+  const float* yp = nullptr;
+  float *loss = nullptr, *dw[kMaxLayers], *db[kMaxLayers];
+  bool ok = ops.size() % 2 == 1 && c.read(x, ops, n, 2) && c.width[n] == 1 && outs.size() == 2 * n + 1;
+  for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(ops, 2 * l + 1)) != nullptr;
+  ok = ok && (yp = c.add(ops, 2 * n)) != nullptr && (loss = result(outs, 0)) != nullptr;
+  for (size_t l = 0; ok && l < n; ++l)
+    ok = (dw[l] = result(outs, 1 + 2 * l)) != nullptr && (db[l] = result(outs, 2 + 2 * l)) != nullptr;
+  if (!ok) return ffi::Error::InvalidArgument("riskmarl chain regression: bad operands");
+  const int64_t rows_all = c.d.rows, chunks = c.chunks(), elems = c.batch.count();
+  std::vector<double> squares(static_cast<size_t>(elems * chunks));  // each chunk's sum of squared errors
+  gradient_tasks(pool, c, false, dw, db,
+                 [&](int64_t e, int64_t r0, const float* const* wt, float* const* gw, float* const* gb) {
+                   const int64_t rows = std::min(kRowChunk, rows_all - r0);
+                   const float* in[kMaxLayers + 1];
+                   in[0] = x.typed_data() + (c.batch(0, e) * rows_all + r0) * c.width[0];
+                   for (size_t l = 0; l < n; ++l) {
+                     const int64_t k = c.width[l], m = c.width[l + 1];
+                     float* out = scratch(l + 1 == n ? kOutput : kHidden + static_cast<int>(l), rows * m);
+                     layer_forward(in[l], k, c.w[l] + c.batch(1 + l, e) * k * m, b[l] + c.batch(1 + n + l, e) * m, m,
+                                   l > 0, nullptr, out, rows);
+                     in[l + 1] = out;
+                   }
+                   float* d_out = scratch(kOutput, rows);  // the errors' gradient, in place of the outputs
+                   const float* y = yp + c.batch(1 + 2 * n, e) * rows_all + r0;
+                   double sum = 0.0;
+                   for (int64_t r = 0; r < rows; ++r) {
+                     const float err = d_out[r] - y[r];
+                     sum += static_cast<double>(err) * err;
+                     d_out[r] = 2.0f * err / static_cast<float>(rows_all);
+                   }
+                   squares[e * chunks + r0 / kRowChunk] = sum;
+                   chunk_backward(c, false, in, wt, d_out, rows, gw, gb, nullptr);
+                 });
+  for (int64_t e = 0; e < elems; ++e) {
+    double sum = 0.0;
+    for (int64_t ch = 0; ch < chunks; ++ch) sum += squares[e * chunks + ch];
+    loss[e] = static_cast<float>(sum / static_cast<double>(rows_all));
   }
   return ffi::Error::Success();
 }
@@ -643,5 +895,12 @@ RISKMARL_BACKWARD(riskmarl_dense_backward_relu_params, backward_params<true>, RI
 RISKMARL_BACKWARD(riskmarl_dense_backward_input, backward_input<false>, )
 RISKMARL_BACKWARD(riskmarl_dense_backward_relu_input, backward_input<true>, )
 
-XLA_FFI_DEFINE_HANDLER_SYMBOL(riskmarl_mlp_forward, mlp_forward,
-                              ffi::Ffi::Bind().Arg<ffi::Buffer<ffi::F32>>().RemainingArgs().Ret<ffi::Buffer<ffi::F32>>());
+#define RISKMARL_CHAIN(NAME, FN) \
+  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, FN, \
+                                ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().Arg<ffi::Buffer<ffi::F32>>().RemainingArgs().RemainingRets());
+
+RISKMARL_CHAIN(riskmarl_chain_forward, chain_forward<false>)
+RISKMARL_CHAIN(riskmarl_chain_forward_relu, chain_forward<true>)
+RISKMARL_CHAIN(riskmarl_chain_backward, chain_backward<false>)
+RISKMARL_CHAIN(riskmarl_chain_backward_relu, chain_backward<true>)
+RISKMARL_CHAIN(riskmarl_chain_regression, chain_regression)

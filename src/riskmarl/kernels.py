@@ -5,9 +5,11 @@ XLA:CPU forms a layer's product at about half of what this machine's cores can d
 shapes, and then makes separate passes over memory for the bias, the ReLU and its mask
 (README, Performance). The kernels here do the product with those steps fused into it: a
 layer of 64 or more rows in one call per pass (``forward``, ``backward``; a layer narrower than
-16 outputs vectorised over its inputs instead), and a policy's whole MLP for the few rows of an
-environment frame in one call (``mlp_forward``); ``gumbel`` draws ``riskmarl.prng.gumbel``'s
-noise on both cores. They are compiled with the system's C++ compiler the first time a process
+16 outputs vectorised over its inputs instead), and a whole MLP in one call per pass
+(``chain_forward``, ``chain_backward``), each thread taking a chunk of rows through every layer
+so that the activations stay in cache between layers (the few rows of an environment frame run
+on the calling thread), and a critic's regression on its targets, loss and gradients, in one
+pass (``chain_regression``); ``gumbel`` draws ``riskmarl.prng.gumbel``'s noise on both cores. They are compiled with the system's C++ compiler the first time a process
 needs them and cached (``$RISKMARL_CACHE_DIR``, default ``~/.cache/riskmarl``), and used for
 float32 on the CPU backend of an x86-64 machine with AVX-512. Everywhere else, or with
 ``RISKMARL_NATIVE_KERNELS=0``, or if the compiler is missing, ``riskmarl.networks`` and
@@ -34,9 +36,11 @@ import jax.numpy as jnp
 SOURCES = tuple(Path(__file__).with_name(f) for f in ("dense_kernels.cc", "noise_kernels.cc", "parallel.h"))
 SWITCH = "RISKMARL_NATIVE_KERNELS"
 MIN_ROWS = 64
-MAX_LAYERS = 8  # of an MLP in one call (dense_kernels.cc: Batch::kMaxOperands)
+MAX_LAYERS = 8  # of a chain in one call (dense_kernels.cc: kMaxLayers)
 TARGETS = tuple(f"riskmarl_dense_{what}{relu}{part}" for what, parts in (("forward", ("", "_add")), ("backward", ("", "_params", "_input")))
-                for relu in ("", "_relu") for part in parts) + ("riskmarl_mlp_forward", "riskmarl_gumbel")
+                for relu in ("", "_relu") for part in parts) + tuple(
+    f"riskmarl_chain_{what}{relu}" for what in ("forward", "backward") for relu in ("", "_relu")) + (
+    "riskmarl_chain_regression", "riskmarl_gumbel")
 
 
 def cache_dir() -> Path:
@@ -105,28 +109,64 @@ def applies(x: jax.Array, w: jax.Array, b: jax.Array) -> bool:
     """Whether ``dense(x, w, b)`` runs on the kernels: float32 on the CPU backend, one layer's
     weight (K, N) and bias (N,) (vmap adds the batch axes), at least 64 rows, and the kernels
     available. Fewer rows stay with XLA, whose call costs less than waking a thread (the frame
-    loop's, one per seed, go through ``mlp_forward``)."""
+    loop's, one per seed, go through ``chain_forward``)."""
     return (w.ndim == 2 and b.ndim == 1 and x.ndim >= 1 and math.prod(x.shape[:-1]) >= MIN_ROWS
             and x.shape[-1] == w.shape[0] and b.shape[0] == w.shape[1] and _native((x.dtype, w.dtype, b.dtype)))
 
 
-def mlp_applies(x: jax.Array, layers: list[dict]) -> bool:
-    """Whether ``mlp_forward`` takes this MLP: fewer than 64 rows, shapes that chain, and the
-    conditions of ``applies``. It runs on one thread, an element of vmap's batch after another, so
-    it is for a few rows in all, batch axes included: the frame loop's one row per seed."""
-    if x.ndim == 0:
+def chain_applies(x: jax.Array, layers: list[dict]) -> bool:
+    """Whether ``chain_forward`` and ``chain_backward`` take these layers (one MLP's, (K, N)
+    weights and (N,) biases; vmap adds the batch axes): 1 to MAX_LAYERS of them whose shapes
+    chain from ``x``'s width, float32 on the CPU backend, and the kernels available. Any number
+    of rows: fewer than 64 in all run on the calling thread."""
+    if x.ndim == 0 or not 1 <= len(layers) <= MAX_LAYERS:
         return False
     widths = [x.shape[-1]] + [layer["w"].shape[-1] for layer in layers]
-    return (math.prod(x.shape[:-1]) < MIN_ROWS and 1 <= len(layers) <= MAX_LAYERS
-            and all(layer["w"].shape == (k, n) and layer["b"].shape == (n,) for layer, k, n in zip(layers, widths, widths[1:]))
+    return (all(layer["w"].shape == (k, n) and layer["b"].shape == (n,) for layer, k, n in zip(layers, widths, widths[1:]))
             and _native([x.dtype] + [p.dtype for layer in layers for p in (layer["w"], layer["b"])]))
 
 
-def mlp_forward(x: jax.Array, layers: list[dict]) -> jax.Array:
-    """The MLP of ``riskmarl.networks.mlp_apply`` (ReLU hidden layers, linear output) in one call."""
-    out = jax.ShapeDtypeStruct(x.shape[:-1] + (layers[-1]["w"].shape[1],), x.dtype)
-    params = [p for layer in layers for p in (layer["w"], layer["b"])]
-    return jax.ffi.ffi_call("riskmarl_mlp_forward", out, vmap_method="expand_dims")(x, *params)
+def chain_forward(x: jax.Array, layers: list[dict], relu_first: bool, keep: bool):
+    """``y = L_n(...L_1(x))``, ``L_l(h) = act_l(h) @ w_l + b_l``, act_l the ReLU for l > 1 and
+    for l = 1 if ``relu_first``: (y, [h_1, ..., h_{n-1}]), the hidden pre-activations
+    ``chain_backward`` takes if ``keep``, else (y, None)."""
+    rows = x.shape[:-1]
+    widths = [layer["w"].shape[1] for layer in layers]
+    outs = [jax.ShapeDtypeStruct(rows + (n,), x.dtype) for n in ([widths[-1]] + (widths[:-1] if keep else []))]
+    name = "riskmarl_chain_forward" + ("_relu" if relu_first else "")
+    y, *hidden = jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(x, *(p for layer in layers for p in (layer["w"], layer["b"])))
+    return y, (hidden if keep else None)
+
+
+def chain_backward(x: jax.Array, weights: list, hidden: list, g: jax.Array, relu_first: bool, need_dx: bool,
+                   need_params: bool):
+    """Gradients of ``chain_forward`` for the output gradient ``g``, from its kept ``hidden``:
+    (dx or None, [(dw_l, db_l) for every layer] or None)."""
+    outs = ([jax.ShapeDtypeStruct(x.shape, x.dtype)] if need_dx else []) + (
+        [s for w in weights for s in (jax.ShapeDtypeStruct(w.shape, w.dtype), jax.ShapeDtypeStruct(w.shape[1:], w.dtype))]
+        if need_params else [])
+    name = "riskmarl_chain_backward" + ("_relu" if relu_first else "")
+    res = jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(x, *weights, *hidden, g)
+    dx = res[0] if need_dx else None
+    grads = res[int(need_dx):]
+    return dx, (list(zip(grads[::2], grads[1::2])) if need_params else None)
+
+
+def regression_applies(x: jax.Array, layers: list[dict], y: jax.Array) -> bool:
+    """Whether ``chain_regression`` takes this MLP and these targets: the conditions of
+    ``chain_applies``, one output, and float32 targets of ``x``'s rows."""
+    return (chain_applies(x, layers) and layers[-1]["w"].shape[-1] == 1 and y.shape == x.shape[:-1]
+            and _native((y.dtype,)))
+
+
+def chain_regression(x: jax.Array, layers: list[dict], y: jax.Array):
+    """The regression of a one-output MLP on targets ``y`` (``x``'s rows): its loss
+    ``mean((mlp(x)[..., 0] - y) ** 2)`` and the loss's gradient, [(dw_l, db_l)], in one pass."""
+    outs = [jax.ShapeDtypeStruct((), x.dtype)] + [
+        s for layer in layers for s in (jax.ShapeDtypeStruct(layer["w"].shape, x.dtype), jax.ShapeDtypeStruct(layer["b"].shape, x.dtype))]
+    loss, *grads = jax.ffi.ffi_call("riskmarl_chain_regression", outs, vmap_method="expand_dims")(
+        x, *(p for layer in layers for p in (layer["w"], layer["b"])), y)
+    return loss, list(zip(grads[::2], grads[1::2]))
 
 
 def forward(x: jax.Array, w: jax.Array, b: jax.Array, relu_in: bool, add: jax.Array | None = None) -> jax.Array:

@@ -22,7 +22,7 @@ import optax
 
 from riskmarl import prng, risk
 from riskmarl.keepaway import ACTION_DIM, EnvState, KeepAway, float_dtype
-from riskmarl.networks import dense, matmul_flops, mlp_apply, mlp_from_first, mlp_inference, mlp_init, mlp_matmuls
+from riskmarl.networks import dense, matmul_flops, mlp_apply, mlp_from_first, mlp_init, mlp_matmuls, mlp_mse
 from riskmarl.replay import Replay, replay_add, replay_init, replay_sample
 
 
@@ -330,10 +330,9 @@ class Trainer:
         return self.heads(raw, key, mode), raw
 
     @staticmethod
-    def actor_outputs(actors, obs, apply=mlp_apply) -> list:
-        """Every actor's raw output (logits, or the Gaussian head's pre-tanh mean) on its observation;
-        ``apply`` is ``mlp_inference`` in the frame loop, whose one row per seed it runs in one call."""
-        return [apply(p, o) for p, o in zip(actors, obs)]
+    def actor_outputs(actors, obs) -> list:
+        """Every actor's raw output (logits, or the Gaussian head's pre-tanh mean) on its observation."""
+        return [mlp_apply(p, o) for p, o in zip(actors, obs)]
 
     def heads(self, raw, key, mode):
         """The joint action (..., A, 5) from the actors' outputs (see ``policy``)."""
@@ -466,7 +465,7 @@ class Trainer:
         def frame(carry, xs):
             state, ep_ret = carry
             noise_t, fresh_t = xs
-            outputs = self.actor_outputs(run.actors, self.env.observations(state), mlp_inference)
+            outputs = self.actor_outputs(run.actors, self.env.observations(state))
             actions = self.heads_from_noise(outputs, noise_t, "explore")
             _, new_state, rewards, done, _ = self.env.step_to(fresh_t, state, actions)
             ep_ret = ep_ret + rewards
@@ -514,7 +513,8 @@ class Trainer:
         y = jax.lax.stop_gradient(jnp.stack(targets))  # (kinds, A, B)
 
         def critic_loss(critics):
-            per = jnp.mean((self.critics_apply(critics, inp) - y) ** 2, axis=-1)  # (kinds, A)
+            per = jnp.stack([jnp.stack([mlp_mse(self.one_critic(critics, k, i), inp, y[k, i]) for i in range(c.n_agents)])
+                             for k in range(self.critic_kinds)])  # (kinds, A)
             return per.sum(), per
 
         (_, critic_losses), g = jax.value_and_grad(critic_loss, has_aux=True)(run.critics)

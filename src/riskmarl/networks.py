@@ -22,41 +22,89 @@ def mlp_init(key: jax.Array, sizes: tuple[int, ...], dtype) -> list[dict]:
 
 def mlp_apply(layers: list[dict], x: jax.Array) -> jax.Array:
     """ReLU hidden layers, linear output."""
-    return mlp_from_first(layers, dense(x, layers[0]["w"], layers[0]["b"]))
-
-
-def mlp_inference(layers: list[dict], x: jax.Array) -> jax.Array:
-    """``mlp_apply`` for a policy that acts in the frame loop: its few rows in all, vmap's batch
-    included (one per seed), run on the native kernels in one call where they apply
-    (riskmarl.kernels.mlp_forward), in place of XLA's several small kernels per layer. Its
-    gradient, if asked, is mlp_apply's."""
-    if kernels.mlp_applies(x, layers):
-        return _mlp_in_one_call(layers, x)
-    return mlp_apply(layers, x)
-
-
-@jax.custom_vjp
-def _mlp_in_one_call(layers, x):
-    return kernels.mlp_forward(x, layers)
-
-
-def _mlp_in_one_call_fwd(layers, x):
-    return jax.vjp(mlp_apply, layers, x)  # differentiated, layer by layer: no work done twice
-
-
-def _mlp_in_one_call_bwd(vjp, g):
-    return vjp(g)
-
-
-_mlp_in_one_call.defvjp(_mlp_in_one_call_fwd, _mlp_in_one_call_bwd)
+    return chain(layers, x)
 
 
 def mlp_from_first(layers: list[dict], pre: jax.Array) -> jax.Array:
     """The MLP's output from its first layer's pre-activation ``x @ w + b``, for callers that
     form that product their own way."""
-    for layer in layers[1:]:
-        pre = dense(pre, layer["w"], layer["b"], relu_in=True)
-    return pre
+    return chain(layers[1:], pre, relu_first=True)
+
+
+def chain(layers: list[dict], x: jax.Array, relu_first: bool = False) -> jax.Array:
+    """``L_n(...L_1(x))`` with ``L_l(h) = act_l(h) @ w_l + b_l``, act_l the ReLU for l > 1 and
+    for l = 1 if ``relu_first``. On the native kernels (where ``kernels.chain_applies``) in one
+    call per pass, which keeps each chunk of rows in cache through all the layers; else layer
+    by layer."""
+    if not layers:
+        return x
+    if kernels.chain_applies(x, layers):
+        return _chain_in_one_call(layers, x, relu_first)
+    for i, layer in enumerate(layers):
+        x = dense(x, layer["w"], layer["b"], relu_in=relu_first or i > 0)
+    return x
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _chain_in_one_call(layers, x, relu_first):
+    return kernels.chain_forward(x, layers, relu_first, keep=False)[0]
+
+
+def _chain_in_one_call_fwd(layers, x, relu_first):
+    values = jax.tree_util.tree_map(lambda p: p.value, layers)
+    y, hidden = kernels.chain_forward(x.value, values, relu_first, keep=True)
+    params_perturbed = any(p.perturbed for p in jax.tree_util.tree_leaves(layers))
+    return y, (x.value, [layer["w"] for layer in values], hidden, x.perturbed, params_perturbed)
+
+
+def _chain_in_one_call_bwd(relu_first, res, g):
+    """The gradients asked for: of the parameters if any is trained, of the input if it has a
+    tangent (not for observations or the critics' inputs)."""
+    x, weights, hidden, x_perturbed, params_perturbed = res
+    if not (x_perturbed or params_perturbed):
+        return None, None
+    dx, grads = kernels.chain_backward(x, weights, hidden, g, relu_first, x_perturbed, params_perturbed)
+    return (None if grads is None else [{"w": dw, "b": db} for dw, db in grads]), dx
+
+
+_chain_in_one_call.defvjp(_chain_in_one_call_fwd, _chain_in_one_call_bwd, symbolic_zeros=True)
+
+
+def mlp_mse(layers: list[dict], x: jax.Array, y: jax.Array) -> jax.Array:
+    """``mean((mlp_apply(layers, x)[..., 0] - y) ** 2)`` over the rows: a critic's regression on
+    its targets. Differentiated for the parameters alone (the targets and inputs are data), on
+    the native kernels it is one call that forms the loss and its gradient together, each chunk
+    of rows going forward and back while its activations are in cache."""
+    if kernels.regression_applies(x, layers, y):
+        return _mse_in_one_call(layers, x, y)
+    return _mse(layers, x, y)
+
+
+def _mse(layers, x, y):
+    return jnp.mean((mlp_apply(layers, x)[..., 0] - y) ** 2)
+
+
+@jax.custom_vjp
+def _mse_in_one_call(layers, x, y):
+    return _mse(layers, x, y)
+
+
+def _mse_in_one_call_fwd(layers, x, y):
+    values = jax.tree_util.tree_map(lambda p: p.value, (layers, x, y))
+    if x.perturbed or y.perturbed:  # gradients the one-pass kernel does not form: autodiff's
+        loss, vjp = jax.vjp(_mse, *values)
+        return loss, vjp
+    loss, grads = kernels.chain_regression(values[1], values[0], values[2])
+    return loss, [{"w": dw, "b": db} for dw, db in grads]
+
+
+def _mse_in_one_call_bwd(res, g):
+    if callable(res):
+        return res(g)
+    return jax.tree_util.tree_map(lambda d: g * d, res), None, None
+
+
+_mse_in_one_call.defvjp(_mse_in_one_call_fwd, _mse_in_one_call_bwd, symbolic_zeros=True)
 
 
 def dense(x: jax.Array, w: jax.Array, b: jax.Array, relu_in: bool = False, add: jax.Array | None = None) -> jax.Array:
