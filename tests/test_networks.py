@@ -197,6 +197,17 @@ def test_chain_kernels_are_deterministic(path):
             np.testing.assert_array_equal(a, e)
 
 
+def test_a_nan_passes_through_the_relu(path):
+    """A NaN in a hidden pre-activation reaches the output, as through XLA's ReLU, so that the
+    trainer's NaN check sees it (a kernel's max(v, 0) would have turned it into 0)."""
+    for sizes in [(8, 64, 64, 5), (8, 64, 5)]:  # the ReLU before a wide layer, and before a narrow one
+        layers = mlp_init(jax.random.PRNGKey(0), sizes, jnp.float32)
+        layers[0]["b"] = layers[0]["b"].at[0].set(jnp.nan)
+        assert bool(jnp.isnan(mlp_apply(layers, jnp.ones((100, 8)))).all())
+        assert bool(jnp.isnan(dense(jnp.full((100, 64), jnp.nan), layers[-1]["w"], layers[-1]["b"], True)).all())
+        assert bool(jnp.isnan(jax.grad(lambda p: jnp.sum(mlp_apply(p, jnp.ones((100, 8)))))(layers)[-1]["w"]).any())
+
+
 def test_mlp_from_first_is_the_mlp():
     layers = mlp_init(jax.random.PRNGKey(0), (8, 64, 64, 5), jnp.float32)
     x = jax.random.normal(jax.random.PRNGKey(1), (100, 8))

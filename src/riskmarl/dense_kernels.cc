@@ -138,15 +138,16 @@ struct RowsPanel {
 };
 
 // relu(a) for rows x kdim (leading dim lda) into out (leading dim kdim): one vector pass over
-// a tile that is in cache, cheaper than taking the ReLU of every broadcast element.
+// a tile that is in cache, cheaper than taking the ReLU of every broadcast element. max(0, v) is
+// v where v is NaN, so a NaN passes through as in XLA's ReLU.
 RISKMARL_AVX512 void relu_copy(const float* a, int64_t lda, int64_t rows, int64_t kdim, float* out) {
   const __m512 zero = _mm512_setzero_ps();
   for (int64_t r = 0; r < rows; ++r) {
     int64_t k = 0;
-    for (; k + 16 <= kdim; k += 16) _mm512_storeu_ps(out + r * kdim + k, _mm512_max_ps(_mm512_loadu_ps(a + r * lda + k), zero));
+    for (; k + 16 <= kdim; k += 16) _mm512_storeu_ps(out + r * kdim + k, _mm512_max_ps(zero, _mm512_loadu_ps(a + r * lda + k)));
     const __mmask16 tail = static_cast<__mmask16>((1u << (kdim - k)) - 1u);
     if (k < kdim)
-      _mm512_mask_storeu_ps(out + r * kdim + k, tail, _mm512_max_ps(_mm512_maskz_loadu_ps(tail, a + r * lda + k), zero));
+      _mm512_mask_storeu_ps(out + r * kdim + k, tail, _mm512_max_ps(zero, _mm512_maskz_loadu_ps(tail, a + r * lda + k)));
   }
 }
 
@@ -217,7 +218,7 @@ RISKMARL_AVX512 inline void narrow_forward_rows(const float* x, const float* wt,
     _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) wv[j] = load(wt + j * kdim, c, row.nv, row.tail);
     _Pragma("GCC unroll 16") for (int i = 0; i < R; ++i) {
       __m512 xv = load(x + i * kdim, c, row.nv, row.tail);
-      if (RELU) xv = _mm512_max_ps(xv, zero);
+      if (RELU) xv = _mm512_max_ps(zero, xv);  // NaN passes, as in relu_copy
       _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) acc[i][j] = _mm512_fmadd_ps(xv, wv[j], acc[i][j]);
     }
   }
@@ -272,7 +273,7 @@ struct NarrowWeightGrad {
     _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) acc[j] = zero;
     for (int64_t r = 0; r < rows; ++r) {
       __m512 a = load(x + r * kdim, static_cast<int>(c), row.nv, row.tail);
-      if (RELU) a = _mm512_max_ps(a, zero);
+      if (RELU) a = _mm512_max_ps(zero, a);  // NaN passes, as in relu_copy
       _Pragma("GCC unroll 16") for (int j = 0; j < N; ++j) acc[j] = _mm512_fmadd_ps(a, _mm512_set1_ps(g[r * N + j]), acc[j]);
     }
     alignas(64) float lanes[16];
