@@ -26,7 +26,8 @@ def kernel_flops(eqn) -> int:
         return 0
     if name.startswith("riskmarl_chain_"):
         rows = math.prod(shapes[0][:-1])
-        weights = {"forward": shapes[1::2], "regression": shapes[1:-1:2]}.get(name.split("_")[2], shapes[1 : len(shapes) // 2 + 1])
+        paired = shapes[1 : 2 * ((len(shapes) - 1) // 2) + 1 : 2]  # w_1, ..., w_n of (w, b) pairs, then an addend or y
+        weights = paired if "backward" not in name else shapes[1 : len(shapes) // 2 + 1]
         layers = [2 * rows * w[-2] * w[-1] for w in weights]
         if "forward" in name:
             return sum(layers)

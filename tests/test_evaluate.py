@@ -161,12 +161,14 @@ def test_vor_critic_reads_the_moment_critics(setup):
     trainer, runs = setup
     assert trainer.cfg.variance_critic == "second-moment"
     q, w = 0.5, jnp.array([1.0, 2.0, 3.0])
-    last = [dict(layer) for layer in runs.critics]
-    last[-1]["w"] = jnp.zeros_like(last[-1]["w"])
-    b = jnp.full_like(last[-1]["b"], 99.0)  # (S, kinds, A, 1)
-    b = b.at[:, trainer.q_moment].set(q).at[:, trainer.w_moment].set(w[None, :, None])
-    last[-1]["b"] = b
-    runs = dataclasses.replace(runs, critics=last)
+
+    def constant(kind, agent, layers):  # the last layer: zero weights, the constant as its bias
+        value = q if kind == trainer.q_moment else w[agent] if kind == trainer.w_moment else 99.0
+        last = {"w": jnp.zeros_like(layers[-1]["w"]), "b": jnp.full_like(layers[-1]["b"], value)}
+        return [*layers[:-1], last]
+
+    critics = tuple(tuple(constant(k, i, net) for i, net in enumerate(kind)) for k, kind in enumerate(runs.critics))
+    runs = dataclasses.replace(runs, critics=critics)
     summary, _ = ev.evaluate_runs(trainer, runs, jax.random.PRNGKey(1), **SETTINGS)  # compiled already
     np.testing.assert_allclose(summary["per_seed"]["vor_critic"], np.broadcast_to(w - q**2, (2, 3)), rtol=1e-6)
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from riskmarl import kernels
-from riskmarl.networks import chain, dense, mlp_apply, mlp_from_first, mlp_init, mlp_mse
+from riskmarl.networks import chain, dense, mlp_apply, mlp_init, mlp_mse
 from riskmarl.xla_options import training_compiler_options
 
 
@@ -208,11 +208,42 @@ def test_a_nan_passes_through_the_relu(path):
         assert bool(jnp.isnan(jax.grad(lambda p: jnp.sum(mlp_apply(p, jnp.ones((100, 8)))))(layers)[-1]["w"]).any())
 
 
-def test_mlp_from_first_is_the_mlp():
-    layers = mlp_init(jax.random.PRNGKey(0), (8, 64, 64, 5), jnp.float32)
-    x = jax.random.normal(jax.random.PRNGKey(1), (100, 8))
-    pre = x @ layers[0]["w"] + layers[0]["b"]
-    _close(mlp_from_first(layers, pre), mlp_apply(layers, x), 10.0)
+@pytest.mark.parametrize("seeds", [3, 5])
+def test_chain_with_an_addend_is_the_first_layer_in_parts(seeds, path):
+    """As the actor loss forms critic i on its own action: the first layer's product split into
+    the other columns' (``add``) and the own action's rows, in one chain with the layers above.
+    Output and gradient of the own action as the whole MLP's; with a gradient asked for ``add``,
+    autodiff's."""
+    ks = jax.random.split(jax.random.PRNGKey(11), 3)
+    params = jax.vmap(lambda k: mlp_init(k, (30, 64, 64, 1), jnp.float32))(jax.random.split(ks[0], seeds))
+    x = jax.random.normal(ks[1], (seeds, 700, 30))
+    own = slice(20, 25)
+
+    def parts(p, x, a):  # a: the own action's five columns
+        base = x @ p[0]["w"] + p[0]["b"] - x[..., own] @ p[0]["w"][own]
+        layers = [{"w": p[0]["w"][own], "b": jnp.zeros_like(p[0]["b"])}, *p[1:]]
+        return jnp.sum(jnp.sin(chain(layers, a, add=jax.lax.stop_gradient(base))))
+
+    def whole(p, x, a):
+        return jnp.sum(jnp.sin(_layer_by_layer(p, x.at[..., own].set(a))))
+
+    a = x[..., own] + 0.5
+    (got_v, got_g), (want_v, want_g) = (jax.jit(jax.vmap(jax.value_and_grad(f, argnums=2)))(params, x, a)
+                                        for f in (parts, whole))
+    _close(got_v, want_v, 10.0)
+    _close(got_g, want_g, 10.0)
+
+    def perturbed_add(p, h, c):
+        return jnp.sum(jnp.sin(chain(p[1:], h, relu_first=True, add=c)))
+
+    def reference(p, h, c):
+        y = jax.nn.relu(h) @ p[1]["w"] + p[1]["b"] + c
+        return jnp.sum(jnp.sin(jax.nn.relu(y) @ p[2]["w"] + p[2]["b"]))
+
+    h, c = jax.random.normal(ks[2], (2, seeds, 700, 64))
+    got, want = (jax.jit(jax.vmap(jax.grad(f, argnums=(0, 1, 2))))(params, h, c) for f in (perturbed_add, reference))
+    for g_, w_ in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        _close(g_, w_, max(10.0, float(jnp.abs(w_).max())))
 
 
 def test_chain_applies_to_chaining_float32_layers_only():

@@ -669,8 +669,9 @@ float* result(const ffi::RemainingRets& outs, size_t i) {
 }
 
 // The chain's output y; with the hidden outputs h_1..h_{n-1} too (the pre-activations that the
-// backward pass takes) when asked for them. Operands: x, then w_1, b_1, ..., w_n, b_n; results:
-// y, then h_1, ..., h_{n-1} if kept. Few rows in all (an environment frame's) run on the calling
+// backward pass takes) when asked for them. Operands: x, then w_1, b_1, ..., w_n, b_n, then an
+// addend c of L_1's output if given (the rest of a first layer formed in parts); results: y,
+// then h_1, ..., h_{n-1} if kept. Few rows in all (an environment frame's) run on the calling
 // thread.
 template <bool RELU_FIRST>
 ffi::Error chain_forward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::RemainingArgs params,
@@ -679,8 +680,10 @@ ffi::Error chain_forward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Rem
   const float* b[kMaxLayers];
   float* out[kMaxLayers];  // out[l]: the output of L_{l+1}, kept or not
   const size_t n = params.size() / 2;
-  bool ok = params.size() % 2 == 0 && c.read(x, params, n, 2) && (outs.size() == 1 || outs.size() == n);
+  const float* addend = nullptr;
+  bool ok = c.read(x, params, n, 2) && (outs.size() == 1 || outs.size() == n);
   for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(params, 2 * l + 1)) != nullptr;
+  if (ok && params.size() % 2) ok = (addend = c.add(params, 2 * n)) != nullptr;
   for (size_t i = 0; ok && i < outs.size(); ++i) ok = (out[i == 0 ? n - 1 : i - 1] = result(outs, i)) != nullptr;
   if (!ok) return ffi::Error::InvalidArgument("riskmarl chain: bad operands");
   const bool keep = outs.size() == n;
@@ -693,7 +696,8 @@ ffi::Error chain_forward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Rem
       const int64_t k = c.width[l], m = c.width[l + 1];
       float* y = l + 1 == n || keep ? out[l] + (e * rows_all + r0) * m : scratch(l % 2 ? kPong : kPing, rows * m);
       layer_forward(in, k, c.w[l] + c.batch(1 + l, e) * k * m, b[l] + c.batch(1 + n + l, e) * m, m,
-                    RELU_FIRST || l > 0, nullptr, y, rows);
+                    RELU_FIRST || l > 0, l == 0 && addend ? addend + (c.batch(1 + 2 * n, e) * rows_all + r0) * m : nullptr,
+                    y, rows);
       in = y;
     }
   };

@@ -126,15 +126,17 @@ def chain_applies(x: jax.Array, layers: list[dict]) -> bool:
             and _native([x.dtype] + [p.dtype for layer in layers for p in (layer["w"], layer["b"])]))
 
 
-def chain_forward(x: jax.Array, layers: list[dict], relu_first: bool, keep: bool):
+def chain_forward(x: jax.Array, layers: list[dict], relu_first: bool, keep: bool, add: jax.Array | None = None):
     """``y = L_n(...L_1(x))``, ``L_l(h) = act_l(h) @ w_l + b_l``, act_l the ReLU for l > 1 and
-    for l = 1 if ``relu_first``: (y, [h_1, ..., h_{n-1}]), the hidden pre-activations
-    ``chain_backward`` takes if ``keep``, else (y, None)."""
+    for l = 1 if ``relu_first``, plus ``add`` (of L_1's output shape) on L_1's output if given:
+    (y, [h_1, ..., h_{n-1}]), the hidden pre-activations ``chain_backward`` takes if ``keep``,
+    else (y, None)."""
     rows = x.shape[:-1]
     widths = [layer["w"].shape[1] for layer in layers]
     outs = [jax.ShapeDtypeStruct(rows + (n,), x.dtype) for n in ([widths[-1]] + (widths[:-1] if keep else []))]
     name = "riskmarl_chain_forward" + ("_relu" if relu_first else "")
-    y, *hidden = jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(x, *(p for layer in layers for p in (layer["w"], layer["b"])))
+    operands = [p for layer in layers for p in (layer["w"], layer["b"])] + ([] if add is None else [add])
+    y, *hidden = jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(x, *operands)
     return y, (hidden if keep else None)
 
 

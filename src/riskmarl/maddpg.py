@@ -22,7 +22,7 @@ import optax
 
 from riskmarl import prng, risk
 from riskmarl.keepaway import ACTION_DIM, EnvState, KeepAway, float_dtype
-from riskmarl.networks import dense, matmul_flops, mlp_apply, mlp_from_first, mlp_init, mlp_matmuls, mlp_mse
+from riskmarl.networks import chain, dense, matmul_flops, mlp_apply, mlp_init, mlp_matmuls, mlp_mse
 from riskmarl.replay import Replay, replay_add, replay_init, replay_sample
 
 
@@ -225,7 +225,7 @@ class RunState:
 
     actors: tuple  # one MLP per agent
     actors_target: tuple
-    critics: list  # MLP whose leaves carry leading axes (critic kind, agent)
+    critics: tuple  # critics[kind][agent], one MLP each
     critics_target: list
     actor_opt: optax.OptState
     critic_opt: optax.OptState
@@ -239,26 +239,19 @@ class RunState:
     key: jax.Array
 
 
-def _clip(grads, max_norm: float, mode: str, lead: int):
-    """Gradient clipping: per variable (openai's clip_by_norm) or one norm per network.
-
-    ``lead`` leading axes index separate networks stacked in one leaf.
-    """
+def _clip(grads, max_norm: float, mode: str):
+    """Gradient clipping of one network's gradients: per variable (openai's clip_by_norm) or
+    one norm for the network."""
     if max_norm <= 0:
         return grads
-
-    def sq(g):
-        return jnp.sum(g**2, axis=tuple(range(lead, g.ndim)), keepdims=True)
 
     def scale(norm2):
         return jnp.minimum(1.0, max_norm / jnp.maximum(jnp.sqrt(norm2), 1e-12))
 
     if mode == "per-variable":
-        return jax.tree_util.tree_map(lambda g: g * scale(sq(g)), grads)
-    leaves = jax.tree_util.tree_leaves(grads)
-    total = sum(sq(g).reshape(g.shape[:lead]) for g in leaves)
-    s = scale(total)
-    return jax.tree_util.tree_map(lambda g: g * s.reshape(s.shape + (1,) * (g.ndim - lead)), grads)
+        return jax.tree_util.tree_map(lambda g: g * scale(jnp.sum(g**2)), grads)
+    s = scale(sum(jnp.sum(g**2) for g in jax.tree_util.tree_leaves(grads)))
+    return jax.tree_util.tree_map(lambda g: g * s, grads)
 
 
 class Trainer:
@@ -299,7 +292,7 @@ class Trainer:
         key, k_act, k_crit, k_env = jax.random.split(key, 4)
         actors = tuple(mlp_init(k, s, self.dtype) for k, s in zip(jax.random.split(k_act, c.n_agents), self.actor_sizes))
         crit_keys = jax.random.split(k_crit, self.critic_kinds * c.n_agents).reshape(self.critic_kinds, c.n_agents, -1)
-        critics = jax.vmap(jax.vmap(lambda k: mlp_init(k, self.critic_sizes, self.dtype)))(crit_keys)
+        critics = tuple(tuple(mlp_init(k, self.critic_sizes, self.dtype) for k in keys) for keys in crit_keys)
         env_state = self.env.reset_state(k_env)
         return RunState(
             actors=actors,
@@ -377,19 +370,13 @@ class Trainer:
 
     @staticmethod
     def critics_apply(critics, inp):
-        """Every stacked critic on the same input: (kinds, A, *batch).
+        """Every critic (``critics[kind][agent]``) on the same input: (kinds, A, *batch).
 
-        One MLP call per critic, not a vmap over the stack: vmapped, each hidden layer comes out
-        agent-minor and is transposed to agent-major, a copy of every activation that makes a
-        round 1-5% slower on CPU (README, Performance)."""
-        kinds, agents = jax.tree_util.tree_leaves(critics)[0].shape[:2]
-        one = lambda k, i: mlp_apply(Trainer.one_critic(critics, k, i), inp)[..., 0]  # noqa: E731
-        return jnp.stack([jnp.stack([one(k, i) for i in range(agents)]) for k in range(kinds)])
-
-    @staticmethod
-    def one_critic(critics, kind: int, agent: int):
-        """The parameters of one critic (one kind, one agent) of the stack."""
-        return jax.tree_util.tree_map(lambda p: p[kind, agent], critics)
+        The critics are separate MLPs, not one whose leaves stack them: a critic's parameters
+        sliced out of a stack are a copy of each (and its gradient another, padded back into
+        the stack's shape) every update, and vmapped over a stack each hidden layer comes out
+        agent-minor and is transposed (README, Performance)."""
+        return jnp.stack([jnp.stack([mlp_apply(critic, inp)[..., 0] for critic in kind]) for kind in critics])
 
     def state_variance(self, critics, actors, obs, t, key):
         """Lambda(x) of every agent at each state, averaged over K sampled joint actions (SPEC 3)."""
@@ -397,7 +384,7 @@ class Trainer:
         keys = prng.split(key, K)
         acts = jax.vmap(lambda k: self.policy(actors, obs, k, "sample")[0])(keys)  # (K, *batch, A, 5)
         inp = jax.vmap(lambda a: self.critic_input(obs, a, t))(acts)
-        pair = jax.tree_util.tree_map(lambda p: p[self.q_moment :], critics)  # the (Q, W) moment critics
+        pair = critics[self.q_moment :]  # the (Q, W) moment critics
         moments = jax.vmap(lambda x: self.critics_apply(pair, x))(inp)  # (K, 2, A, *batch)
         return self.moments_variance(moments[:, 1], moments[:, 0])
 
@@ -505,7 +492,7 @@ class Trainer:
             targets.insert(0, risk.q_target(r_pen, nxt[0], c.gamma, mask))
         inp = self.critic_input(obs, a, s.t)
         if self.critic_kinds >= 2 and c.variance_critic == "direct":
-            moment_q = jax.tree_util.tree_map(lambda p: p[self.q_moment : self.q_moment + 1], run.critics)
+            moment_q = run.critics[self.q_moment : self.q_moment + 1]
             q_now = self.critics_apply(moment_q, inp)[0]
             targets.append(risk.direct_variance_target(r, q_now, q_next, w_next, c.gamma, mask))
         elif self.critic_kinds >= 2:
@@ -513,12 +500,12 @@ class Trainer:
         y = jax.lax.stop_gradient(jnp.stack(targets))  # (kinds, A, B)
 
         def critic_loss(critics):
-            per = jnp.stack([jnp.stack([mlp_mse(self.one_critic(critics, k, i), inp, y[k, i]) for i in range(c.n_agents)])
-                             for k in range(self.critic_kinds)])  # (kinds, A)
+            per = jnp.stack([jnp.stack([mlp_mse(critic, inp, y[k, i]) for i, critic in enumerate(kind)])
+                             for k, kind in enumerate(critics)])  # (kinds, A)
             return per.sum(), per
 
         (_, critic_losses), g = jax.value_and_grad(critic_loss, has_aux=True)(run.critics)
-        g = _clip(g, c.grad_clip, c.clip_mode, lead=2)
+        g = tuple(tuple(_clip(gi, c.grad_clip, c.clip_mode) for gi in kind) for kind in g)
         upd, critic_opt = self.critic_opt.update(g, run.critic_opt, run.critics)
         critics = optax.apply_updates(run.critics, upd)
 
@@ -532,22 +519,24 @@ class Trainer:
         # Critic i sees the batch's joint action with agent i's own replaced by its policy's. The
         # first layer is linear, so its pre-activation is the batch input's plus the own-action
         # change times agent i's five rows of the weight: the batch input's product is formed
-        # once, and only those five columns carry the actor's gradient.
+        # once, and only those five columns carry the actor's gradient. Critic i on a sample is
+        # then the chain of those rows (with the batch input's product added) and its layers above.
         x_batch = self.critic_input(obs, others, s.t)
         own_rows = [sum(self.env.obs_dims) + ACTION_DIM * i for i in range(c.n_agents)]
 
         def own_action_critics(kind):
             parts = []
             for i, r in enumerate(own_rows):
-                critic = self.one_critic(critics, kind, i)
+                critic = critics[kind][i]
                 base = dense(x_batch, critic[0]["w"], critic[0]["b"])
-                parts.append((critic, base, critic[0]["w"][r : r + ACTION_DIM], jnp.zeros_like(critic[0]["b"])))
+                own = {"w": critic[0]["w"][r : r + ACTION_DIM], "b": jnp.zeros_like(critic[0]["b"])}
+                parts.append(([own, *critic[1:]], base))
             return parts
 
         def critic_of_sample(critic_parts, raw, key):
             change = self.heads(raw, key, "sample") - others  # (B, A, 5)
-            return jnp.stack([mlp_from_first(critic, dense(change[..., i, :], w_own, zero, add=base))[..., 0]
-                              for i, (critic, base, w_own, zero) in enumerate(critic_parts)])  # (A, B)
+            return jnp.stack([chain(layers, change[..., i, :], add=base)[..., 0]
+                              for i, (layers, base) in enumerate(critic_parts)])  # (A, B)
 
         q_critic = own_action_critics(0)
         w_critic = own_action_critics(self.w_moment) if self.actor_uses_w else None
@@ -568,7 +557,7 @@ class Trainer:
             return per.sum(), (per, q[0].mean(-1))
 
         (_, (actor_losses, q_mean)), g = jax.value_and_grad(actor_loss, has_aux=True)(run.actors)
-        g = tuple(_clip(gi, c.grad_clip, c.clip_mode, lead=0) for gi in g)
+        g = tuple(_clip(gi, c.grad_clip, c.clip_mode) for gi in g)
         upd, actor_opt = self.actor_opt.update(g, run.actor_opt, run.actors)
         actors = optax.apply_updates(run.actors, upd)
 

@@ -25,46 +25,50 @@ def mlp_apply(layers: list[dict], x: jax.Array) -> jax.Array:
     return chain(layers, x)
 
 
-def mlp_from_first(layers: list[dict], pre: jax.Array) -> jax.Array:
-    """The MLP's output from its first layer's pre-activation ``x @ w + b``, for callers that
-    form that product their own way."""
-    return chain(layers[1:], pre, relu_first=True)
-
-
-def chain(layers: list[dict], x: jax.Array, relu_first: bool = False) -> jax.Array:
+def chain(layers: list[dict], x: jax.Array, relu_first: bool = False, add: jax.Array | None = None) -> jax.Array:
     """``L_n(...L_1(x))`` with ``L_l(h) = act_l(h) @ w_l + b_l``, act_l the ReLU for l > 1 and
-    for l = 1 if ``relu_first``. On the native kernels (where ``kernels.chain_applies``) in one
-    call per pass, which keeps each chunk of rows in cache through all the layers; else layer
-    by layer."""
+    for l = 1 if ``relu_first``, and ``add`` (of L_1's output shape) added to L_1's output if
+    given: the rest of a first layer formed in parts. On the native kernels (where
+    ``kernels.chain_applies``) in one call per pass, which keeps each chunk of rows in cache
+    through all the layers; else layer by layer."""
     if not layers:
         return x
-    if kernels.chain_applies(x, layers):
-        return _chain_in_one_call(layers, x, relu_first)
+    if kernels.chain_applies(x, layers) and (add is None or add.shape == x.shape[:-1] + layers[0]["b"].shape):
+        return _chain_in_one_call(layers, x, add, relu_first)
+    return _layer_by_layer(layers, x, add, relu_first)
+
+
+def _layer_by_layer(layers, x, add, relu_first):
     for i, layer in enumerate(layers):
-        x = dense(x, layer["w"], layer["b"], relu_in=relu_first or i > 0)
+        x = dense(x, layer["w"], layer["b"], relu_in=relu_first or i > 0, add=add if i == 0 else None)
     return x
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
-def _chain_in_one_call(layers, x, relu_first):
-    return kernels.chain_forward(x, layers, relu_first, keep=False)[0]
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def _chain_in_one_call(layers, x, add, relu_first):
+    return kernels.chain_forward(x, layers, relu_first, keep=False, add=add)[0]
 
 
-def _chain_in_one_call_fwd(layers, x, relu_first):
-    values = jax.tree_util.tree_map(lambda p: p.value, layers)
-    y, hidden = kernels.chain_forward(x.value, values, relu_first, keep=True)
+def _chain_in_one_call_fwd(layers, x, add, relu_first):
+    values = jax.tree_util.tree_map(lambda p: p.value, (layers, x, add))
+    if add is not None and add.perturbed:  # a gradient the kernels do not form: layer by layer's
+        return jax.vjp(lambda *a: _layer_by_layer(*a, relu_first), *values)
+    y, hidden = kernels.chain_forward(values[1], values[0], relu_first, keep=True, add=values[2])
     params_perturbed = any(p.perturbed for p in jax.tree_util.tree_leaves(layers))
-    return y, (x.value, [layer["w"] for layer in values], hidden, x.perturbed, params_perturbed)
+    return y, (values[1], [layer["w"] for layer in values[0]], hidden, x.perturbed, params_perturbed)
 
 
 def _chain_in_one_call_bwd(relu_first, res, g):
     """The gradients asked for: of the parameters if any is trained, of the input if it has a
-    tangent (not for observations or the critics' inputs)."""
+    tangent (not for observations or the critics' inputs); of ``add``, none (formed layer by
+    layer where asked)."""
+    if callable(res):
+        return res(g)
     x, weights, hidden, x_perturbed, params_perturbed = res
     if not (x_perturbed or params_perturbed):
-        return None, None
+        return None, None, None
     dx, grads = kernels.chain_backward(x, weights, hidden, g, relu_first, x_perturbed, params_perturbed)
-    return (None if grads is None else [{"w": dw, "b": db} for dw, db in grads]), dx
+    return (None if grads is None else [{"w": dw, "b": db} for dw, db in grads]), dx, None
 
 
 _chain_in_one_call.defvjp(_chain_in_one_call_fwd, _chain_in_one_call_bwd, symbolic_zeros=True)
