@@ -208,6 +208,27 @@ def test_a_nan_passes_through_the_relu(path):
         assert bool(jnp.isnan(jax.grad(lambda p: jnp.sum(mlp_apply(p, jnp.ones((100, 8)))))(layers)[-1]["w"]).any())
 
 
+@pytest.mark.parametrize("rows", [1, 70])
+def test_chain_under_nested_vmap_with_shared_parameters(rows, path):
+    """As a rollout and the actor loss's samples run it: an outer vmap over seeds and inner ones
+    over start states and samples that share the parameters (the kernels take those axes as
+    rows), with gradients of the input alone and of the parameters too (per element there)."""
+    seeds, states, samples = 3, 5, 4
+    ks = jax.random.split(jax.random.PRNGKey(12), 2)
+    params = jax.vmap(lambda k: mlp_init(k, (10, 64, 64, 5), jnp.float32))(jax.random.split(ks[0], seeds))
+    x = jax.random.normal(ks[1], (seeds, states, samples, rows, 10))
+
+    def run(apply, argnums):
+        inner = lambda p, x: jnp.sum(jax.vmap(jax.vmap(lambda xi: jnp.sin(apply(p, xi))))(x))  # noqa: E731
+        return jax.jit(jax.vmap(jax.value_and_grad(inner, argnums=argnums)))(params, x)
+
+    for argnums in [1, (0, 1)]:
+        (got_v, got_g), (want_v, want_g) = run(mlp_apply, argnums), run(_layer_by_layer, argnums)
+        _close(got_v, want_v, 100.0)
+        for a, e in zip(jax.tree_util.tree_leaves(got_g), jax.tree_util.tree_leaves(want_g)):
+            _close(a, e, max(30.0, float(jnp.abs(e).max())))
+
+
 @pytest.mark.parametrize("seeds", [3, 5])
 def test_chain_with_an_addend_is_the_first_layer_in_parts(seeds, path):
     """As the actor loss forms critic i on its own action: the first layer's product split into

@@ -631,6 +631,16 @@ struct Chain {
   int64_t width[kMaxLayers + 1]{};  // width[0] = d.k, width[l + 1] the outputs of L_{l+1}
   const float* w[kMaxLayers]{};
   Batch batch{0};                   // operands: x, then w_1..w_n, then the handler's others
+  ffi::Span<const int64_t> dims[Batch::kMaxOperands];  // the operands' shapes, in batch order
+  bool rows_of[Batch::kMaxOperands]{};                 // whether an operand holds rows (x's) or parameters
+  size_t operands = 0;
+
+  bool note(ffi::Span<const int64_t> shape, bool rows) {
+    if (operands == Batch::kMaxOperands || !batch.add(shape)) return false;
+    dims[operands] = shape;
+    rows_of[operands++] = rows;
+    return true;
+  }
 
   // Reads x and n weights, w_l = ops[stride * (l - 1)], checking that their shapes chain.
   bool read(const ffi::Buffer<ffi::F32>& x, const ffi::RemainingArgs& ops, size_t layers, size_t stride) {
@@ -644,19 +654,40 @@ struct Chain {
         if (!dims_of(x.dimensions(), wd, &d)) return false;
         batch = Batch(d.nb);
         width[0] = d.k;
-        if (!batch.add(x.dimensions())) return false;
+        if (!note(x.dimensions(), true)) return false;
       }
-      if (wd.size() != d.nb + 2 || wd[d.nb] != width[l] || !batch.add(wd)) return false;
+      if (wd.size() != d.nb + 2 || wd[d.nb] != width[l] || !note(wd, false)) return false;
       width[l + 1] = wd.back();
       w[l] = wl->typed_data();
     }
     return true;
   }
 
-  // Operand i of ops (after x) added to the batch (its data) or null; widths checked by the caller.
-  const float* add(const ffi::RemainingArgs& ops, size_t i) {
+  // Operand i of ops (after x), of rows or of parameters, added to the batch (its data) or null;
+  // widths checked by the caller.
+  const float* add(const ffi::RemainingArgs& ops, size_t i, bool rows) {
     auto op = ops.get<ffi::Buffer<ffi::F32>>(i);
-    return op.has_value() && batch.add(op->dimensions()) ? op->typed_data() : nullptr;
+    return op.has_value() && note(op->dimensions(), rows) ? op->typed_data() : nullptr;
+  }
+
+  // Takes the last batch dims over which no parameter varies as more rows: under a vmap that
+  // shares the parameters (a rollout's start states and samples, each one row, or the actor
+  // loss's action samples), a task then takes many rows of the same weights, not one. Not for
+  // parameter gradients, which are the batch's per element.
+  void fold() {
+    size_t nb = d.nb;
+    for (; nb > 0; --nb) {
+      int64_t size = 1;
+      for (size_t i = 0; i < operands; ++i) size = std::max(size, dims[i][nb - 1]);
+      bool shared = true;
+      for (size_t i = 0; i < operands; ++i) shared = shared && dims[i][nb - 1] == (rows_of[i] ? size : 1);
+      if (!shared) break;
+      d.rows *= size;
+    }
+    if (nb == d.nb) return;
+    d.nb = nb;
+    batch = Batch(nb);
+    for (size_t i = 0; i < operands; ++i) batch.add(dims[i]);
   }
 
   int64_t chunks() const { return (d.rows + kRowChunk - 1) / kRowChunk; }
@@ -682,10 +713,11 @@ ffi::Error chain_forward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Rem
   const size_t n = params.size() / 2;
   const float* addend = nullptr;
   bool ok = c.read(x, params, n, 2) && (outs.size() == 1 || outs.size() == n);
-  for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(params, 2 * l + 1)) != nullptr;
-  if (ok && params.size() % 2) ok = (addend = c.add(params, 2 * n)) != nullptr;
+  for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(params, 2 * l + 1, false)) != nullptr;
+  if (ok && params.size() % 2) ok = (addend = c.add(params, 2 * n, true)) != nullptr;
   for (size_t i = 0; ok && i < outs.size(); ++i) ok = (out[i == 0 ? n - 1 : i - 1] = result(outs, i)) != nullptr;
   if (!ok) return ffi::Error::InvalidArgument("riskmarl chain: bad operands");
+  c.fold();
   const bool keep = outs.size() == n;
   const int64_t rows_all = c.d.rows, chunks = c.chunks(), elems = c.batch.count();
   const float* xp = x.typed_data();
@@ -781,11 +813,12 @@ ffi::Error chain_backward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Re
   const bool want_dx = outs.size() % 2 == 1, want_params = outs.size() >= 2 * n;
   bool ok = ops.size() % 2 == 0 && c.read(x, ops, n, 1) && (outs.size() == 1 || want_params) && outs.size() <= 2 * n + 1;
   kept[0] = x.typed_data();
-  for (size_t l = 1; ok && l < n; ++l) ok = (kept[l] = c.add(ops, n + l - 1)) != nullptr;
-  ok = ok && (gp = c.add(ops, 2 * n - 1)) != nullptr && (!want_dx || (dxp = result(outs, 0)) != nullptr);
+  for (size_t l = 1; ok && l < n; ++l) ok = (kept[l] = c.add(ops, n + l - 1, true)) != nullptr;
+  ok = ok && (gp = c.add(ops, 2 * n - 1, true)) != nullptr && (!want_dx || (dxp = result(outs, 0)) != nullptr);
   for (size_t l = 0; ok && want_params && l < n; ++l)
     ok = (dw[l] = result(outs, want_dx + 2 * l)) != nullptr && (db[l] = result(outs, want_dx + 2 * l + 1)) != nullptr;
   if (!ok) return ffi::Error::InvalidArgument("riskmarl chain: bad operands");
+  if (!want_params) c.fold();
   const int64_t rows_all = c.d.rows;
   gradient_tasks(pool, c, want_dx, want_params ? dw : nullptr, db,
                  [&](int64_t e, int64_t r0, const float* const* wt, float* const* gw, float* const* gb) {
@@ -812,8 +845,8 @@ ffi::Error chain_regression(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::
   const float* yp = nullptr;
   float *loss = nullptr, *dw[kMaxLayers], *db[kMaxLayers];
   bool ok = ops.size() % 2 == 1 && c.read(x, ops, n, 2) && c.width[n] == 1 && outs.size() == 2 * n + 1;
-  for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(ops, 2 * l + 1)) != nullptr;
-  ok = ok && (yp = c.add(ops, 2 * n)) != nullptr && (loss = result(outs, 0)) != nullptr;
+  for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(ops, 2 * l + 1, false)) != nullptr;
+  ok = ok && (yp = c.add(ops, 2 * n, true)) != nullptr && (loss = result(outs, 0)) != nullptr;
   for (size_t l = 0; ok && l < n; ++l)
     ok = (dw[l] = result(outs, 1 + 2 * l)) != nullptr && (db[l] = result(outs, 2 + 2 * l)) != nullptr;
   if (!ok) return ffi::Error::InvalidArgument("riskmarl chain regression: bad operands");
