@@ -145,7 +145,7 @@ def _layer_by_layer(layers, x, relu_first=False):
 def test_chain_equals_layer_by_layer(sizes, lead, seeds, relu_first, path):
     """A whole MLP in one call per pass (riskmarl.kernels.chain_forward, chain_backward), as the
     trainer runs it (vmapped over seeds, jitted): the outputs and every gradient of the layers
-    formed one by one, with or without a ReLU on the input (``mlp_from_first``)."""
+    formed one by one, with or without a ReLU on the input (an MLP's layers above its first)."""
     params = jax.vmap(lambda k: mlp_init(k, sizes, jnp.float32))(jax.random.split(jax.random.PRNGKey(7), seeds))
     params = jax.tree_util.tree_map(lambda p: p + 0.1, params)  # nonzero biases
     x = jax.random.normal(jax.random.PRNGKey(8), (seeds,) + lead + (sizes[0],))

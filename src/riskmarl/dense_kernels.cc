@@ -11,8 +11,8 @@
 // with the leading batch dims of x and w broadcasting against each other to (ob...); the
 // output y is (ob..., rows..., N). The backward pass takes g = dL/dy and returns
 // dx (ob..., rows..., K) when asked, dw (ob..., K, N) and db (ob..., N). The forward pass may
-// add an addend c (y's shape), the rest of a pre-activation formed in parts. mlp_forward runs a
-// whole MLP for a few rows.
+// add an addend c (y's shape), the rest of a pre-activation formed in parts. The chain kernels
+// ("whole MLPs", below) run every layer of an MLP in one call per pass.
 
 #include <immintrin.h>
 
