@@ -14,12 +14,12 @@ from riskmarl.maddpg import Config, Trainer
 
 
 def kernel_flops(eqn) -> int:
-    """A riskmarl_dense_* call: act(x) @ w forward; backward x^T g (``_params``), g @ w^T
-    (``_input``) or both. A riskmarl_chain_forward call: every layer's forward product; a
-    riskmarl_chain_backward call: every layer's weight gradient if it returns them, every
-    layer's input gradient but the first's, and the first's if it returns dx; a
-    riskmarl_chain_regression call: both passes, with weight gradients and without dx. The
-    Gumbel noise kernel forms none."""
+    """A riskmarl_dense_backward* call: x^T g (``_params``), g @ w^T (``_input``) or both. A
+    riskmarl_chain_forward call (a dense layer's forward pass is a chain of one layer): every
+    layer's forward product; a riskmarl_chain_backward call: every layer's weight gradient if
+    it returns them, every layer's input gradient but the first's, and the first's if it
+    returns dx; a riskmarl_chain_regression call: both passes, with weight gradients and
+    without dx. The Gumbel noise kernel forms none."""
     shapes = [v.aval.shape for v in eqn.invars]
     name = eqn.params["target_name"]
     if name == "riskmarl_gumbel":
@@ -37,7 +37,7 @@ def kernel_flops(eqn) -> int:
         with_params, with_dx = results >= 2 * len(layers), results % 2 == 1
         return (sum(layers) if with_params else 0) + sum(layers[1:]) + (layers[0] if with_dx else 0)
     product = 2 * math.prod(shapes[0]) * shapes[1][-1]
-    return product if "forward" in name or name.endswith(("_params", "_input")) else 2 * product
+    return product if name.endswith(("_params", "_input")) else 2 * product
 
 
 def traced_dot_flops(jaxpr) -> int:

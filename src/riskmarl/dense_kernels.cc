@@ -10,9 +10,10 @@
 // Shapes (the Python side checks them): x (xb..., rows..., K), w (wb..., K, N), b (wb..., N),
 // with the leading batch dims of x and w broadcasting against each other to (ob...); the
 // output y is (ob..., rows..., N). The backward pass takes g = dL/dy and returns
-// dx (ob..., rows..., K) when asked, dw (ob..., K, N) and db (ob..., N). The forward pass may
-// add an addend c (y's shape), the rest of a pre-activation formed in parts. The chain kernels
-// ("whole MLPs", below) run every layer of an MLP in one call per pass.
+// dx (ob..., rows..., K) when asked, dw (ob..., K, N) and db (ob..., N). The forward pass is a
+// chain of one layer: the chain kernels ("whole MLPs", below) run every layer of an MLP in one
+// call per pass, and may add an addend to the first layer's output, the rest of a
+// pre-activation formed in parts.
 
 #include <immintrin.h>
 
@@ -345,16 +346,29 @@ struct RowPanel {
   }
 };
 
+// act(x) for rows of x (rows, k): x itself, or its ReLU in this thread's scratch.
+const float* activated(const float* x, int64_t k, int64_t rows, bool relu) {
+  if (!relu) return x;
+  float* act = scratch(kActivated, rows * k);
+  relu_copy(x, k, rows, k, act);
+  return act;
+}
+
+// Op<N, RELU>::run(args...) for the layer's width n < 16, RELU given at run time.
+template <template <int, bool> class Op, class... Args>
+RISKMARL_AVX512 void by_narrow_width(int64_t n, bool relu, Args... args) {
+  if (relu)
+    by_narrow_width<Op, true>(n, args...);
+  else
+    by_narrow_width<Op, false>(n, args...);
+}
+
 // y = act(x) @ w + b (+ addend, y's shape, if given) for rows of x (rows, k), w (k, n); act the
 // ReLU if relu.
 RISKMARL_AVX512 void layer_forward(const float* x, int64_t k, const float* w, const float* b, int64_t n, bool relu,
                                    const float* addend, float* y, int64_t rows) {
-  const float* a = x;
-  if (relu && (rows == 1 || n >= kNarrow)) {  // the narrow kernels take the ReLU as they read
-    float* act = scratch(kActivated, rows * k);
-    relu_copy(x, k, rows, k, act);
-    a = act;
-  }
+  // the narrow kernels take the ReLU as they read
+  const float* a = activated(x, k, rows, relu && (rows == 1 || n >= kNarrow));
   if (rows == 1 && !addend) {  // an environment frame's row
     for (int64_t c = 0; c < n; c += kPanel) {
       const Panel p = panel_of(std::min(kPanel, n - c));
@@ -363,10 +377,7 @@ RISKMARL_AVX512 void layer_forward(const float* x, int64_t k, const float* w, co
   } else if (n < kNarrow) {
     float* wt = scratch(kNarrowTransposed, k * n);
     transpose_into(w, k, n, wt);
-    if (relu)
-      by_narrow_width<NarrowForward, true>(n, x, wt, b, addend, k, y, rows);
-    else
-      by_narrow_width<NarrowForward, false>(n, x, wt, b, addend, k, y, rows);
+    by_narrow_width<NarrowForward>(n, relu, x, wt, b, addend, k, y, rows);
   } else {
     product(a, k, w, k, n, b, addend, false, y, rows);
   }
@@ -378,10 +389,8 @@ RISKMARL_AVX512 void layer_input_grad(const float* x, int64_t k, const float* wt
                                       int64_t rows, float* dx) {
   if (n >= kNarrow)
     product(g, n, wt, n, k, nullptr, relu ? x : nullptr, true, dx, rows);
-  else if (relu)
-    by_narrow_width<NarrowInputGrad, true>(n, x, wt, g, k, dx, rows);
   else
-    by_narrow_width<NarrowInputGrad, false>(n, x, wt, g, k, dx, rows);
+    by_narrow_width<NarrowInputGrad>(n, relu, x, wt, g, k, dx, rows);
 }
 
 // dw += act(x)^T g and db += g's column sums, over rows of x (rows, k) and g (rows, n). The
@@ -390,20 +399,9 @@ RISKMARL_AVX512 void layer_input_grad(const float* x, int64_t k, const float* wt
 RISKMARL_AVX512 void layer_weight_grad(const float* x, int64_t k, const float* g, int64_t n, bool relu, int64_t rows,
                                        float* dw, float* db) {
   if (n < kNarrow) {
-    for (int64_t c = 0; c < (k + 15) / 16; ++c) {
-      if (relu)
-        by_narrow_width<NarrowWeightGrad, true>(n, x, g, k, rows, c, dw);
-      else
-        by_narrow_width<NarrowWeightGrad, false>(n, x, g, k, rows, c, dw);
-    }
+    for (int64_t c = 0; c < (k + 15) / 16; ++c) by_narrow_width<NarrowWeightGrad>(n, relu, x, g, k, rows, c, dw);
   } else {
-    const float* a = x;
-    if (relu) {
-      float* act = scratch(kActivated, rows * k);
-      relu_copy(x, k, rows, k, act);
-      a = act;
-    }
-    weight_grad(a, k, g, n, rows, dw);
+    weight_grad(activated(x, k, rows, relu), k, g, n, rows, dw);
   }
   float* sums = scratch(kBiasSums, n);
   std::memset(sums, 0, sizeof(float) * n);
@@ -484,41 +482,6 @@ void run_tasks(ffi::ThreadPool& pool, int64_t count, int64_t rows, const std::fu
     return;
   }
   for (int64_t t = 0; t < count; ++t) body(t);
-}
-
-// y = act(x) @ w + b, plus the addend c (y's shape, batch axes broadcasting) if c is given.
-template <bool RELU>
-ffi::Error forward_impl(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Buffer<ffi::F32>& w,
-                        ffi::Buffer<ffi::F32>& b, ffi::Buffer<ffi::F32>* c, ffi::ResultBuffer<ffi::F32>& y) {
-  Dims d;
-  if (!dims_of(x.dimensions(), w.dimensions(), &d)) return ffi::Error::InvalidArgument("riskmarl dense: bad shapes");
-  Batch batch(d.nb);
-  if (!batch_of({x.dimensions(), w.dimensions(), b.dimensions()}, &batch) || (c && !batch.add(c->dimensions())))
-    return ffi::Error::InvalidArgument("riskmarl dense: bad batch shapes");
-  const int64_t elems = batch.count();
-  const int64_t chunks = (d.rows + kRowChunk - 1) / kRowChunk;
-  const float *xp = x.typed_data(), *wp = w.typed_data(), *bp = b.typed_data();
-  const float* cp = c ? c->typed_data() : nullptr;
-  float* yp = y->typed_data();
-  std::function<void(int64_t)> body = [&](int64_t t) {
-    const int64_t e = t / chunks, r0 = (t % chunks) * kRowChunk, rows = std::min(kRowChunk, d.rows - r0);
-    layer_forward(xp + (batch(0, e) * d.rows + r0) * d.k, d.k, wp + batch(1, e) * d.k * d.n, bp + batch(2, e) * d.n,
-                  d.n, RELU, cp ? cp + (batch(3, e) * d.rows + r0) * d.n : nullptr, yp + (e * d.rows + r0) * d.n, rows);
-  };
-  parallel_for(pool, elems * chunks, body);
-  return ffi::Error::Success();
-}
-
-template <bool RELU>
-ffi::Error forward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Buffer<ffi::F32> w, ffi::Buffer<ffi::F32> b,
-                   ffi::ResultBuffer<ffi::F32> y) {
-  return forward_impl<RELU>(pool, x, w, b, nullptr, y);
-}
-
-template <bool RELU>
-ffi::Error forward_add(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Buffer<ffi::F32> w,
-                       ffi::Buffer<ffi::F32> b, ffi::Buffer<ffi::F32> c, ffi::ResultBuffer<ffi::F32> y) {
-  return forward_impl<RELU>(pool, x, w, b, &c, y);
 }
 
 // backward() for a narrow layer: dx by tasks of rows, dw by tasks of k-chunks (db with chunk 0).
@@ -699,6 +662,22 @@ float* result(const ffi::RemainingRets& outs, size_t i) {
   return r.has_value() ? r.value()->typed_data() : nullptr;
 }
 
+// One chunk of batch element e (its input x_rows, rows of them) forward through every layer:
+// L_{l+1}'s output into out(l, m) (m its width), the addend (the chunk's rows of it) added to
+// L_1's if given; returns the last output.
+template <class Out>
+RISKMARL_AVX512 void chunk_forward(const Chain& c, bool relu_first, const float* const* b, int64_t e,
+                                           const float* x_rows, const float* addend, int64_t rows, const Out& out) {
+  const float* in = x_rows;
+  for (size_t l = 0; l < c.n; ++l) {
+    const int64_t k = c.width[l], m = c.width[l + 1];
+    float* y = out(l, m);
+    layer_forward(in, k, c.w[l] + c.batch(1 + l, e) * k * m, b[l] + c.batch(1 + c.n + l, e) * m, m, relu_first || l > 0,
+                  l == 0 ? addend : nullptr, y, rows);
+    in = y;
+  }
+}
+
 // The chain's output y; with the hidden outputs h_1..h_{n-1} too (the pre-activations that the
 // backward pass takes) when asked for them. Operands: x, then w_1, b_1, ..., w_n, b_n, then an
 // addend c of L_1's output if given (the rest of a first layer formed in parts); results: y,
@@ -723,15 +702,11 @@ ffi::Error chain_forward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Rem
   const float* xp = x.typed_data();
   std::function<void(int64_t)> body = [&](int64_t t) {
     const int64_t e = t / chunks, r0 = (t % chunks) * kRowChunk, rows = std::min(kRowChunk, rows_all - r0);
-    const float* in = xp + (c.batch(0, e) * rows_all + r0) * c.width[0];
-    for (size_t l = 0; l < n; ++l) {
-      const int64_t k = c.width[l], m = c.width[l + 1];
-      float* y = l + 1 == n || keep ? out[l] + (e * rows_all + r0) * m : scratch(l % 2 ? kPong : kPing, rows * m);
-      layer_forward(in, k, c.w[l] + c.batch(1 + l, e) * k * m, b[l] + c.batch(1 + n + l, e) * m, m,
-                    RELU_FIRST || l > 0, l == 0 && addend ? addend + (c.batch(1 + 2 * n, e) * rows_all + r0) * m : nullptr,
-                    y, rows);
-      in = y;
-    }
+    chunk_forward(c, RELU_FIRST, b, e, xp + (c.batch(0, e) * rows_all + r0) * c.width[0],
+                  addend ? addend + (c.batch(1 + 2 * n, e) * rows_all + r0) * c.width[1] : nullptr, rows,
+                  [&](size_t l, int64_t m) {
+                    return l + 1 == n || keep ? out[l] + (e * rows_all + r0) * m : scratch(l % 2 ? kPong : kPing, rows * m);
+                  });
   };
   run_tasks(pool, elems * chunks, elems * rows_all, body);
   return ffi::Error::Success();
@@ -855,15 +830,13 @@ ffi::Error chain_regression(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::
   gradient_tasks(pool, c, false, dw, db,
                  [&](int64_t e, int64_t r0, const float* const* wt, float* const* gw, float* const* gb) {
                    const int64_t rows = std::min(kRowChunk, rows_all - r0);
-                   const float* in[kMaxLayers + 1];
+                   const float* in[kMaxLayers];  // in[l]: the chunk's input of L_{l+1}
                    in[0] = x.typed_data() + (c.batch(0, e) * rows_all + r0) * c.width[0];
-                   for (size_t l = 0; l < n; ++l) {
-                     const int64_t k = c.width[l], m = c.width[l + 1];
+                   chunk_forward(c, false, b, e, in[0], nullptr, rows, [&](size_t l, int64_t m) {
                      float* out = scratch(l + 1 == n ? kOutput : kHidden + static_cast<int>(l), rows * m);
-                     layer_forward(in[l], k, c.w[l] + c.batch(1 + l, e) * k * m, b[l] + c.batch(1 + n + l, e) * m, m,
-                                   l > 0, nullptr, out, rows);
-                     in[l + 1] = out;
-                   }
+                     if (l + 1 < n) in[l + 1] = out;
+                     return out;
+                   });
                    float* d_out = scratch(kOutput, rows);  // the errors' gradient, in place of the outputs
                    const float* y = yp + c.batch(1 + 2 * n, e) * rows_all + r0;
                    double sum = 0.0;
@@ -910,18 +883,6 @@ ffi::Error backward_input(ffi::ThreadPool pool, In x, In w, In g, Out dx) {
       .Arg<ffi::Buffer<ffi::F32>>()     \
       .Arg<ffi::Buffer<ffi::F32>>()
 #define RISKMARL_ARGS RISKMARL_INPUTS.Ret<ffi::Buffer<ffi::F32>>()
-
-#define RISKMARL_FORWARD(NAME, RELU) XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, forward<RELU>, RISKMARL_ARGS);
-
-RISKMARL_FORWARD(riskmarl_dense_forward, false)
-RISKMARL_FORWARD(riskmarl_dense_forward_relu, true)
-
-#define RISKMARL_FORWARD_ADD(NAME, RELU) \
-  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, forward_add<RELU>, \
-                                RISKMARL_INPUTS.Arg<ffi::Buffer<ffi::F32>>().Ret<ffi::Buffer<ffi::F32>>());
-
-RISKMARL_FORWARD_ADD(riskmarl_dense_forward_add, false)
-RISKMARL_FORWARD_ADD(riskmarl_dense_forward_relu_add, true)
 
 #define RISKMARL_BACKWARD(NAME, FN, RETS) XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, FN, RISKMARL_ARGS RETS);
 #define RISKMARL_RET .Ret<ffi::Buffer<ffi::F32>>()

@@ -9,9 +9,10 @@ layer of 64 or more rows in one call per pass (``forward``, ``backward``; a laye
 (``chain_forward``, ``chain_backward``), each thread taking a chunk of rows through every layer
 so that the activations stay in cache between layers (the few rows of an environment frame run
 on the calling thread), and a critic's regression on its targets, loss and gradients, in one
-pass (``chain_regression``); ``gumbel`` draws ``riskmarl.prng.gumbel``'s noise on both cores. They are compiled with the system's C++ compiler the first time a process
-needs them and cached (``$RISKMARL_CACHE_DIR``, default ``~/.cache/riskmarl``), and used for
-float32 on the CPU backend of an x86-64 machine with AVX-512. Everywhere else, or with
+pass (``chain_regression``); ``gumbel`` draws ``riskmarl.prng.gumbel``'s noise on both cores.
+They are compiled with the system's C++ compiler the first time a process needs them and
+cached (``$RISKMARL_CACHE_DIR``, default ``~/.cache/riskmarl``), and used for float32 on the
+CPU backend of an x86-64 machine with AVX-512. Everywhere else, or with
 ``RISKMARL_NATIVE_KERNELS=0``, or if the compiler is missing, ``riskmarl.networks`` and
 ``riskmarl.prng`` use plain XLA; the two agree to float32 rounding (tests/test_networks.py,
 tests/test_prng.py).
@@ -37,8 +38,7 @@ SOURCES = tuple(Path(__file__).with_name(f) for f in ("dense_kernels.cc", "noise
 SWITCH = "RISKMARL_NATIVE_KERNELS"
 MIN_ROWS = 64
 MAX_LAYERS = 8  # of a chain in one call (dense_kernels.cc: kMaxLayers)
-TARGETS = tuple(f"riskmarl_dense_{what}{relu}{part}" for what, parts in (("forward", ("", "_add")), ("backward", ("", "_params", "_input")))
-                for relu in ("", "_relu") for part in parts) + tuple(
+TARGETS = tuple(f"riskmarl_dense_backward{relu}{part}" for relu in ("", "_relu") for part in ("", "_params", "_input")) + tuple(
     f"riskmarl_chain_{what}{relu}" for what in ("forward", "backward") for relu in ("", "_relu")) + (
     "riskmarl_chain_regression", "riskmarl_gumbel")
 
@@ -135,8 +135,7 @@ def chain_forward(x: jax.Array, layers: list[dict], relu_first: bool, keep: bool
     widths = [layer["w"].shape[1] for layer in layers]
     outs = [jax.ShapeDtypeStruct(rows + (n,), x.dtype) for n in ([widths[-1]] + (widths[:-1] if keep else []))]
     name = "riskmarl_chain_forward" + ("_relu" if relu_first else "")
-    operands = [p for layer in layers for p in (layer["w"], layer["b"])] + ([] if add is None else [add])
-    y, *hidden = jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(x, *operands)
+    y, *hidden = jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(x, *_params(layers), *([] if add is None else [add]))
     return y, (hidden if keep else None)
 
 
@@ -144,9 +143,7 @@ def chain_backward(x: jax.Array, weights: list, hidden: list, g: jax.Array, relu
                    need_params: bool):
     """Gradients of ``chain_forward`` for the output gradient ``g``, from its kept ``hidden``:
     (dx or None, [(dw_l, db_l) for every layer] or None)."""
-    outs = ([jax.ShapeDtypeStruct(x.shape, x.dtype)] if need_dx else []) + (
-        [s for w in weights for s in (jax.ShapeDtypeStruct(w.shape, w.dtype), jax.ShapeDtypeStruct(w.shape[1:], w.dtype))]
-        if need_params else [])
+    outs = ([jax.ShapeDtypeStruct(x.shape, x.dtype)] if need_dx else []) + (_gradient_shapes(weights) if need_params else [])
     name = "riskmarl_chain_backward" + ("_relu" if relu_first else "")
     res = jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(x, *weights, *hidden, g)
     dx = res[0] if need_dx else None
@@ -164,19 +161,25 @@ def regression_applies(x: jax.Array, layers: list[dict], y: jax.Array) -> bool:
 def chain_regression(x: jax.Array, layers: list[dict], y: jax.Array):
     """The regression of a one-output MLP on targets ``y`` (``x``'s rows): its loss
     ``mean((mlp(x)[..., 0] - y) ** 2)`` and the loss's gradient, [(dw_l, db_l)], in one pass."""
-    outs = [jax.ShapeDtypeStruct((), x.dtype)] + [
-        s for layer in layers for s in (jax.ShapeDtypeStruct(layer["w"].shape, x.dtype), jax.ShapeDtypeStruct(layer["b"].shape, x.dtype))]
-    loss, *grads = jax.ffi.ffi_call("riskmarl_chain_regression", outs, vmap_method="expand_dims")(
-        x, *(p for layer in layers for p in (layer["w"], layer["b"])), y)
+    outs = [jax.ShapeDtypeStruct((), x.dtype)] + _gradient_shapes([layer["w"] for layer in layers])
+    loss, *grads = jax.ffi.ffi_call("riskmarl_chain_regression", outs, vmap_method="expand_dims")(x, *_params(layers), y)
     return loss, list(zip(grads[::2], grads[1::2]))
+
+
+def _params(layers: list[dict]) -> list:
+    """w_1, b_1, ..., w_n, b_n: the layers' operands as the chain kernels take them."""
+    return [p for layer in layers for p in (layer["w"], layer["b"])]
+
+
+def _gradient_shapes(weights: list) -> list:
+    """dw_l, db_l of every layer, as the chain kernels return them."""
+    return [s for w in weights for s in (jax.ShapeDtypeStruct(w.shape, w.dtype), jax.ShapeDtypeStruct(w.shape[1:], w.dtype))]
 
 
 def forward(x: jax.Array, w: jax.Array, b: jax.Array, relu_in: bool, add: jax.Array | None = None) -> jax.Array:
     """``act(x) @ w + b``, act = ReLU if ``relu_in`` else the identity, plus ``add`` (the output's
-    shape) if given."""
-    name = "riskmarl_dense_forward" + ("_relu" if relu_in else "") + ("" if add is None else "_add")
-    out = jax.ShapeDtypeStruct(x.shape[:-1] + (w.shape[1],), x.dtype)
-    return jax.ffi.ffi_call(name, out, vmap_method="expand_dims")(x, w, b, *(() if add is None else (add,)))
+    shape) if given: a chain of one layer."""
+    return chain_forward(x, [{"w": w, "b": b}], relu_in, keep=False, add=add)[0]
 
 
 def backward(x: jax.Array, w: jax.Array, g: jax.Array, relu_in: bool, need_dx: bool, need_params: bool):

@@ -226,7 +226,7 @@ class RunState:
     actors: tuple  # one MLP per agent
     actors_target: tuple
     critics: tuple  # critics[kind][agent], one MLP each
-    critics_target: list
+    critics_target: tuple
     actor_opt: optax.OptState
     critic_opt: optax.OptState
     lam: jax.Array  # (A,) Lagrange multipliers
