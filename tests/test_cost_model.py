@@ -17,15 +17,21 @@ def kernel_flops(eqn) -> int:
     """A riskmarl_dense_backward* call: x^T g (``_params``), g @ w^T (``_input``) or both. A
     riskmarl_chain_forward call (a dense layer's forward pass is a chain of one layer): every
     layer's forward product; a riskmarl_chain_backward call: every layer's weight gradient if
-    it returns them, every layer's input gradient but the first's, and the first's if it
-    returns dx; a riskmarl_chain_regression call: both passes, with weight gradients and
-    without dx. The Gumbel noise kernel forms none."""
+    it returns them, every layer's input gradient but the first's, and the first's for the
+    input part whose gradient it returns (``dx_part``); a riskmarl_chain_regression call: both
+    passes, with weight gradients and without dx. A chain's first operands are its input's
+    parts (its ``windows`` attribute gives each one's first column and width), with the same
+    rows but for the batch axes that vmap adds, on which a part may broadcast. The Gumbel
+    noise kernel forms none."""
     shapes = [v.aval.shape for v in eqn.invars]
     name = eqn.params["target_name"]
     if name == "riskmarl_gumbel":
         return 0
     if name.startswith("riskmarl_chain_"):
-        rows = math.prod(shapes[0][:-1])
+        attributes = dict(eqn.params["attributes"])
+        widths = list(attributes["windows"].val[1::2])
+        parts, shapes = shapes[: len(widths)], shapes[len(widths) - 1 :]  # as if one operand held the whole input
+        rows = math.prod(max(p[d] for p in parts) for d in range(len(parts[0]) - 1))  # parts broadcast under vmap
         paired = shapes[1 : 2 * ((len(shapes) - 1) // 2) + 1 : 2]  # w_1, ..., w_n of (w, b) pairs, then an addend or y
         weights = paired if "backward" not in name else shapes[1 : len(shapes) // 2 + 1]
         layers = [2 * rows * w[-2] * w[-1] for w in weights]
@@ -35,7 +41,8 @@ def kernel_flops(eqn) -> int:
             return 2 * sum(layers) + sum(layers[1:])
         results = len(eqn.outvars)
         with_params, with_dx = results >= 2 * len(layers), results % 2 == 1
-        return (sum(layers) if with_params else 0) + sum(layers[1:]) + (layers[0] if with_dx else 0)
+        dx = layers[0] * widths[attributes["dx_part"]] // sum(widths) if with_dx else 0
+        return (sum(layers) if with_params else 0) + sum(layers[1:]) + dx
     product = 2 * math.prod(shapes[0]) * shapes[1][-1]
     return product if name.endswith(("_params", "_input")) else 2 * product
 

@@ -149,7 +149,7 @@ def test_chain_equals_layer_by_layer(sizes, lead, seeds, relu_first, path):
     params = jax.vmap(lambda k: mlp_init(k, sizes, jnp.float32))(jax.random.split(jax.random.PRNGKey(7), seeds))
     params = jax.tree_util.tree_map(lambda p: p + 0.1, params)  # nonzero biases
     x = jax.random.normal(jax.random.PRNGKey(8), (seeds,) + lead + (sizes[0],))
-    assert kernels.chain_applies(x[0], jax.tree_util.tree_map(lambda p: p[0], params)) == (path == "native")
+    assert kernels.chain_applies(kernels.parts(x[0]), jax.tree_util.tree_map(lambda p: p[0], params)) == (path == "native")
     apply = lambda p, x: chain(p, x, relu_first)  # noqa: E731
     got = jax.jit(jax.vmap(apply))(params, x)
     want = jax.vmap(lambda p, x: _layer_by_layer(p, x, relu_first))(params, x)
@@ -172,7 +172,7 @@ def test_mlp_mse_equals_autodiffs(sizes, rows, seeds, path):
     params = jax.tree_util.tree_map(lambda p: p + 0.1, params)
     x = jax.random.normal(ks[1], (seeds, rows, sizes[0]))
     y = jax.random.normal(ks[2], (seeds, rows))
-    assert kernels.regression_applies(x[0], jax.tree_util.tree_map(lambda p: p[0], params), y[0]) == (path == "native")
+    assert kernels.regression_applies(kernels.parts(x[0]), jax.tree_util.tree_map(lambda p: p[0], params), y[0]) == (path == "native")
     want_loss = lambda p, x, y: 3.0 * jnp.mean((_layer_by_layer(p, x)[..., 0] - y) ** 2)  # noqa: E731
     got_loss = lambda p, x, y: 3.0 * mlp_mse(p, x, y)  # noqa: E731
     for argnums in [0, (0, 1, 2)]:
@@ -181,8 +181,8 @@ def test_mlp_mse_equals_autodiffs(sizes, rows, seeds, path):
         _close(got_v, want_v, 10.0)
         for a, e in zip(jax.tree_util.tree_leaves(got_g), jax.tree_util.tree_leaves(want_g)):
             _close(a, e, max(10.0, float(jnp.abs(e).max())))
-    assert not kernels.regression_applies(x[0], mlp_init(ks[0], sizes[:-1] + (2,), jnp.float32), y[0]), "one output only"
-    assert not kernels.regression_applies(x[0], jax.tree_util.tree_map(lambda p: p[0], params), y[0, :-1])
+    assert not kernels.regression_applies(kernels.parts(x[0]), mlp_init(ks[0], sizes[:-1] + (2,), jnp.float32), y[0]), "one output only"
+    assert not kernels.regression_applies(kernels.parts(x[0]), jax.tree_util.tree_map(lambda p: p[0], params), y[0, :-1])
 
 
 def test_chain_kernels_are_deterministic(path):
@@ -270,9 +270,72 @@ def test_chain_with_an_addend_is_the_first_layer_in_parts(seeds, path):
 def test_chain_applies_to_chaining_float32_layers_only():
     layers = mlp_init(jax.random.PRNGKey(0), (8, 64, 5), jnp.float32)
     native = kernels.available()
-    assert kernels.chain_applies(jnp.ones((3, 8)), layers) == native, "few rows: on the calling thread"
-    assert kernels.chain_applies(jnp.ones((kernels.MIN_ROWS, 8)), layers) == native
-    assert not kernels.chain_applies(jnp.ones((3, 7)), layers), "shapes that do not chain"
-    assert not kernels.chain_applies(jnp.ones((3, 8), jnp.int32), layers)
-    assert not kernels.chain_applies(jnp.ones((3, 8)), []), "no layers"
-    assert not kernels.chain_applies(jnp.ones((3, 8)), mlp_init(jax.random.PRNGKey(0), (8,) * 10, jnp.float32))
+    assert kernels.chain_applies(kernels.parts(jnp.ones((3, 8))), layers) == native, "few rows: on the calling thread"
+    assert kernels.chain_applies(kernels.parts(jnp.ones((kernels.MIN_ROWS, 8))), layers) == native
+    assert not kernels.chain_applies(kernels.parts(jnp.ones((3, 7))), layers), "shapes that do not chain"
+    assert not kernels.chain_applies(kernels.parts(jnp.ones((3, 8), jnp.int32)), layers)
+    assert not kernels.chain_applies(kernels.parts(jnp.ones((3, 8))), []), "no layers"
+    assert not kernels.chain_applies(kernels.parts(jnp.ones((3, 8))), mlp_init(jax.random.PRNGKey(0), (8,) * 10, jnp.float32))
+    assert kernels.chain_applies([(jnp.ones((3, 5)), 0, 5), (jnp.ones((3, 9)), 6, 9)], layers) == native, "in parts"
+    assert not kernels.chain_applies([(jnp.ones((3, 5)), 0, 5), (jnp.ones((4, 3)), 0, 3)], layers), "rows differ"
+    assert not kernels.chain_applies([(jnp.ones((3, 8)), 2, 10)], layers), "a window past the columns"
+    assert not kernels.chain_applies([jnp.ones((3, 1))] * 8 + [(jnp.ones((3, 1)), 0, 0)], layers), "an empty window"
+    assert not kernels.chain_applies(kernels.parts([jnp.ones((3, 1))] * (kernels.MAX_PARTS + 1)),
+                                     mlp_init(jax.random.PRNGKey(0), (9, 64, 5), jnp.float32)), "too many parts"
+
+
+def _input_in_parts(seeds, rows):
+    """A critic's input as the trainer hands it over, for agent 1 of 3 on its own action: two
+    observations, the joint action's columns before and after agent 1's, and its own (B, 5)."""
+    ks = jax.random.split(jax.random.PRNGKey(13), 4)
+    obs = [jax.random.normal(ks[0], (seeds, rows, 23)), jax.random.normal(ks[1], (seeds, rows, 12))]
+    joint, own = jax.random.normal(ks[2], (seeds, rows, 15)), jax.random.normal(ks[3], (seeds, rows, 5))
+    windows = lambda o, j, a: [*o, (j, 0, 5), a, (j, 10, 15)]  # noqa: E731
+    concat = lambda o, j, a: jnp.concatenate([*o, j[..., :5], a, j[..., 10:]], axis=-1)  # noqa: E731
+    return (obs, joint, own), windows, concat
+
+
+@pytest.mark.parametrize("seeds, rows", [(3, 700), (5, 300), (4, 1)])
+def test_chain_on_an_input_in_parts_is_on_its_concatenation(seeds, rows, path):
+    """A critic's input in parts (observations, windows of the joint action, the own action) as
+    its concatenation: the output, the gradient of the own action (the actor loss's), of the
+    parameters and, with two parts perturbed, of both. On the native kernels, which read the
+    parts where they lie, the output and the own action's gradient are bitwise the
+    concatenation's, the columns being summed in the same order."""
+    (obs, joint, own), windows, concat = _input_in_parts(seeds, rows)
+    params = jax.vmap(lambda k: mlp_init(k, (50, 64, 64, 1), jnp.float32))(jax.random.split(jax.random.PRNGKey(14), seeds))
+    params = jax.tree_util.tree_map(lambda p: p + 0.05, params)
+    assert kernels.chain_applies(kernels.parts(windows(*(jax.tree_util.tree_map(lambda x: x[0], (obs, joint, own))))),
+                                 jax.tree_util.tree_map(lambda p: p[0], params)) == (path == "native")
+    run = lambda f, argnums: jax.jit(jax.vmap(jax.value_and_grad(  # noqa: E731
+        lambda p, o, j, a: jnp.sum(jnp.sin(mlp_apply(p, f(o, j, a)))), argnums=argnums)))(params, obs, joint, own)
+    (got_v, got_a), (want_v, want_a) = run(windows, 3), run(concat, 3)
+    if path == "native":
+        np.testing.assert_array_equal(got_v, want_v)
+        np.testing.assert_array_equal(got_a, want_a)
+    _close(got_v, want_v, 10.0)
+    _close(got_a, want_a, 10.0)
+    for argnums in [0, (0, 3), (1, 3), (2,)]:  # parameters; with the own action; a window and a part
+        (_, got), (_, want) = run(windows, argnums), run(concat, argnums)
+        for a, e in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+            _close(a, e, max(30.0, float(jnp.abs(e).max())))
+
+
+@pytest.mark.parametrize("seeds", [3, 5])
+def test_mlp_mse_on_an_input_in_parts_is_on_its_concatenation(seeds, path):
+    """The critic's regression on its input in parts: the loss and parameter gradients of the
+    concatenation (bitwise on the native kernels), and with the inputs perturbed, autodiff's."""
+    (obs, joint, own), windows, concat = _input_in_parts(seeds, 700)
+    params = jax.vmap(lambda k: mlp_init(k, (50, 64, 64, 1), jnp.float32))(jax.random.split(jax.random.PRNGKey(15), seeds))
+    y = jax.random.normal(jax.random.PRNGKey(16), (seeds, 700))
+    run = lambda f, argnums: jax.jit(jax.vmap(jax.value_and_grad(  # noqa: E731
+        lambda p, o, j, a, y: mlp_mse(p, f(o, j, a), y), argnums=argnums)))(params, obs, joint, own, y)
+    (got_v, got_g), (want_v, want_g) = run(windows, 0), run(concat, 0)
+    pairs = list(zip(jax.tree_util.tree_leaves((got_v, got_g)), jax.tree_util.tree_leaves((want_v, want_g))))
+    for a, e in pairs:
+        if path == "native":
+            np.testing.assert_array_equal(a, e)
+        _close(a, e, 10.0)
+    (_, got), (_, want) = run(windows, (0, 1, 3)), run(concat, (0, 1, 3))
+    for a, e in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        _close(a, e, 10.0)

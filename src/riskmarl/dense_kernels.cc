@@ -12,7 +12,8 @@
 // output y is (ob..., rows..., N). The backward pass takes g = dL/dy and returns
 // dx (ob..., rows..., K) when asked, dw (ob..., K, N) and db (ob..., N). The forward pass is a
 // chain of one layer: the chain kernels ("whole MLPs", below) run every layer of an MLP in one
-// call per pass, and may add an addend to the first layer's output, the rest of a
+// call per pass, take their input in parts side by side (windows of arrays XLA need not
+// concatenate), and may add an addend to the first layer's output, the rest of a
 // pre-activation formed in parts.
 
 #include <immintrin.h>
@@ -71,11 +72,37 @@ RISKMARL_AVX512 inline void outer_accumulate(__m512 (&acc)[R][NV], const float* 
   }
 }
 
-// out[i, 0:n] = epilogue(sum_k a[i, k] * m[k, 0:n]) for R rows; n = 16 (NV - 1) + popcount(tail).
+// The rows of a product's left operand, in parts side by side as if concatenated (the chain's
+// first layer takes its input so, and XLA need not form the concatenation): part p is columns
+// [0, k_p) from x_p of rows of leading dimension ld_p (a window of wider rows, x_p at its start).
+constexpr int kMaxParts = 8;
+
+struct Input {
+  int n = 0;
+  const float* x[kMaxParts];
+  int64_t ld[kMaxParts], k[kMaxParts];
+
+  static Input whole(const float* x, int64_t k) {
+    Input in;
+    in.n = 1;
+    in.x[0] = x;
+    in.ld[0] = in.k[0] = k;
+    return in;
+  }
+  bool contiguous() const { return n == 1 && ld[0] == k[0]; }
+  Input from_row(int64_t r) const {
+    Input in = *this;
+    for (int p = 0; p < n; ++p) in.x[p] += r * ld[p];
+    return in;
+  }
+};
+
+// out[i, 0:n] = epilogue(sum_k a[i, k] * m[k, 0:n]) for R rows of a; n = 16 (NV - 1) + popcount(tail).
+// The parts' columns are taken in order, so a concatenation's sums come out as they would.
 // Epilogue: + bias (bias != null); then, with src != null, * (src[i, :] > 0) if src_masks (the
 // ReLU's derivative) else + src[i, :] (an addend), src with the leading dim of out.
 template <int NV, int R>
-RISKMARL_AVX512 inline void rows_kernel(const float* a, int64_t lda, const float* m, int64_t ldm, int64_t kdim,
+RISKMARL_AVX512 inline void rows_kernel(const Input& a, int64_t i0, const float* m, int64_t ldm,
                                         const float* bias, const float* src, bool src_masks, float* out,
                                         int64_t ldo, __mmask16 tail) {
   __m512 acc[R][NV];
@@ -83,7 +110,10 @@ RISKMARL_AVX512 inline void rows_kernel(const float* a, int64_t lda, const float
     __m512 init = bias ? load(bias, j, NV, tail) : _mm512_setzero_ps();
     _Pragma("GCC unroll 32") for (int i = 0; i < R; ++i) acc[i][j] = init;
   }
-  outer_accumulate<NV, R>(acc, a, lda, 1, m, ldm, kdim, tail);
+  for (int p = 0; p < a.n; ++p) {
+    outer_accumulate<NV, R>(acc, a.x[p] + i0 * a.ld[p], a.ld[p], 1, m, ldm, a.k[p], tail);
+    m += a.k[p] * ldm;
+  }
   const __m512 zero = _mm512_setzero_ps();
   _Pragma("GCC unroll 32") for (int i = 0; i < R; ++i) {
     _Pragma("GCC unroll 32") for (int j = 0; j < NV; ++j) {
@@ -124,42 +154,39 @@ RISKMARL_AVX512 void by_width(int nv, Args... args) {
 // Rows [0, rows) of out = epilogue(a @ m) for one panel.
 template <int NV>
 struct RowsPanel {
-  RISKMARL_AVX512 static void run(const float* a, int64_t lda, const float* m, int64_t ldm, int64_t kdim,
-                                  const float* bias, const float* src, bool src_masks, float* out, int64_t ldo,
-                                  int64_t rows, __mmask16 tail) {
+  RISKMARL_AVX512 static void run(const Input* a, const float* m, int64_t ldm, const float* bias, const float* src,
+                                  bool src_masks, float* out, int64_t ldo, int64_t rows, __mmask16 tail) {
     constexpr int R = 24 / NV;
     int64_t i = 0;
     for (; i + R <= rows; i += R)
-      rows_kernel<NV, R>(a + i * lda, lda, m, ldm, kdim, bias, src ? src + i * ldo : nullptr, src_masks,
-                         out + i * ldo, ldo, tail);
+      rows_kernel<NV, R>(*a, i, m, ldm, bias, src ? src + i * ldo : nullptr, src_masks, out + i * ldo, ldo, tail);
     for (; i < rows; ++i)
-      rows_kernel<NV, 1>(a + i * lda, lda, m, ldm, kdim, bias, src ? src + i * ldo : nullptr, src_masks,
-                         out + i * ldo, ldo, tail);
+      rows_kernel<NV, 1>(*a, i, m, ldm, bias, src ? src + i * ldo : nullptr, src_masks, out + i * ldo, ldo, tail);
   }
 };
 
-// relu(a) for rows x kdim (leading dim lda) into out (leading dim kdim): one vector pass over
+// relu(a) for rows x kdim (leading dim lda) into out (leading dim ldo): one vector pass over
 // a tile that is in cache, cheaper than taking the ReLU of every broadcast element. max(0, v) is
 // v where v is NaN, so a NaN passes through as in XLA's ReLU.
-RISKMARL_AVX512 void relu_copy(const float* a, int64_t lda, int64_t rows, int64_t kdim, float* out) {
+RISKMARL_AVX512 void relu_copy(const float* a, int64_t lda, int64_t rows, int64_t kdim, float* out, int64_t ldo) {
   const __m512 zero = _mm512_setzero_ps();
   for (int64_t r = 0; r < rows; ++r) {
     int64_t k = 0;
-    for (; k + 16 <= kdim; k += 16) _mm512_storeu_ps(out + r * kdim + k, _mm512_max_ps(zero, _mm512_loadu_ps(a + r * lda + k)));
+    for (; k + 16 <= kdim; k += 16) _mm512_storeu_ps(out + r * ldo + k, _mm512_max_ps(zero, _mm512_loadu_ps(a + r * lda + k)));
     const __mmask16 tail = static_cast<__mmask16>((1u << (kdim - k)) - 1u);
     if (k < kdim)
-      _mm512_mask_storeu_ps(out + r * kdim + k, tail, _mm512_max_ps(zero, _mm512_maskz_loadu_ps(tail, a + r * lda + k)));
+      _mm512_mask_storeu_ps(out + r * ldo + k, tail, _mm512_max_ps(zero, _mm512_maskz_loadu_ps(tail, a + r * lda + k)));
   }
 }
 
-// out (rows x n) = epilogue(a (rows x kdim) @ m (kdim x n)), n split into panels of 64; src, if
-// any, (rows x n) as out.
-RISKMARL_AVX512 void product(const float* a, int64_t lda, const float* m, int64_t kdim, int64_t n, const float* bias,
-                             const float* src, bool src_masks, float* out, int64_t rows) {
+// out (rows x n) = epilogue(a (rows x kdim, in parts) @ m (kdim x n)), n split into panels of 64;
+// src, if any, (rows x n) as out.
+RISKMARL_AVX512 void product(const Input& a, const float* m, int64_t n, const float* bias, const float* src,
+                             bool src_masks, float* out, int64_t rows) {
   for (int64_t c = 0; c < n; c += kPanel) {
     const Panel p = panel_of(std::min(kPanel, n - c));
-    by_width<RowsPanel>(p.nv, a, lda, m + c, n, kdim, bias ? bias + c : nullptr, src ? src + c : nullptr, src_masks,
-                        out + c, n, rows, p.tail);
+    by_width<RowsPanel>(p.nv, &a, m + c, n, bias ? bias + c : nullptr, src ? src + c : nullptr, src_masks, out + c, n,
+                        rows, p.tail);
   }
 }
 
@@ -175,22 +202,25 @@ RISKMARL_AVX512 inline void dw_kernel(const float* x, int64_t ldx, const float* 
     _Pragma("GCC unroll 32") for (int j = 0; j < NV; ++j) store(dw + i * lddw, j, NV, tail, _mm512_add_ps(load(dw + i * lddw, j, NV, tail), acc[i][j]));
 }
 
-// dw[:, panel] += x^T g[:, panel] over all k, KR = 24 / NV weight rows at a time.
+// dw[:, panel] += x^T g[:, panel] over all k of x (leading dim ldx), KR = 24 / NV weight rows at a time.
 template <int NV>
 struct WeightGradPanel {
-  RISKMARL_AVX512 static void run(const float* x, int64_t kdim, const float* g, int64_t ldg, int64_t rows, float* dw,
-                                  __mmask16 tail) {
+  RISKMARL_AVX512 static void run(const float* x, int64_t ldx, int64_t kdim, const float* g, int64_t ldg, int64_t rows,
+                                  float* dw, __mmask16 tail) {
     constexpr int KR = 24 / NV;
     int64_t k = 0;
-    for (; k + KR <= kdim; k += KR) dw_kernel<NV, KR>(x + k, kdim, g, ldg, rows, dw + k * ldg, ldg, tail);
-    for (; k < kdim; ++k) dw_kernel<NV, 1>(x + k, kdim, g, ldg, rows, dw + k * ldg, ldg, tail);
+    for (; k + KR <= kdim; k += KR) dw_kernel<NV, KR>(x + k, ldx, g, ldg, rows, dw + k * ldg, ldg, tail);
+    for (; k < kdim; ++k) dw_kernel<NV, 1>(x + k, ldx, g, ldg, rows, dw + k * ldg, ldg, tail);
   }
 };
 
-RISKMARL_AVX512 void weight_grad(const float* x, int64_t kdim, const float* g, int64_t n, int64_t rows, float* dw) {
-  for (int64_t c = 0; c < n; c += kPanel) {
-    const Panel p = panel_of(std::min(kPanel, n - c));
-    by_width<WeightGradPanel>(p.nv, x, kdim, g + c, n, rows, dw + c, p.tail);
+// dw += x^T g, x in parts: part p's columns give dw's rows from the sum of the widths before it.
+RISKMARL_AVX512 void weight_grad(const Input& x, const float* g, int64_t n, int64_t rows, float* dw) {
+  for (int p = 0; p < x.n; dw += x.k[p++] * n) {
+    for (int64_t c = 0; c < n; c += kPanel) {
+      const Panel panel = panel_of(std::min(kPanel, n - c));
+      by_width<WeightGradPanel>(panel.nv, x.x[p], x.ld[p], x.k[p], g + c, n, rows, dw + c, panel.tail);
+    }
   }
 }
 
@@ -346,11 +376,18 @@ struct RowPanel {
   }
 };
 
-// act(x) for rows of x (rows, k): x itself, or its ReLU in this thread's scratch.
-const float* activated(const float* x, int64_t k, int64_t rows, bool relu) {
-  if (!relu) return x;
+// act(x) for rows of x (rows, k, in parts) as one array (rows, k): the part itself if x is one
+// part and act the identity, else x's parts side by side (ReLU'd if relu) in this thread's scratch.
+const float* activated(const Input& x, int64_t k, int64_t rows, bool relu) {
+  if (!relu && x.contiguous()) return x.x[0];
   float* act = scratch(kActivated, rows * k);
-  relu_copy(x, k, rows, k, act);
+  for (int p = 0, col = 0; p < x.n; col += x.k[p++]) {
+    if (relu) {
+      relu_copy(x.x[p], x.ld[p], rows, x.k[p], act + col, k);
+      continue;
+    }
+    for (int64_t r = 0; r < rows; ++r) std::memcpy(act + r * k + col, x.x[p] + r * x.ld[p], sizeof(float) * x.k[p]);
+  }
   return act;
 }
 
@@ -363,45 +400,45 @@ RISKMARL_AVX512 void by_narrow_width(int64_t n, bool relu, Args... args) {
     by_narrow_width<Op, false>(n, args...);
 }
 
-// y = act(x) @ w + b (+ addend, y's shape, if given) for rows of x (rows, k), w (k, n); act the
-// ReLU if relu.
-RISKMARL_AVX512 void layer_forward(const float* x, int64_t k, const float* w, const float* b, int64_t n, bool relu,
+// y = act(x) @ w + b (+ addend, y's shape, if given) for rows of x (rows, k, in parts), w (k, n);
+// act the ReLU if relu.
+RISKMARL_AVX512 void layer_forward(const Input& x, int64_t k, const float* w, const float* b, int64_t n, bool relu,
                                    const float* addend, float* y, int64_t rows) {
-  // the narrow kernels take the ReLU as they read
-  const float* a = activated(x, k, rows, relu && (rows == 1 || n >= kNarrow));
   if (rows == 1 && !addend) {  // an environment frame's row
+    const float* a = activated(x, k, rows, relu);
     for (int64_t c = 0; c < n; c += kPanel) {
       const Panel p = panel_of(std::min(kPanel, n - c));
       by_width<RowPanel>(p.nv, a, w + c, n, k, b + c, y + c, p.tail);
     }
-  } else if (n < kNarrow) {
+  } else if (n < kNarrow) {  // the narrow kernels take the ReLU as they read
     float* wt = scratch(kNarrowTransposed, k * n);
     transpose_into(w, k, n, wt);
-    by_narrow_width<NarrowForward>(n, relu, x, wt, b, addend, k, y, rows);
+    by_narrow_width<NarrowForward>(n, relu, activated(x, k, rows, false), wt, b, addend, k, y, rows);
   } else {
-    product(a, k, w, k, n, b, addend, false, y, rows);
+    product(relu ? Input::whole(activated(x, k, rows, true), k) : x, w, n, b, addend, false, y, rows);
   }
 }
 
 // dx = (g @ w^T), masked by x > 0 if relu (the ReLU's derivative), for rows of g (rows, n);
-// wt = w^T (n, k).
+// wt = w^T (n, k), x (rows, k).
 RISKMARL_AVX512 void layer_input_grad(const float* x, int64_t k, const float* wt, const float* g, int64_t n, bool relu,
                                       int64_t rows, float* dx) {
   if (n >= kNarrow)
-    product(g, n, wt, n, k, nullptr, relu ? x : nullptr, true, dx, rows);
+    product(Input::whole(g, n), wt, k, nullptr, relu ? x : nullptr, true, dx, rows);
   else
     by_narrow_width<NarrowInputGrad>(n, relu, x, wt, g, k, dx, rows);
 }
 
-// dw += act(x)^T g and db += g's column sums, over rows of x (rows, k) and g (rows, n). The
-// column sums are the rows' own, then added, so that gradients summed over chunks of rows do not
-// depend on whether one task or several sum them.
-RISKMARL_AVX512 void layer_weight_grad(const float* x, int64_t k, const float* g, int64_t n, bool relu, int64_t rows,
+// dw += act(x)^T g and db += g's column sums, over rows of x (rows, k, in parts) and g (rows, n).
+// The column sums are the rows' own, then added, so that gradients summed over chunks of rows do
+// not depend on whether one task or several sum them.
+RISKMARL_AVX512 void layer_weight_grad(const Input& x, int64_t k, const float* g, int64_t n, bool relu, int64_t rows,
                                        float* dw, float* db) {
   if (n < kNarrow) {
-    for (int64_t c = 0; c < (k + 15) / 16; ++c) by_narrow_width<NarrowWeightGrad>(n, relu, x, g, k, rows, c, dw);
+    const float* a = activated(x, k, rows, false);
+    for (int64_t c = 0; c < (k + 15) / 16; ++c) by_narrow_width<NarrowWeightGrad>(n, relu, a, g, k, rows, c, dw);
   } else {
-    weight_grad(activated(x, k, rows, relu), k, g, n, rows, dw);
+    weight_grad(relu ? Input::whole(activated(x, k, rows, true), k) : x, g, n, rows, dw);
   }
   float* sums = scratch(kBiasSums, n);
   std::memset(sums, 0, sizeof(float) * n);
@@ -417,7 +454,7 @@ RISKMARL_AVX512 void layer_weight_grad(const float* x, int64_t k, const float* g
 // than on their arithmetic.
 class Batch {
  public:
-  static constexpr size_t kMaxDims = 8, kMaxOperands = 2 * kMaxLayers + 1;
+  static constexpr size_t kMaxDims = 8, kMaxOperands = kMaxParts + 2 * kMaxLayers + 1;
 
   explicit Batch(size_t nb) : nb_(nb) { std::fill(sizes_, sizes_ + kMaxDims, 1); }
 
@@ -574,7 +611,7 @@ ffi::Error backward(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Buffer
       std::memset(dw, 0, sizeof(float) * kn);
       std::memset(db, 0, sizeof(float) * d.n);
     }
-    layer_weight_grad(xe, d.k, ge, d.n, RELU, rows, dw, db);
+    layer_weight_grad(Input::whole(xe, d.k), d.k, ge, d.n, RELU, rows, dw, db);
   };
   parallel_for(pool, elems * chunks, body);
   if (partials) sum_partials(partial.data(), elems, chunks, kn + d.n, {{dwp, kn}, {dbp, d.n}});
@@ -588,12 +625,19 @@ ffi::Error backward(ffi::ThreadPool& pool, ffi::Buffer<ffi::F32>& x, ffi::Buffer
 // pre-activation. A task takes a chunk of rows through every layer, so that its activations stay
 // in cache from one layer to the next instead of going to memory and back between the calls of
 // layer-by-layer kernels; the backward pass does the same from the output's gradient down.
+// x comes in parts side by side, each a window of its operand's rows (the handlers' ``windows``
+// attribute: each part's first column and width), so that an input XLA would otherwise
+// concatenate, a critic's of every agent's observation and action, is read where it lies.
 struct Chain {
-  size_t n = 0;
-  Dims d{};                         // x's batch dims, rows and width
+  size_t n = 0;                     // layers
+  size_t parts = 0;                 // of x: operands 0..parts-1, then w_1 and the rest
+  Dims d{};                         // the batch dims, the rows, and x's width (the parts' summed)
   int64_t width[kMaxLayers + 1]{};  // width[0] = d.k, width[l + 1] the outputs of L_{l+1}
   const float* w[kMaxLayers]{};
-  Batch batch{0};                   // operands: x, then w_1..w_n, then the handler's others
+  const float* part[kMaxParts]{};   // a part's first column in its operand
+  int64_t ld[kMaxParts]{}, k[kMaxParts]{}, row[kMaxParts]{};  // its operand's width, its own, its first row of w_1
+  int dx_part = -1;                 // the part whose gradient the backward pass forms (a whole operand), or none
+  Batch batch{0};                   // operands: x's parts, then w_1..w_n, then the handler's others
   ffi::Span<const int64_t> dims[Batch::kMaxOperands];  // the operands' shapes, in batch order
   bool rows_of[Batch::kMaxOperands]{};                 // whether an operand holds rows (x's) or parameters
   size_t operands = 0;
@@ -605,20 +649,39 @@ struct Chain {
     return true;
   }
 
-  // Reads x and n weights, w_l = ops[stride * (l - 1)], checking that their shapes chain.
-  bool read(const ffi::Buffer<ffi::F32>& x, const ffi::RemainingArgs& ops, size_t layers, size_t stride) {
+  // Reads x's parts and n weights, w_l = ops[parts + stride * (l - 1)], checking that the parts
+  // have the same rows, their windows lie in them, and the shapes chain.
+  bool read(const ffi::RemainingArgs& ops, ffi::Span<const int64_t> windows, size_t layers, size_t stride) {
     n = layers;
-    if (n == 0 || n > kMaxLayers) return false;
+    parts = windows.size() / 2;
+    if (n == 0 || n > kMaxLayers || parts == 0 || parts > kMaxParts || windows.size() % 2) return false;
+    auto w1 = ops.get<ffi::Buffer<ffi::F32>>(parts);
+    if (!w1.has_value() || w1->dimensions().size() < 2) return false;
+    d = Dims{w1->dimensions().size() - 2, 1, 0, 0};
+    batch = Batch(d.nb);
+    ffi::Span<const int64_t> first;
+    for (size_t p = 0; p < parts; ++p) {
+      auto xp = ops.get<ffi::Buffer<ffi::F32>>(p);
+      if (!xp.has_value()) return false;
+      auto xd = xp->dimensions();
+      if (p == 0) first = xd;
+      const int64_t col = windows[2 * p], kp = windows[2 * p + 1];
+      if (xd.size() != first.size() || xd.size() <= d.nb || col < 0 || kp < 1 || col + kp > xd.back()) return false;
+      for (size_t i = d.nb; i + 1 < xd.size(); ++i)
+        if (xd[i] != first[i]) return false;
+      part[p] = xp->typed_data() + col;
+      ld[p] = xd.back();
+      k[p] = kp;
+      row[p] = d.k;
+      d.k += kp;
+      if (!note(xd, true)) return false;
+    }
+    for (size_t i = d.nb; i + 1 < first.size(); ++i) d.rows *= first[i];
+    width[0] = d.k;
     for (size_t l = 0; l < n; ++l) {
-      auto wl = ops.get<ffi::Buffer<ffi::F32>>(stride * l);
+      auto wl = ops.get<ffi::Buffer<ffi::F32>>(parts + stride * l);
       if (!wl.has_value()) return false;
       auto wd = wl->dimensions();
-      if (l == 0) {
-        if (!dims_of(x.dimensions(), wd, &d)) return false;
-        batch = Batch(d.nb);
-        width[0] = d.k;
-        if (!note(x.dimensions(), true)) return false;
-      }
       if (wd.size() != d.nb + 2 || wd[d.nb] != width[l] || !note(wd, false)) return false;
       width[l + 1] = wd.back();
       w[l] = wl->typed_data();
@@ -626,8 +689,8 @@ struct Chain {
     return true;
   }
 
-  // Operand i of ops (after x), of rows or of parameters, added to the batch (its data) or null;
-  // widths checked by the caller.
+  // Operand i of ops, of rows or of parameters, added to the batch (its data) or null; widths
+  // checked by the caller.
   const float* add(const ffi::RemainingArgs& ops, size_t i, bool rows) {
     auto op = ops.get<ffi::Buffer<ffi::F32>>(i);
     return op.has_value() && note(op->dimensions(), rows) ? op->typed_data() : nullptr;
@@ -654,6 +717,21 @@ struct Chain {
   }
 
   int64_t chunks() const { return (d.rows + kRowChunk - 1) / kRowChunk; }
+
+  // x's rows from r0 of batch element e.
+  Input input(int64_t e, int64_t r0) const {
+    Input in;
+    in.n = static_cast<int>(parts);
+    for (size_t p = 0; p < parts; ++p) {
+      in.x[p] = part[p] + (batch(p, e) * d.rows + r0) * ld[p];
+      in.ld[p] = ld[p];
+      in.k[p] = k[p];
+    }
+    return in;
+  }
+
+  // Operand i after x's parts: w_1 is after(0).
+  size_t after(size_t i) const { return parts + i; }
 };
 
 // Result i of outs, or null.
@@ -662,48 +740,47 @@ float* result(const ffi::RemainingRets& outs, size_t i) {
   return r.has_value() ? r.value()->typed_data() : nullptr;
 }
 
-// One chunk of batch element e (its input x_rows, rows of them) forward through every layer:
-// L_{l+1}'s output into out(l, m) (m its width), the addend (the chunk's rows of it) added to
-// L_1's if given; returns the last output.
+// One chunk of batch element e (x its rows, rows of them) forward through every layer: L_{l+1}'s
+// output into out(l, m) (m its width), the addend (the chunk's rows of it) added to L_1's if
+// given; returns the last output.
 template <class Out>
-RISKMARL_AVX512 void chunk_forward(const Chain& c, bool relu_first, const float* const* b, int64_t e,
-                                           const float* x_rows, const float* addend, int64_t rows, const Out& out) {
-  const float* in = x_rows;
+RISKMARL_AVX512 void chunk_forward(const Chain& c, bool relu_first, const float* const* b, int64_t e, const Input& x,
+                                   const float* addend, int64_t rows, const Out& out) {
+  Input in = x;
   for (size_t l = 0; l < c.n; ++l) {
     const int64_t k = c.width[l], m = c.width[l + 1];
     float* y = out(l, m);
-    layer_forward(in, k, c.w[l] + c.batch(1 + l, e) * k * m, b[l] + c.batch(1 + c.n + l, e) * m, m, relu_first || l > 0,
-                  l == 0 ? addend : nullptr, y, rows);
-    in = y;
+    layer_forward(in, k, c.w[l] + c.batch(c.after(l), e) * k * m, b[l] + c.batch(c.after(c.n + l), e) * m, m,
+                  relu_first || l > 0, l == 0 ? addend : nullptr, y, rows);
+    in = Input::whole(y, m);
   }
 }
 
 // The chain's output y; with the hidden outputs h_1..h_{n-1} too (the pre-activations that the
-// backward pass takes) when asked for them. Operands: x, then w_1, b_1, ..., w_n, b_n, then an
-// addend c of L_1's output if given (the rest of a first layer formed in parts); results: y,
-// then h_1, ..., h_{n-1} if kept. Few rows in all (an environment frame's) run on the calling
+// backward pass takes) when asked for them. Operands: x's parts, then w_1, b_1, ..., w_n, b_n,
+// then an addend c of L_1's output if given (the rest of a first layer formed in parts); results:
+// y, then h_1, ..., h_{n-1} if kept. Few rows in all (an environment frame's) run on the calling
 // thread.
 template <bool RELU_FIRST>
-ffi::Error chain_forward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::RemainingArgs params,
-                         ffi::RemainingRets outs) {
+ffi::Error chain_forward(ffi::ThreadPool pool, ffi::RemainingArgs ops, ffi::RemainingRets outs,
+                         ffi::Span<const int64_t> windows) {
   Chain c;
   const float* b[kMaxLayers];
   float* out[kMaxLayers];  // out[l]: the output of L_{l+1}, kept or not
-  const size_t n = params.size() / 2;
+  const size_t parts = windows.size() / 2, params = ops.size() > parts ? ops.size() - parts : 0, n = params / 2;
   const float* addend = nullptr;
-  bool ok = c.read(x, params, n, 2) && (outs.size() == 1 || outs.size() == n);
-  for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(params, 2 * l + 1, false)) != nullptr;
-  if (ok && params.size() % 2) ok = (addend = c.add(params, 2 * n, true)) != nullptr;
+  bool ok = c.read(ops, windows, n, 2) && (outs.size() == 1 || outs.size() == n);
+  for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(ops, c.after(2 * l + 1), false)) != nullptr;
+  if (ok && params % 2) ok = (addend = c.add(ops, c.after(2 * n), true)) != nullptr;
   for (size_t i = 0; ok && i < outs.size(); ++i) ok = (out[i == 0 ? n - 1 : i - 1] = result(outs, i)) != nullptr;
   if (!ok) return ffi::Error::InvalidArgument("riskmarl chain: bad operands");
   c.fold();
   const bool keep = outs.size() == n;
   const int64_t rows_all = c.d.rows, chunks = c.chunks(), elems = c.batch.count();
-  const float* xp = x.typed_data();
   std::function<void(int64_t)> body = [&](int64_t t) {
     const int64_t e = t / chunks, r0 = (t % chunks) * kRowChunk, rows = std::min(kRowChunk, rows_all - r0);
-    chunk_forward(c, RELU_FIRST, b, e, xp + (c.batch(0, e) * rows_all + r0) * c.width[0],
-                  addend ? addend + (c.batch(1 + 2 * n, e) * rows_all + r0) * c.width[1] : nullptr, rows,
+    chunk_forward(c, RELU_FIRST, b, e, c.input(e, r0),
+                  addend ? addend + (c.batch(c.after(2 * n), e) * rows_all + r0) * c.width[1] : nullptr, rows,
                   [&](size_t l, int64_t m) {
                     return l + 1 == n || keep ? out[l] + (e * rows_all + r0) * m : scratch(l % 2 ? kPong : kPing, rows * m);
                   });
@@ -713,29 +790,33 @@ ffi::Error chain_forward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Rem
 }
 
 // One chunk's gradients, from d_out (the gradient of the chain's output, rows x width[n]) down
-// through the layers: dw_l, db_l added into gw[l], gb[l] (gw null: not asked), and dx (null: not
-// asked). in[l] is the chunk's input of L_{l+1}, wt[l] the transposed w_{l+1}.
-RISKMARL_AVX512 void chunk_backward(const Chain& c, bool relu_first, const float* const* in, const float* const* wt,
-                                    const float* d_out, int64_t rows, float* const* gw, float* const* gb, float* dx) {
+// through the layers: dw_l, db_l added into gw[l], gb[l] (gw null: not asked), and the gradient of
+// x's part c.dx_part into dx (null: not asked). x is the chunk's input, in[l] for l > 0 its input
+// of L_{l+1}; wt[l] the transposed w_{l+1} (of the rows of w_1 that part's columns meet, for l = 0).
+RISKMARL_AVX512 void chunk_backward(const Chain& c, bool relu_first, const Input& x, const float* const* in,
+                                    const float* const* wt, const float* d_out, int64_t rows, float* const* gw,
+                                    float* const* gb, float* dx) {
   for (size_t l = c.n; l-- > 0;) {
     const int64_t k = c.width[l], m = c.width[l + 1];
     const bool relu = relu_first || l > 0;
-    if (gw) layer_weight_grad(in[l], k, d_out, m, relu, rows, gw[l], gb[l]);
+    if (gw) layer_weight_grad(l == 0 ? x : Input::whole(in[l], k), k, d_out, m, relu, rows, gw[l], gb[l]);
     if (l == 0 && !dx) break;
     float* d_in = l == 0 ? dx : scratch(l % 2 ? kPong : kPing, rows * k);
-    layer_input_grad(in[l], k, wt[l], d_out, m, relu, rows, d_in);
+    if (l == 0)
+      layer_input_grad(x.x[c.dx_part], c.k[c.dx_part], wt[0], d_out, m, relu, rows, d_in);
+    else
+      layer_input_grad(in[l], k, wt[l], d_out, m, relu, rows, d_in);
     d_out = d_in;
   }
 }
 
 // Runs chunk(e, r0, wt, gw, gb) for every chunk of rows (from r0) of every batch element e, with
-// the transposed weights of e (the first layer's only if with_dx) and where its parameter
-// gradients go (gw null if dw is): one task per batch element when there are 4 or more (its
-// chunks summed in order into dw, db), else one per chunk into partial sums added in the same
+// the transposed weights of e (the first layer's only if a part's gradient is asked) and where its
+// parameter gradients go (gw null if dw is): one task per batch element when there are 4 or more
+// (its chunks summed in order into dw, db), else one per chunk into partial sums added in the same
 // order after. So the result depends on the shapes only, not on the split or the threads.
 template <class Chunk>
-void gradient_tasks(ffi::ThreadPool& pool, const Chain& c, bool with_dx, float* const* dw, float* const* db,
-                    const Chunk& chunk) {
+void gradient_tasks(ffi::ThreadPool& pool, const Chain& c, float* const* dw, float* const* db, const Chunk& chunk) {
   const int64_t rows_all = c.d.rows, chunks = c.chunks(), elems = c.batch.count();
   const bool per_element = elems >= 4, partials = dw && !per_element && chunks > 1;
   int64_t offset[kMaxLayers], size = 0, transposed = 0;  // of each layer's gradients in a task's partial sums
@@ -749,9 +830,13 @@ void gradient_tasks(ffi::ThreadPool& pool, const Chain& c, bool with_dx, float* 
     const int64_t e = per_element ? t : t / chunks;
     const float* wt[kMaxLayers];
     float* wt_all = scratch(kTransposed, transposed);
-    for (size_t l = with_dx ? 0 : 1; l < c.n; ++l) {
+    for (size_t l = c.dx_part >= 0 ? 0 : 1; l < c.n; ++l) {
       const int64_t k = c.width[l], m = c.width[l + 1];
-      transpose_into(c.w[l] + c.batch(1 + l, e) * k * m, k, m, wt_all);
+      const float* wl = c.w[l] + c.batch(c.after(l), e) * k * m;
+      if (l == 0)
+        transpose_into(wl + c.row[c.dx_part] * m, c.k[c.dx_part], m, wt_all);
+      else
+        transpose_into(wl, k, m, wt_all);
       wt[l] = wt_all;
       wt_all += k * m;
     }
@@ -774,35 +859,41 @@ void gradient_tasks(ffi::ThreadPool& pool, const Chain& c, bool with_dx, float* 
                  {{dw[l], c.width[l] * c.width[l + 1]}, {db[l], c.width[l + 1]}});
 }
 
-// The chain's gradients for the output's gradient g: dx, and dw_l, db_l of every layer, or
-// either part. Operands: x, then w_1, ..., w_n, h_1, ..., h_{n-1} (chain_forward's kept
-// outputs), g; results: dx (if asked), then dw_1, db_1, ..., dw_n, db_n (if asked).
+// The chain's gradients for the output's gradient g: the gradient of x's part dx_part (a whole
+// operand, not a window of one), and dw_l, db_l of every layer, or either. Operands: x's parts,
+// then w_1, ..., w_n, h_1, ..., h_{n-1} (chain_forward's kept outputs), g; results: dx (if asked:
+// then dx_part names the part), then dw_1, db_1, ..., dw_n, db_n (if asked).
 template <bool RELU_FIRST>
-ffi::Error chain_backward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::RemainingArgs ops,
-                          ffi::RemainingRets outs) {
+ffi::Error chain_backward(ffi::ThreadPool pool, ffi::RemainingArgs ops, ffi::RemainingRets outs,
+                          ffi::Span<const int64_t> windows, int64_t dx_part) {
   Chain c;
-  const size_t n = ops.size() / 2;
-  const float* kept[kMaxLayers];  // kept[l]: the input of L_{l+1}, kept[0] = x
+  const size_t parts = windows.size() / 2, n = ops.size() > parts ? (ops.size() - parts) / 2 : 0;
+  const float* kept[kMaxLayers];  // kept[l]: the input of L_{l+1}, for l > 0
   const float* gp = nullptr;
   float *dxp = nullptr, *dw[kMaxLayers], *db[kMaxLayers];
   const bool want_dx = outs.size() % 2 == 1, want_params = outs.size() >= 2 * n;
-  bool ok = ops.size() % 2 == 0 && c.read(x, ops, n, 1) && (outs.size() == 1 || want_params) && outs.size() <= 2 * n + 1;
-  kept[0] = x.typed_data();
-  for (size_t l = 1; ok && l < n; ++l) ok = (kept[l] = c.add(ops, n + l - 1, true)) != nullptr;
-  ok = ok && (gp = c.add(ops, 2 * n - 1, true)) != nullptr && (!want_dx || (dxp = result(outs, 0)) != nullptr);
+  bool ok = (ops.size() - parts) % 2 == 0 && c.read(ops, windows, n, 1) && (outs.size() == 1 || want_params) &&
+            outs.size() <= 2 * n + 1;
+  if (ok && want_dx) {
+    ok = dx_part >= 0 && static_cast<size_t>(dx_part) < parts && c.k[dx_part] == c.ld[dx_part];
+    c.dx_part = static_cast<int>(dx_part);
+  }
+  for (size_t l = 1; ok && l < n; ++l) ok = (kept[l] = c.add(ops, c.after(n + l - 1), true)) != nullptr;
+  ok = ok && (gp = c.add(ops, c.after(2 * n - 1), true)) != nullptr && (!want_dx || (dxp = result(outs, 0)) != nullptr);
   for (size_t l = 0; ok && want_params && l < n; ++l)
     ok = (dw[l] = result(outs, want_dx + 2 * l)) != nullptr && (db[l] = result(outs, want_dx + 2 * l + 1)) != nullptr;
   if (!ok) return ffi::Error::InvalidArgument("riskmarl chain: bad operands");
   if (!want_params) c.fold();
   const int64_t rows_all = c.d.rows;
-  gradient_tasks(pool, c, want_dx, want_params ? dw : nullptr, db,
+  const int64_t dx_width = want_dx ? c.k[c.dx_part] : 0;
+  gradient_tasks(pool, c, want_params ? dw : nullptr, db,
                  [&](int64_t e, int64_t r0, const float* const* wt, float* const* gw, float* const* gb) {
                    const float* in[kMaxLayers];
-                   for (size_t l = 0; l < n; ++l)
-                     in[l] = kept[l] + (c.batch(l == 0 ? 0 : n + l, e) * rows_all + r0) * c.width[l];
-                   chunk_backward(c, RELU_FIRST, in, wt, gp + (c.batch(2 * n, e) * rows_all + r0) * c.width[n],
+                   for (size_t l = 1; l < n; ++l) in[l] = kept[l] + (c.batch(c.after(n + l - 1), e) * rows_all + r0) * c.width[l];
+                   chunk_backward(c, RELU_FIRST, c.input(e, r0), in, wt,
+                                  gp + (c.batch(c.after(2 * n - 1), e) * rows_all + r0) * c.width[n],
                                   std::min(kRowChunk, rows_all - r0), gw, gb,
-                                  dxp ? dxp + (e * rows_all + r0) * c.width[0] : nullptr);
+                                  dxp ? dxp + (e * rows_all + r0) * dx_width : nullptr);
                  });
   return ffi::Error::Success();
 }
@@ -810,35 +901,35 @@ ffi::Error chain_backward(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::Re
 // An MLP's regression on targets y in one pass: its loss mean_r (f(x_r) - y_r)^2 for an MLP f of
 // one output, and the loss's gradients dw_l, db_l, each chunk of rows taken forward and back
 // while its activations are in cache (nothing is kept for a backward pass, which this is).
-// Operands: x, then w_1, b_1, ..., w_n, b_n, then y (x's rows); results: the loss (the batch's
-// shape), then dw_1, db_1, ..., dw_n, db_n.
-ffi::Error chain_regression(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::RemainingArgs ops,
-                            ffi::RemainingRets outs) {
+// Operands: x's parts, then w_1, b_1, ..., w_n, b_n, then y (x's rows); results: the loss (the
+// batch's shape), then dw_1, db_1, ..., dw_n, db_n.
+ffi::Error chain_regression(ffi::ThreadPool pool, ffi::RemainingArgs ops, ffi::RemainingRets outs,
+                            ffi::Span<const int64_t> windows) {
   Chain c;
-  const size_t n = ops.size() / 2;
+  const size_t parts = windows.size() / 2, n = ops.size() > parts ? (ops.size() - parts) / 2 : 0;
   const float* b[kMaxLayers];
   const float* yp = nullptr;
   float *loss = nullptr, *dw[kMaxLayers], *db[kMaxLayers];
-  bool ok = ops.size() % 2 == 1 && c.read(x, ops, n, 2) && c.width[n] == 1 && outs.size() == 2 * n + 1;
-  for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(ops, 2 * l + 1, false)) != nullptr;
-  ok = ok && (yp = c.add(ops, 2 * n, true)) != nullptr && (loss = result(outs, 0)) != nullptr;
+  bool ok = (ops.size() - parts) % 2 == 1 && c.read(ops, windows, n, 2) && c.width[n] == 1 && outs.size() == 2 * n + 1;
+  for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(ops, c.after(2 * l + 1), false)) != nullptr;
+  ok = ok && (yp = c.add(ops, c.after(2 * n), true)) != nullptr && (loss = result(outs, 0)) != nullptr;
   for (size_t l = 0; ok && l < n; ++l)
     ok = (dw[l] = result(outs, 1 + 2 * l)) != nullptr && (db[l] = result(outs, 2 + 2 * l)) != nullptr;
   if (!ok) return ffi::Error::InvalidArgument("riskmarl chain regression: bad operands");
   const int64_t rows_all = c.d.rows, chunks = c.chunks(), elems = c.batch.count();
   std::vector<double> squares(static_cast<size_t>(elems * chunks));  // each chunk's sum of squared errors
-  gradient_tasks(pool, c, false, dw, db,
+  gradient_tasks(pool, c, dw, db,
                  [&](int64_t e, int64_t r0, const float* const* wt, float* const* gw, float* const* gb) {
                    const int64_t rows = std::min(kRowChunk, rows_all - r0);
-                   const float* in[kMaxLayers];  // in[l]: the chunk's input of L_{l+1}
-                   in[0] = x.typed_data() + (c.batch(0, e) * rows_all + r0) * c.width[0];
-                   chunk_forward(c, false, b, e, in[0], nullptr, rows, [&](size_t l, int64_t m) {
+                   const Input x = c.input(e, r0);
+                   const float* in[kMaxLayers];  // in[l]: the chunk's input of L_{l+1}, for l > 0
+                   chunk_forward(c, false, b, e, x, nullptr, rows, [&](size_t l, int64_t m) {
                      float* out = scratch(l + 1 == n ? kOutput : kHidden + static_cast<int>(l), rows * m);
                      if (l + 1 < n) in[l + 1] = out;
                      return out;
                    });
                    float* d_out = scratch(kOutput, rows);  // the errors' gradient, in place of the outputs
-                   const float* y = yp + c.batch(1 + 2 * n, e) * rows_all + r0;
+                   const float* y = yp + c.batch(c.after(2 * n), e) * rows_all + r0;
                    double sum = 0.0;
                    for (int64_t r = 0; r < rows; ++r) {
                      const float err = d_out[r] - y[r];
@@ -846,7 +937,7 @@ ffi::Error chain_regression(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x, ffi::
                      d_out[r] = 2.0f * err / static_cast<float>(rows_all);
                    }
                    squares[e * chunks + r0 / kRowChunk] = sum;
-                   chunk_backward(c, false, in, wt, d_out, rows, gw, gb, nullptr);
+                   chunk_backward(c, false, x, in, wt, d_out, rows, gw, gb, nullptr);
                  });
   for (int64_t e = 0; e < elems; ++e) {
     double sum = 0.0;
@@ -894,12 +985,13 @@ RISKMARL_BACKWARD(riskmarl_dense_backward_relu_params, backward_params<true>, RI
 RISKMARL_BACKWARD(riskmarl_dense_backward_input, backward_input<false>, )
 RISKMARL_BACKWARD(riskmarl_dense_backward_relu_input, backward_input<true>, )
 
-#define RISKMARL_CHAIN(NAME, FN) \
-  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, FN, \
-                                ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().Arg<ffi::Buffer<ffi::F32>>().RemainingArgs().RemainingRets());
+#define RISKMARL_CHAIN_OPERANDS ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().RemainingArgs().RemainingRets().Attr<ffi::Span<const int64_t>>("windows")
+#define RISKMARL_CHAIN(NAME, FN) XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, FN, RISKMARL_CHAIN_OPERANDS);
+#define RISKMARL_CHAIN_BACKWARD(NAME, FN) \
+  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, FN, RISKMARL_CHAIN_OPERANDS.Attr<int64_t>("dx_part"));
 
 RISKMARL_CHAIN(riskmarl_chain_forward, chain_forward<false>)
 RISKMARL_CHAIN(riskmarl_chain_forward_relu, chain_forward<true>)
-RISKMARL_CHAIN(riskmarl_chain_backward, chain_backward<false>)
-RISKMARL_CHAIN(riskmarl_chain_backward_relu, chain_backward<true>)
+RISKMARL_CHAIN_BACKWARD(riskmarl_chain_backward, chain_backward<false>)
+RISKMARL_CHAIN_BACKWARD(riskmarl_chain_backward_relu, chain_backward<true>)
 RISKMARL_CHAIN(riskmarl_chain_regression, chain_regression)

@@ -9,7 +9,9 @@ layer of 64 or more rows in one call per pass (``forward``, ``backward``; a laye
 (``chain_forward``, ``chain_backward``), each thread taking a chunk of rows through every layer
 so that the activations stay in cache between layers (the few rows of an environment frame run
 on the calling thread), and a critic's regression on its targets, loss and gradients, in one
-pass (``chain_regression``); ``gumbel`` draws ``riskmarl.prng.gumbel``'s noise on both cores.
+pass (``chain_regression``). A chain's input may come in parts side by side (``parts``), which
+the kernels read where they lie: a critic's input of every agent's observation and action is
+never concatenated; ``gumbel`` draws ``riskmarl.prng.gumbel``'s noise on both cores.
 They are compiled with the system's C++ compiler the first time a process needs them and
 cached (``$RISKMARL_CACHE_DIR``, default ``~/.cache/riskmarl``), and used for float32 on the
 CPU backend of an x86-64 machine with AVX-512. Everywhere else, or with
@@ -29,15 +31,20 @@ import platform
 import subprocess
 import tempfile
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 SOURCES = tuple(Path(__file__).with_name(f) for f in ("dense_kernels.cc", "noise_kernels.cc", "parallel.h"))
 SWITCH = "RISKMARL_NATIVE_KERNELS"
 MIN_ROWS = 64
 MAX_LAYERS = 8  # of a chain in one call (dense_kernels.cc: kMaxLayers)
+MAX_PARTS = 8  # of a chain's input (dense_kernels.cc: kMaxParts)
+
+Parts = Sequence[tuple[jax.Array, int, int]]  # an input side by side in parts: (array, start, stop) of its columns
 TARGETS = tuple(f"riskmarl_dense_backward{relu}{part}" for relu in ("", "_relu") for part in ("", "_params", "_input")) + tuple(
     f"riskmarl_chain_{what}{relu}" for what in ("forward", "backward") for relu in ("", "_relu")) + (
     "riskmarl_chain_regression", "riskmarl_gumbel")
@@ -114,56 +121,86 @@ def applies(x: jax.Array, w: jax.Array, b: jax.Array) -> bool:
             and x.shape[-1] == w.shape[0] and b.shape[0] == w.shape[1] and _native((x.dtype, w.dtype, b.dtype)))
 
 
-def chain_applies(x: jax.Array, layers: list[dict]) -> bool:
+def parts(x) -> list[tuple[jax.Array, int, int]]:
+    """An input as the chain kernels take it, (array, start, stop) windows side by side: ``x``
+    an array (one part), or a sequence of arrays and windows."""
+    if hasattr(x, "shape"):
+        return [(x, 0, x.shape[-1])]
+    return [p if isinstance(p, tuple) else (p, 0, p.shape[-1]) for p in x]
+
+
+def chain_applies(parts: Parts, layers: list[dict]) -> bool:
     """Whether ``chain_forward`` and ``chain_backward`` take these layers (one MLP's, (K, N)
-    weights and (N,) biases; vmap adds the batch axes): 1 to MAX_LAYERS of them whose shapes
-    chain from ``x``'s width, float32 on the CPU backend, and the kernels available. Any number
+    weights and (N,) biases; vmap adds the batch axes) on an input in these parts: 1 to
+    MAX_PARTS windows of arrays with the same rows, their widths summing to K, 1 to MAX_LAYERS
+    layers whose shapes chain, float32 on the CPU backend, and the kernels available. Any number
     of rows: fewer than 64 in all run on the calling thread."""
-    if x.ndim == 0 or not 1 <= len(layers) <= MAX_LAYERS:
+    if not 1 <= len(parts) <= MAX_PARTS or not 1 <= len(layers) <= MAX_LAYERS:
         return False
-    widths = [x.shape[-1]] + [layer["w"].shape[-1] for layer in layers]
+    rows = parts[0][0].shape[:-1]
+    if any(x.ndim == 0 or x.shape[:-1] != rows or not 0 <= start < stop <= x.shape[-1] for x, start, stop in parts):
+        return False
+    widths = [sum(stop - start for _, start, stop in parts)] + [layer["w"].shape[-1] for layer in layers]
     return (all(layer["w"].shape == (k, n) and layer["b"].shape == (n,) for layer, k, n in zip(layers, widths, widths[1:]))
-            and _native([x.dtype] + [p.dtype for layer in layers for p in (layer["w"], layer["b"])]))
+            and _native([x.dtype for x, _, _ in parts] + [p.dtype for layer in layers for p in (layer["w"], layer["b"])]))
 
 
-def chain_forward(x: jax.Array, layers: list[dict], relu_first: bool, keep: bool, add: jax.Array | None = None):
+def chain_forward(parts: Parts, layers: list[dict], relu_first: bool, keep: bool, add: jax.Array | None = None):
     """``y = L_n(...L_1(x))``, ``L_l(h) = act_l(h) @ w_l + b_l``, act_l the ReLU for l > 1 and
-    for l = 1 if ``relu_first``, plus ``add`` (of L_1's output shape) on L_1's output if given:
+    for l = 1 if ``relu_first``, plus ``add`` (of L_1's output shape) on L_1's output if given,
+    x the concatenation of the ``parts`` (not formed: each is read where it lies):
     (y, [h_1, ..., h_{n-1}]), the hidden pre-activations ``chain_backward`` takes if ``keep``,
     else (y, None)."""
-    rows = x.shape[:-1]
+    rows = parts[0][0].shape[:-1]
     widths = [layer["w"].shape[1] for layer in layers]
-    outs = [jax.ShapeDtypeStruct(rows + (n,), x.dtype) for n in ([widths[-1]] + (widths[:-1] if keep else []))]
+    outs = [jax.ShapeDtypeStruct(rows + (n,), parts[0][0].dtype) for n in ([widths[-1]] + (widths[:-1] if keep else []))]
     name = "riskmarl_chain_forward" + ("_relu" if relu_first else "")
-    y, *hidden = jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(x, *_params(layers), *([] if add is None else [add]))
+    y, *hidden = jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(
+        *_inputs(parts), *_params(layers), *([] if add is None else [add]), windows=_windows(parts))
     return y, (hidden if keep else None)
 
 
-def chain_backward(x: jax.Array, weights: list, hidden: list, g: jax.Array, relu_first: bool, need_dx: bool,
+def chain_backward(parts: Parts, weights: list, hidden: list, g: jax.Array, relu_first: bool, dx_part: int | None,
                    need_params: bool):
     """Gradients of ``chain_forward`` for the output gradient ``g``, from its kept ``hidden``:
-    (dx or None, [(dw_l, db_l) for every layer] or None)."""
-    outs = ([jax.ShapeDtypeStruct(x.shape, x.dtype)] if need_dx else []) + (_gradient_shapes(weights) if need_params else [])
+    (the gradient of part ``dx_part``, a whole array, or None; [(dw_l, db_l) for every layer]
+    or None)."""
+    if dx_part is not None:
+        x, start, stop = parts[dx_part]
+        assert (start, stop) == (0, x.shape[-1]), "the kernels form the gradient of a whole part"
+    outs = ([jax.ShapeDtypeStruct(parts[dx_part][0].shape, g.dtype)] if dx_part is not None else []) + (
+        _gradient_shapes(weights) if need_params else [])
     name = "riskmarl_chain_backward" + ("_relu" if relu_first else "")
-    res = jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(x, *weights, *hidden, g)
-    dx = res[0] if need_dx else None
-    grads = res[int(need_dx):]
+    res = jax.ffi.ffi_call(name, outs, vmap_method="expand_dims")(
+        *_inputs(parts), *weights, *hidden, g, windows=_windows(parts), dx_part=np.int64(-1 if dx_part is None else dx_part))
+    dx = res[0] if dx_part is not None else None
+    grads = res[int(dx_part is not None):]
     return dx, (list(zip(grads[::2], grads[1::2])) if need_params else None)
 
 
-def regression_applies(x: jax.Array, layers: list[dict], y: jax.Array) -> bool:
+def regression_applies(parts: Parts, layers: list[dict], y: jax.Array) -> bool:
     """Whether ``chain_regression`` takes this MLP and these targets: the conditions of
-    ``chain_applies``, one output, and float32 targets of ``x``'s rows."""
-    return (chain_applies(x, layers) and layers[-1]["w"].shape[-1] == 1 and y.shape == x.shape[:-1]
+    ``chain_applies``, one output, and float32 targets of the input's rows."""
+    return (chain_applies(parts, layers) and layers[-1]["w"].shape[-1] == 1 and y.shape == parts[0][0].shape[:-1]
             and _native((y.dtype,)))
 
 
-def chain_regression(x: jax.Array, layers: list[dict], y: jax.Array):
-    """The regression of a one-output MLP on targets ``y`` (``x``'s rows): its loss
+def chain_regression(parts: Parts, layers: list[dict], y: jax.Array):
+    """The regression of a one-output MLP on targets ``y`` (the input's rows): its loss
     ``mean((mlp(x)[..., 0] - y) ** 2)`` and the loss's gradient, [(dw_l, db_l)], in one pass."""
-    outs = [jax.ShapeDtypeStruct((), x.dtype)] + _gradient_shapes([layer["w"] for layer in layers])
-    loss, *grads = jax.ffi.ffi_call("riskmarl_chain_regression", outs, vmap_method="expand_dims")(x, *_params(layers), y)
+    outs = [jax.ShapeDtypeStruct((), y.dtype)] + _gradient_shapes([layer["w"] for layer in layers])
+    loss, *grads = jax.ffi.ffi_call("riskmarl_chain_regression", outs, vmap_method="expand_dims")(
+        *_inputs(parts), *_params(layers), y, windows=_windows(parts))
     return loss, list(zip(grads[::2], grads[1::2]))
+
+
+def _inputs(parts: Parts) -> list:
+    return [x for x, _, _ in parts]
+
+
+def _windows(parts: Parts) -> np.ndarray:
+    """Each part's first column and width, as the chain kernels take them."""
+    return np.array([v for _, start, stop in parts for v in (start, stop - start)], np.int64)
 
 
 def _params(layers: list[dict]) -> list:
@@ -179,7 +216,7 @@ def _gradient_shapes(weights: list) -> list:
 def forward(x: jax.Array, w: jax.Array, b: jax.Array, relu_in: bool, add: jax.Array | None = None) -> jax.Array:
     """``act(x) @ w + b``, act = ReLU if ``relu_in`` else the identity, plus ``add`` (the output's
     shape) if given: a chain of one layer."""
-    return chain_forward(x, [{"w": w, "b": b}], relu_in, keep=False, add=add)[0]
+    return chain_forward([(x, 0, x.shape[-1])], [{"w": w, "b": b}], relu_in, keep=False, add=add)[0]
 
 
 def backward(x: jax.Array, w: jax.Array, g: jax.Array, relu_in: bool, need_dx: bool, need_params: bool):

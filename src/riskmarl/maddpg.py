@@ -22,7 +22,7 @@ import optax
 
 from riskmarl import prng, risk
 from riskmarl.keepaway import ACTION_DIM, EnvState, KeepAway, float_dtype
-from riskmarl.networks import chain, dense, matmul_flops, mlp_apply, mlp_init, mlp_matmuls, mlp_mse
+from riskmarl.networks import chain, matmul_flops, mlp_apply, mlp_init, mlp_matmuls, mlp_mse
 from riskmarl.replay import Replay, replay_add, replay_init, replay_sample
 
 
@@ -360,13 +360,22 @@ class Trainer:
         return "sample" if self.cfg.action_head == "gumbel" else "argmax"
 
     # ------------------------------------------------------------------ critics
-    def critic_input(self, obs, actions, t):
-        """[x = all observations, a_1..a_n (, t/25)] with batch axes leading."""
-        parts = list(obs) + [actions.reshape(actions.shape[:-2] + (-1,))]
+    def critic_input(self, obs, actions, t, own: tuple[int, jax.Array] | None = None):
+        """[x = all observations, a_1..a_n (, t/25)] with batch axes leading, as the parts of the
+        critics' input (``networks.chain``), which the native kernels read where they lie: XLA
+        does not concatenate them. ``own = (i, a)``: agent i's action replaced by ``a``."""
+        joint = actions.reshape(actions.shape[:-2] + (-1,))
+        if own is None:
+            acts = [joint]
+        else:
+            i, a = own
+            acts = [p for p in ((joint, 0, ACTION_DIM * i), a, (joint, ACTION_DIM * (i + 1), joint.shape[-1]))
+                    if not isinstance(p, tuple) or p[1] < p[2]]
+        parts = [*obs, *acts]
         if self.cfg.critic_sees_time:
-            time = jnp.broadcast_to(t / self.T, parts[0].shape[:-1]).astype(self.dtype)
+            time = jnp.broadcast_to(t / self.T, obs[0].shape[:-1]).astype(self.dtype)
             parts.append(time[..., None])
-        return jnp.concatenate(parts, axis=-1)
+        return tuple(parts)
 
     @staticmethod
     def critics_apply(critics, inp):
@@ -516,39 +525,48 @@ class Trainer:
             others = a
         k_own = prng.fold_in(k_actor, 1)
         own_keys = jnp.concatenate([k_own[None], prng.split(prng.fold_in(k_actor, 2), self.own_samples - 1)])
-        # Critic i sees the batch's joint action with agent i's own replaced by its policy's. The
-        # first layer is linear, so its pre-activation is the batch input's plus the own-action
-        # change times agent i's five rows of the weight: the batch input's product is formed
-        # once, and only those five columns carry the actor's gradient. Critic i on a sample is
-        # then the chain of those rows (with the batch input's product added) and its layers above.
-        x_batch = self.critic_input(obs, others, s.t)
-        own_rows = [sum(self.env.obs_dims) + ACTION_DIM * i for i in range(c.n_agents)]
 
-        def own_action_critics(kind):
-            parts = []
-            for i, r in enumerate(own_rows):
-                critic = critics[kind][i]
-                base = dense(x_batch, critic[0]["w"], critic[0]["b"])
+        # Critic i sees the batch's joint action with agent i's own replaced by its policy's.
+        if self.own_samples == 1:
+            # one sample: each critic as it is, on that input in parts (the own action one of them)
+            def critic_of_sample(kind, raw, key):
+                own = self.heads(raw, key, "sample")  # (B, A, 5)
+                return jnp.stack([mlp_apply(critic, self.critic_input(obs, others, s.t, (i, own[..., i, :])))[..., 0]
+                                  for i, critic in enumerate(critics[kind])])  # (A, B)
+        else:
+            # several: the first layer is linear, so its pre-activation is the batch input's plus
+            # the own-action change times agent i's five rows of the weight. The batch input's
+            # product is formed once, and critic i on a sample is the chain of those rows (with
+            # that product added) and its layers above.
+            x_batch = self.critic_input(obs, others, s.t)
+            own_rows = [sum(self.env.obs_dims) + ACTION_DIM * i for i in range(c.n_agents)]
+
+            def own_action_critic(critic, r):
+                base = chain(critic[:1], x_batch)
                 own = {"w": critic[0]["w"][r : r + ACTION_DIM], "b": jnp.zeros_like(critic[0]["b"])}
-                parts.append(([own, *critic[1:]], base))
-            return parts
+                return [own, *critic[1:]], base
 
-        def critic_of_sample(critic_parts, raw, key):
-            change = self.heads(raw, key, "sample") - others  # (B, A, 5)
-            return jnp.stack([chain(layers, change[..., i, :], add=base)[..., 0]
-                              for i, (layers, base) in enumerate(critic_parts)])  # (A, B)
+            own_critics = {kind: [own_action_critic(critic, r) for critic, r in zip(critics[kind], own_rows)]
+                           for kind in ((0, self.w_moment) if self.actor_uses_w else (0,))}
 
-        q_critic = own_action_critics(0)
-        w_critic = own_action_critics(self.w_moment) if self.actor_uses_w else None
+            def critic_of_sample(kind, raw, key):
+                change = self.heads(raw, key, "sample") - others  # (B, A, 5)
+                return jnp.stack([chain(layers, change[..., i, :], add=base)[..., 0]
+                                  for i, (layers, base) in enumerate(own_critics[kind])])  # (A, B)
 
         def actor_loss(actors):
             raw = self.actor_outputs(actors, obs)
-            samples = lambda parts: jax.vmap(lambda k: critic_of_sample(parts, raw, k))(own_keys)  # noqa: E731
-            q = samples(q_critic)  # (K, A, B)
+
+            def samples(kind):  # (K, A, B)
+                if self.own_samples == 1:  # a vmap of one would hand the kernels copies of the batch's parts
+                    return critic_of_sample(kind, raw, own_keys[0])[None]
+                return jax.vmap(lambda k: critic_of_sample(kind, raw, k))(own_keys)
+
+            q = samples(0)  # (K, A, B)
             if self.actor_term == "step":
                 loss = risk.mean_variance_actor_loss(q[0], risk.action_variance(q), run.lam[:, None])
             elif self.actor_uses_w:
-                w = samples(w_critic)
+                w = samples(self.w_moment)
                 loss = risk.mean_variance_actor_loss(q[0], self.moments_variance(w, q), run.lam[:, None])
             else:
                 loss = -q[0]
@@ -642,11 +660,12 @@ class Trainer:
         total += critics(C * A, B, weight_grad=True)  # critic regression
         total += actors(B, weight_grad=True)  # actor forward + backward
         samples, used = self.own_samples, 2 if self.actor_uses_w else 1
-        # critics in the actor loss: the batch input's first-layer product once, then per sample
-        # the own action's five rows and the layers above, differentiated down to the action
+        # critics in the actor loss, differentiated down to the own action: with one sample, each
+        # whole; with several, the batch input's first-layer product once, then per sample the own
+        # action's five rows and the layers above
         H = self.critic_sizes[1]
-        own = [("forward", B, ACTION_DIM, H), ("input_grad", B, ACTION_DIM, H)]
         total += used * A * [("forward", B, self.critic_in, H)]
+        own = [("input_grad", B, ACTION_DIM, H)] + ([("forward", B, ACTION_DIM, H)] if samples > 1 else [])
         total += used * samples * A * (own + mlp_matmuls(self.critic_sizes[1:], B, input_grad=True))
         if c.other_actions == "current":
             total += actors(B)

@@ -20,92 +20,120 @@ def mlp_init(key: jax.Array, sizes: tuple[int, ...], dtype) -> list[dict]:
     return layers
 
 
-def mlp_apply(layers: list[dict], x: jax.Array) -> jax.Array:
-    """ReLU hidden layers, linear output."""
+def mlp_apply(layers: list[dict], x) -> jax.Array:
+    """ReLU hidden layers, linear output; ``x`` an array or its parts (see ``chain``)."""
     return chain(layers, x)
 
 
-def chain(layers: list[dict], x: jax.Array, relu_first: bool = False, add: jax.Array | None = None) -> jax.Array:
+def chain(layers: list[dict], x, relu_first: bool = False, add: jax.Array | None = None) -> jax.Array:
     """``L_n(...L_1(x))`` with ``L_l(h) = act_l(h) @ w_l + b_l``, act_l the ReLU for l > 1 and
     for l = 1 if ``relu_first``, and ``add`` (of L_1's output shape) added to L_1's output if
-    given: the rest of a first layer formed in parts. On the native kernels (where
-    ``kernels.chain_applies``) in one call per pass, which keeps each chunk of rows in cache
-    through all the layers; else layer by layer."""
+    given: the rest of a first layer formed in parts. ``x`` is an array, or its parts side by
+    side: a sequence of arrays with the same rows, or ``(array, start, stop)`` windows of their
+    columns, whose concatenation is the input (a critic's, of every agent's observation and
+    action). On the native kernels (where ``kernels.chain_applies``) in one call per pass, which
+    reads the parts where they lie, not their concatenation, and keeps each chunk of rows in
+    cache through all the layers; else layer by layer, the first as a sum over the parts."""
+    parts = kernels.parts(x)
     if not layers:
-        return x
-    if kernels.chain_applies(x, layers) and (add is None or add.shape == x.shape[:-1] + layers[0]["b"].shape):
-        return _chain_in_one_call(layers, x, add, relu_first)
-    return _layer_by_layer(layers, x, add, relu_first)
+        return jnp.concatenate([x[..., start:stop] for x, start, stop in parts], axis=-1)
+    inputs, windows = tuple(x for x, _, _ in parts), tuple((start, stop) for _, start, stop in parts)
+    if kernels.chain_applies(parts, layers) and (add is None or add.shape == inputs[0].shape[:-1] + layers[0]["b"].shape):
+        return _chain_in_one_call(layers, inputs, add, windows, relu_first)
+    return _layer_by_layer(layers, inputs, add, windows, relu_first)
 
 
-def _layer_by_layer(layers, x, add, relu_first):
-    for i, layer in enumerate(layers):
-        x = dense(x, layer["w"], layer["b"], relu_in=relu_first or i > 0, add=add if i == 0 else None)
-    return x
+def _layer_by_layer(layers, inputs, add, windows, relu_first):
+    first, *rest = layers
+    x0, (start, stop) = inputs[0], windows[0]
+    h = dense(x0 if (start, stop) == (0, x0.shape[-1]) else x0[..., start:stop], first["w"][: stop - start], first["b"],
+              relu_in=relu_first, add=add)
+    row = stop - start
+    for x, (start, stop) in zip(inputs[1:], windows[1:]):  # the first layer's product, part by part
+        part = x[..., start:stop]
+        h = h + (jax.nn.relu(part) if relu_first else part) @ first["w"][row : row + stop - start]
+        row += stop - start
+    for layer in rest:
+        h = dense(h, layer["w"], layer["b"], relu_in=True)
+    return h
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
-def _chain_in_one_call(layers, x, add, relu_first):
-    return kernels.chain_forward(x, layers, relu_first, keep=False, add=add)[0]
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def _chain_in_one_call(layers, inputs, add, windows, relu_first):
+    return kernels.chain_forward(_zip(inputs, windows), layers, relu_first, keep=False, add=add)[0]
 
 
-def _chain_in_one_call_fwd(layers, x, add, relu_first):
-    values = jax.tree_util.tree_map(lambda p: p.value, (layers, x, add))
-    if add is not None and add.perturbed:  # a gradient the kernels do not form: layer by layer's
-        return jax.vjp(lambda *a: _layer_by_layer(*a, relu_first), *values)
-    y, hidden = kernels.chain_forward(values[1], values[0], relu_first, keep=True, add=values[2])
+def _zip(inputs, windows):
+    return [(x, start, stop) for x, (start, stop) in zip(inputs, windows)]
+
+
+def _chain_in_one_call_fwd(layers, inputs, add, windows, relu_first):
+    values = jax.tree_util.tree_map(lambda p: p.value, (layers, inputs, add))
+    perturbed = [i for i, x in enumerate(inputs) if x.perturbed]
+    whole = all(windows[i] == (0, inputs[i].value.shape[-1]) for i in perturbed)
+    if (add is not None and add.perturbed) or len(perturbed) > 1 or not whole:
+        # gradients the kernels do not form (of an addend, of several parts or of a window of
+        # one): layer by layer's
+        return jax.vjp(lambda *a: _layer_by_layer(*a, windows, relu_first), *values)
+    y, hidden = kernels.chain_forward(_zip(values[1], windows), values[0], relu_first, keep=True, add=values[2])
     params_perturbed = any(p.perturbed for p in jax.tree_util.tree_leaves(layers))
-    return y, (values[1], [layer["w"] for layer in values[0]], hidden, x.perturbed, params_perturbed)
+    dx_part = perturbed[0] if perturbed else None
+    return y, (values[1], [layer["w"] for layer in values[0]], hidden, dx_part, params_perturbed)
 
 
-def _chain_in_one_call_bwd(relu_first, res, g):
-    """The gradients asked for: of the parameters if any is trained, of the input if it has a
-    tangent (not for observations or the critics' inputs); of ``add``, none (formed layer by
-    layer where asked)."""
+def _chain_in_one_call_bwd(windows, relu_first, res, g):
+    """The gradients asked for: of the parameters if any is trained, of the input's part that
+    has a tangent if one has (none for observations or the critics' inputs, the own action's
+    sample for the actor loss's critic); of ``add``, none (formed layer by layer where asked)."""
     if callable(res):
         return res(g)
-    x, weights, hidden, x_perturbed, params_perturbed = res
-    if not (x_perturbed or params_perturbed):
-        return None, None, None
-    dx, grads = kernels.chain_backward(x, weights, hidden, g, relu_first, x_perturbed, params_perturbed)
-    return (None if grads is None else [{"w": dw, "b": db} for dw, db in grads]), dx, None
+    inputs, weights, hidden, dx_part, params_perturbed = res
+    none = (None,) * len(inputs)
+    if dx_part is None and not params_perturbed:
+        return None, none, None
+    dx, grads = kernels.chain_backward(_zip(inputs, windows), weights, hidden, g, relu_first, dx_part, params_perturbed)
+    d_inputs = none if dx_part is None else none[:dx_part] + (dx,) + none[dx_part + 1 :]
+    return (None if grads is None else [{"w": dw, "b": db} for dw, db in grads]), d_inputs, None
 
 
 _chain_in_one_call.defvjp(_chain_in_one_call_fwd, _chain_in_one_call_bwd, symbolic_zeros=True)
 
 
-def mlp_mse(layers: list[dict], x: jax.Array, y: jax.Array) -> jax.Array:
-    """``mean((mlp_apply(layers, x)[..., 0] - y) ** 2)`` over the rows: a critic's regression on
-    its targets. Differentiated for the parameters alone (the targets and inputs are data), on
-    the native kernels it is one call that forms the loss and its gradient together, each chunk
-    of rows going forward and back while its activations are in cache."""
-    if kernels.regression_applies(x, layers, y):
-        return _mse_in_one_call(layers, x, y)
-    return _mse(layers, x, y)
+def mlp_mse(layers: list[dict], x, y: jax.Array) -> jax.Array:
+    """``mean((mlp_apply(layers, x)[..., 0] - y) ** 2)`` over the rows, ``x`` an array or its
+    parts (see ``chain``): a critic's regression on its targets. Differentiated for the
+    parameters alone (the targets and inputs are data), on the native kernels it is one call
+    that forms the loss and its gradient together, each chunk of rows going forward and back
+    while its activations are in cache."""
+    parts = kernels.parts(x)
+    inputs, windows = tuple(x for x, _, _ in parts), tuple((start, stop) for _, start, stop in parts)
+    if kernels.regression_applies(parts, layers, y):
+        return _mse_in_one_call(layers, inputs, y, windows)
+    return _mse(layers, inputs, y, windows)
 
 
-def _mse(layers, x, y):
-    return jnp.mean((mlp_apply(layers, x)[..., 0] - y) ** 2)
+def _mse(layers, inputs, y, windows):
+    return jnp.mean((mlp_apply(layers, _zip(inputs, windows))[..., 0] - y) ** 2)
 
 
-@jax.custom_vjp
-def _mse_in_one_call(layers, x, y):
-    return _mse(layers, x, y)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def _mse_in_one_call(layers, inputs, y, windows):
+    return _mse(layers, inputs, y, windows)
 
 
-def _mse_in_one_call_fwd(layers, x, y):
-    values = jax.tree_util.tree_map(lambda p: p.value, (layers, x, y))
-    if x.perturbed or y.perturbed:  # gradients the one-pass kernel does not form: autodiff's
-        loss, vjp = jax.vjp(_mse, *values)
+def _mse_in_one_call_fwd(layers, inputs, y, windows):
+    values = jax.tree_util.tree_map(lambda p: p.value, (layers, inputs, y))
+    if any(x.perturbed for x in inputs) or y.perturbed:  # gradients the one-pass kernel does not form: autodiff's
+        loss, vjp = jax.vjp(lambda *a: _mse(*a, windows), *values)
         return loss, vjp
-    loss, grads = kernels.chain_regression(values[1], values[0], values[2])
+    loss, grads = kernels.chain_regression(_zip(values[1], windows), values[0], values[2])
     return loss, [{"w": dw, "b": db} for dw, db in grads]
 
 
-def _mse_in_one_call_bwd(res, g):
+def _mse_in_one_call_bwd(windows, res, g):
     if callable(res):
         return res(g)
-    return jax.tree_util.tree_map(lambda d: g * d, res), None, None
+    return jax.tree_util.tree_map(lambda d: g * d, res), (None,) * len(windows), None
 
 
 _mse_in_one_call.defvjp(_mse_in_one_call_fwd, _mse_in_one_call_bwd, symbolic_zeros=True)
