@@ -392,7 +392,9 @@ class Trainer:
         K = self.cfg.variance_samples
         keys = prng.split(key, K)
         acts = jax.vmap(lambda k: self.policy(actors, obs, k, "sample")[0])(keys)  # (K, *batch, A, 5)
-        inp = jax.vmap(lambda a: self.critic_input(obs, a, t))(acts)
+        # the K inputs concatenated: in parts, each sample's copy of the observations is a fusion
+        # of its own that forms them again (with the start states' draw: 1.7 ms against 0.09, 1v1, 8 seeds)
+        inp = jax.vmap(lambda a: jnp.concatenate(self.critic_input(obs, a, t), axis=-1))(acts)
         pair = critics[self.q_moment :]  # the (Q, W) moment critics
         moments = jax.vmap(lambda x: self.critics_apply(pair, x))(inp)  # (K, 2, A, *batch)
         return self.moments_variance(moments[:, 1], moments[:, 0])
