@@ -195,6 +195,7 @@ def chain_regression(parts: Parts, layers: list[dict], y: jax.Array):
 
 
 def _inputs(parts: Parts) -> list:
+    """The parts' arrays, the chain kernels' first operands."""
     return [x for x, _, _ in parts]
 
 

@@ -37,7 +37,7 @@ def chain(layers: list[dict], x, relu_first: bool = False, add: jax.Array | None
     parts = kernels.parts(x)
     if not layers:
         return jnp.concatenate([x[..., start:stop] for x, start, stop in parts], axis=-1)
-    inputs, windows = tuple(x for x, _, _ in parts), tuple((start, stop) for _, start, stop in parts)
+    inputs, windows = _split(parts)
     if kernels.chain_applies(parts, layers) and (add is None or add.shape == inputs[0].shape[:-1] + layers[0]["b"].shape):
         return _chain_in_one_call(layers, inputs, add, windows, relu_first)
     return _layer_by_layer(layers, inputs, add, windows, relu_first)
@@ -45,9 +45,8 @@ def chain(layers: list[dict], x, relu_first: bool = False, add: jax.Array | None
 
 def _layer_by_layer(layers, inputs, add, windows, relu_first):
     first, *rest = layers
-    x0, (start, stop) = inputs[0], windows[0]
-    h = dense(x0 if (start, stop) == (0, x0.shape[-1]) else x0[..., start:stop], first["w"][: stop - start], first["b"],
-              relu_in=relu_first, add=add)
+    (start, stop) = windows[0]
+    h = dense(inputs[0][..., start:stop], first["w"][: stop - start], first["b"], relu_in=relu_first, add=add)
     row = stop - start
     for x, (start, stop) in zip(inputs[1:], windows[1:]):  # the first layer's product, part by part
         part = x[..., start:stop]
@@ -61,6 +60,11 @@ def _layer_by_layer(layers, inputs, add, windows, relu_first):
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
 def _chain_in_one_call(layers, inputs, add, windows, relu_first):
     return kernels.chain_forward(_zip(inputs, windows), layers, relu_first, keep=False, add=add)[0]
+
+
+def _split(parts):
+    """The parts' arrays (differentiated) and their windows (static)."""
+    return tuple(x for x, _, _ in parts), tuple((start, stop) for _, start, stop in parts)
 
 
 def _zip(inputs, windows):
@@ -106,7 +110,7 @@ def mlp_mse(layers: list[dict], x, y: jax.Array) -> jax.Array:
     that forms the loss and its gradient together, each chunk of rows going forward and back
     while its activations are in cache."""
     parts = kernels.parts(x)
-    inputs, windows = tuple(x for x, _, _ in parts), tuple((start, stop) for _, start, stop in parts)
+    inputs, windows = _split(parts)
     if kernels.regression_applies(parts, layers, y):
         return _mse_in_one_call(layers, inputs, y, windows)
     return _mse(layers, inputs, y, windows)
