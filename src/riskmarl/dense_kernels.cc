@@ -734,6 +734,11 @@ struct Chain {
   size_t after(size_t i) const { return parts + i; }
 };
 
+// How many operands follow x's parts (``windows`` holds two numbers a part).
+size_t after_parts(const ffi::RemainingArgs& ops, ffi::Span<const int64_t> windows) {
+  return ops.size() > windows.size() / 2 ? ops.size() - windows.size() / 2 : 0;
+}
+
 // Result i of outs, or null.
 float* result(const ffi::RemainingRets& outs, size_t i) {
   auto r = outs.get<ffi::Buffer<ffi::F32>>(i);
@@ -767,7 +772,7 @@ ffi::Error chain_forward(ffi::ThreadPool pool, ffi::RemainingArgs ops, ffi::Rema
   Chain c;
   const float* b[kMaxLayers];
   float* out[kMaxLayers];  // out[l]: the output of L_{l+1}, kept or not
-  const size_t parts = windows.size() / 2, params = ops.size() > parts ? ops.size() - parts : 0, n = params / 2;
+  const size_t params = after_parts(ops, windows), n = params / 2;
   const float* addend = nullptr;
   bool ok = c.read(ops, windows, n, 2) && (outs.size() == 1 || outs.size() == n);
   for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(ops, c.after(2 * l + 1), false)) != nullptr;
@@ -867,15 +872,15 @@ template <bool RELU_FIRST>
 ffi::Error chain_backward(ffi::ThreadPool pool, ffi::RemainingArgs ops, ffi::RemainingRets outs,
                           ffi::Span<const int64_t> windows, int64_t dx_part) {
   Chain c;
-  const size_t parts = windows.size() / 2, n = ops.size() > parts ? (ops.size() - parts) / 2 : 0;
+  const size_t rest = after_parts(ops, windows), n = rest / 2;
   const float* kept[kMaxLayers];  // kept[l]: the input of L_{l+1}, for l > 0
   const float* gp = nullptr;
   float *dxp = nullptr, *dw[kMaxLayers], *db[kMaxLayers];
   const bool want_dx = outs.size() % 2 == 1, want_params = outs.size() >= 2 * n;
-  bool ok = (ops.size() - parts) % 2 == 0 && c.read(ops, windows, n, 1) && (outs.size() == 1 || want_params) &&
+  bool ok = rest % 2 == 0 && c.read(ops, windows, n, 1) && (outs.size() == 1 || want_params) &&
             outs.size() <= 2 * n + 1;
   if (ok && want_dx) {
-    ok = dx_part >= 0 && static_cast<size_t>(dx_part) < parts && c.k[dx_part] == c.ld[dx_part];
+    ok = dx_part >= 0 && static_cast<size_t>(dx_part) < c.parts && c.k[dx_part] == c.ld[dx_part];
     c.dx_part = static_cast<int>(dx_part);
   }
   for (size_t l = 1; ok && l < n; ++l) ok = (kept[l] = c.add(ops, c.after(n + l - 1), true)) != nullptr;
@@ -906,11 +911,11 @@ ffi::Error chain_backward(ffi::ThreadPool pool, ffi::RemainingArgs ops, ffi::Rem
 ffi::Error chain_regression(ffi::ThreadPool pool, ffi::RemainingArgs ops, ffi::RemainingRets outs,
                             ffi::Span<const int64_t> windows) {
   Chain c;
-  const size_t parts = windows.size() / 2, n = ops.size() > parts ? (ops.size() - parts) / 2 : 0;
+  const size_t rest = after_parts(ops, windows), n = rest / 2;
   const float* b[kMaxLayers];
   const float* yp = nullptr;
   float *loss = nullptr, *dw[kMaxLayers], *db[kMaxLayers];
-  bool ok = (ops.size() - parts) % 2 == 1 && c.read(ops, windows, n, 2) && c.width[n] == 1 && outs.size() == 2 * n + 1;
+  bool ok = rest % 2 == 1 && c.read(ops, windows, n, 2) && c.width[n] == 1 && outs.size() == 2 * n + 1;
   for (size_t l = 0; ok && l < n; ++l) ok = (b[l] = c.add(ops, c.after(2 * l + 1), false)) != nullptr;
   ok = ok && (yp = c.add(ops, c.after(2 * n), true)) != nullptr && (loss = result(outs, 0)) != nullptr;
   for (size_t l = 0; ok && l < n; ++l)

@@ -528,13 +528,15 @@ class Trainer:
         k_own = prng.fold_in(k_actor, 1)
         own_keys = jnp.concatenate([k_own[None], prng.split(prng.fold_in(k_actor, 2), self.own_samples - 1)])
 
-        # Critic i sees the batch's joint action with agent i's own replaced by its policy's.
+        # Critic i sees the batch's joint action with agent i's own replaced by its policy's; the
+        # critics of every kind the loss uses share each sample's own actions.
+        kinds = (0, self.w_moment) if self.actor_uses_w else (0,)
         if self.own_samples == 1:
             # one sample: each critic as it is, on that input in parts (the own action one of them)
-            def critic_of_sample(kind, raw, key):
+            def critics_of_sample(raw, key):  # per kind, (A, B)
                 own = self.heads(raw, key, "sample")  # (B, A, 5)
-                return jnp.stack([mlp_apply(critic, self.critic_input(obs, others, s.t, (i, own[..., i, :])))[..., 0]
-                                  for i, critic in enumerate(critics[kind])])  # (A, B)
+                return [jnp.stack([mlp_apply(critic, self.critic_input(obs, others, s.t, (i, own[..., i, :])))[..., 0]
+                                   for i, critic in enumerate(critics[kind])]) for kind in kinds]
         else:
             # several: the first layer is linear, so its pre-activation is the batch input's plus
             # the own-action change times agent i's five rows of the weight. The batch input's
@@ -548,28 +550,24 @@ class Trainer:
                 own = {"w": critic[0]["w"][r : r + ACTION_DIM], "b": jnp.zeros_like(critic[0]["b"])}
                 return [own, *critic[1:]], base
 
-            own_critics = {kind: [own_action_critic(critic, r) for critic, r in zip(critics[kind], own_rows)]
-                           for kind in ((0, self.w_moment) if self.actor_uses_w else (0,))}
+            own_critics = [[own_action_critic(critic, r) for critic, r in zip(critics[kind], own_rows)] for kind in kinds]
 
-            def critic_of_sample(kind, raw, key):
+            def critics_of_sample(raw, key):  # per kind, (A, B)
                 change = self.heads(raw, key, "sample") - others  # (B, A, 5)
-                return jnp.stack([chain(layers, change[..., i, :], add=base)[..., 0]
-                                  for i, (layers, base) in enumerate(own_critics[kind])])  # (A, B)
+                return [jnp.stack([chain(layers, change[..., i, :], add=base)[..., 0]
+                                   for i, (layers, base) in enumerate(parts)]) for parts in own_critics]
 
         def actor_loss(actors):
             raw = self.actor_outputs(actors, obs)
-
-            def samples(kind):  # (K, A, B)
-                if self.own_samples == 1:  # a vmap of one would hand the kernels copies of the batch's parts
-                    return critic_of_sample(kind, raw, own_keys[0])[None]
-                return jax.vmap(lambda k: critic_of_sample(kind, raw, k))(own_keys)
-
-            q = samples(0)  # (K, A, B)
+            if self.own_samples == 1:  # a vmap of one would hand the kernels copies of the batch's parts
+                samples = [x[None] for x in critics_of_sample(raw, own_keys[0])]
+            else:
+                samples = jax.vmap(lambda k: critics_of_sample(raw, k))(own_keys)
+            q = samples[0]  # (K, A, B); samples[1] the W critics' if the loss uses them
             if self.actor_term == "step":
                 loss = risk.mean_variance_actor_loss(q[0], risk.action_variance(q), run.lam[:, None])
             elif self.actor_uses_w:
-                w = samples(self.w_moment)
-                loss = risk.mean_variance_actor_loss(q[0], self.moments_variance(w, q), run.lam[:, None])
+                loss = risk.mean_variance_actor_loss(q[0], self.moments_variance(samples[1], q), run.lam[:, None])
             else:
                 loss = -q[0]
             reg = jnp.stack([jnp.mean(o**2) for o in raw])
