@@ -23,7 +23,7 @@ test: dev
 bench: dev
 	$(BIN)/python benchmarks/env_throughput.py
 	$(BIN)/python benchmarks/train_throughput.py
-	$(BIN)/python benchmarks/kernel_cache.py
+	$(BIN)/python benchmarks/speedups.py
 
 clean:
 	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec
 
-from riskmarl.keepaway import KeepAway
+from riskmarl.envs.keepaway import KeepAway
 
 
 def _default_steps_per_call(n_envs: int) -> int:

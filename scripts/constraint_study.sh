@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The 1v1 study behind README "Making the constraint hold": MADDPG, then RC-MADDPG's actor
+# The 1v1 study of docs/results.md, "Constraint study": MADDPG, then RC-MADDPG's actor
 # variance terms at a fixed multiplier and with the normalised multiplier. Each run is
 # 2 seeds x 4,000 episodes; about 25 minutes in all on the 2-core development machine.
 #   bash scripts/constraint_study.sh [OUT_DIR]     (default runs/constraint_study)

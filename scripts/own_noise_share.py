@@ -4,7 +4,7 @@ then with one agent at a time acting greedily (argmax) while the others sample.
     python scripts/own_noise_share.py RUN_DIR [--start-states 200] [--rollouts 32]
 
 RUN_DIR is a ``riskmarl train`` directory. Prints, per seed-averaged row, the vor of every
-agent (discounted 25-step return, SPEC.md section 4) under each choice of greedy agent.
+agent (discounted 25-step return, docs/algorithm.md, "Metrics") under each choice of greedy agent.
 Keep-Away is deterministic given the joint action, so with every agent greedy vor is 0.
 """
 
@@ -15,7 +15,7 @@ import argparse
 import jax
 import numpy as np
 
-from riskmarl.training import load_run
+from riskmarl.experiments.run import load_run
 
 
 def main() -> None:

@@ -3,11 +3,11 @@ import pathlib
 
 import pytest
 
-FIXTURES_DEFAULT = pathlib.Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "keepaway"
+FIXTURES_DEFAULT = pathlib.Path(__file__).resolve().parent / "data" / "keepaway"
 
 
 def fixture_dir() -> pathlib.Path:
-    """Reference trajectories: $RISKMARL_FIXTURES, else ../shared/fixtures/keepaway."""
+    """Reference trajectories: $RISKMARL_FIXTURES, else tests/data/keepaway (see its README)."""
     return pathlib.Path(os.environ.get("RISKMARL_FIXTURES", FIXTURES_DEFAULT))
 
 

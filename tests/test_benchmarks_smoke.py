@@ -4,10 +4,6 @@ import importlib.util
 import pathlib
 
 import numpy as np
-import pytest
-
-from riskmarl import kernels
-
 BENCHMARKS = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
 
 
@@ -28,13 +24,7 @@ def test_benchmark_measures():
     assert bench.machine()["jax_backend"]
 
 
-def test_update_working_set_grows_with_the_seeds():
-    bench = _load("kernel_cache")
-    one, two = bench.update_working_set(1, 1, 1), bench.update_working_set(1, 1, 2)
-    assert 0 < one < two < 3 * one
-
-
-@pytest.mark.skipif(not kernels.available(), reason="native kernels do not run here")
-def test_layer_times_measure():
-    forward, backward = _load("kernel_cache").layer_times(seeds=1, arrays=2, reps=2)
-    assert 0 < forward and 0 < backward
+def test_train_throughput_measures():
+    row = _load("train_throughput").measure(1, 1, 1, rounds=2, buffer_size=2000)
+    assert row["frames_per_s_total"] > 0 and row["floor_ms"] > 0 and row["cost_over_floor"] > 0
+    assert row["gflop_per_round_per_seed"] > 0

@@ -1,4 +1,4 @@
-"""Evaluation metrics (SPEC.md section 4) and the bootstrap CIs, on tiny untrained runs."""
+"""Evaluation metrics (docs/algorithm.md, "Metrics") and the bootstrap CIs, on tiny untrained runs."""
 
 import dataclasses
 import json
@@ -9,9 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from riskmarl import evaluate as ev
-from riskmarl.maddpg import Config, Trainer
-from riskmarl.stats import bootstrap_ci, summarise
+from riskmarl.experiments import evaluate as ev
+from riskmarl.algos import Config, Trainer
+from riskmarl.experiments.stats import bootstrap_ci, summarise
 
 # max_batch=64: several chunks of start states, the last one padded
 SETTINGS = dict(episodes=96, start_states=5, rollouts=16, continuing_steps=60, max_batch=64)
@@ -143,7 +143,7 @@ def test_returns_match_a_plain_rollout(setup, sampled):
 def test_vor_critic_and_constraint(setup, sampled):
     trainer, runs = setup
     summary, raw = sampled
-    assert trainer.critic_kinds == 3 and trainer.cfg.bootstrap_at_time_limit
+    assert trainer.critic_names == ("q", "moment", "penalised") and trainer.cfg.bootstrap_at_time_limit
     assert summary["vor_critic_compare_with"] == "vor_continuing"
     crit = np.array(summary["per_seed"]["vor_critic"])
     np.testing.assert_allclose(crit, raw["vor_critic_states"].mean(axis=1), rtol=1e-6)
@@ -162,12 +162,14 @@ def test_vor_critic_reads_the_moment_critics(setup):
     assert trainer.cfg.variance_critic == "second-moment"
     q, w = 0.5, jnp.array([1.0, 2.0, 3.0])
 
-    def constant(kind, agent, layers):  # the last layer: zero weights, the constant as its bias
-        value = q if kind == trainer.q_moment else w[agent] if kind == trainer.w_moment else 99.0
+    def constant(value, layers):  # the last layer: zero weights, the constant as its bias
         last = {"w": jnp.zeros_like(layers[-1]["w"]), "b": jnp.full_like(layers[-1]["b"], value)}
         return [*layers[:-1], last]
 
-    critics = tuple(tuple(constant(k, i, net) for i, net in enumerate(kind)) for k, kind in enumerate(runs.critics))
+    c = runs.critics
+    critics = dataclasses.replace(c, q=tuple(constant(q, net) for net in c.q),
+                                  moment=tuple(constant(w[i], net) for i, net in enumerate(c.moment)),
+                                  penalised=tuple(constant(99.0, net) for net in c.penalised))
     runs = dataclasses.replace(runs, critics=critics)
     summary, _ = ev.evaluate_runs(trainer, runs, jax.random.PRNGKey(1), **SETTINGS)  # compiled already
     np.testing.assert_allclose(summary["per_seed"]["vor_critic"], np.broadcast_to(w - q**2, (2, 3)), rtol=1e-6)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mpe2 import simple_push_v3
 
-from riskmarl.keepaway import ADVERSARY_COLOR, GOOD_BASE_COLOR, LANDMARK_COLORS, KeepAway
+from riskmarl.envs.keepaway import ADVERSARY_COLOR, GOOD_BASE_COLOR, LANDMARK_COLORS, KeepAway
 
 EPISODES = 6
 STEPS = 25

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-from riskmarl.pettingzoo_env import KeepAwayParallelEnv
+from riskmarl.envs.pettingzoo import KeepAwayParallelEnv
 
 CONFIGS = [
     dict(n_adversaries=1, n_good=1),

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from riskmarl import kernels, prng
+from riskmarl import prng
 
 
 def test_known_answers_of_threefry_2x32_20():
@@ -92,52 +92,3 @@ def test_keys_indices_and_start_state_draws_are_jax_randoms(seed):
     batched = jax.vmap(lambda k: prng.randint(k, (16,), 100))(jax.random.split(key, 3))
     for i, k in enumerate(jax.random.split(key, 3)):
         np.testing.assert_array_equal(np.asarray(batched[i]), np.asarray(jax.random.randint(k, (16,), 0, 100)))
-
-
-needs_kernels = pytest.mark.skipif(not kernels.available(), reason="native kernels do not run here")
-
-
-def assert_float32_close(got, want):
-    """Within a few float32 roundings of want: 5e-7 absolute (noise near 0 is -log of a v near
-    1, whose rounding is 6e-8 absolute) plus 2e-7 relative."""
-    excess = np.abs(got - want) - (5e-7 + 2e-7 * np.abs(want))
-    assert excess.max() <= 0, f"off by {np.abs(got - want).max():.3g} at {np.unravel_index(excess.argmax(), got.shape)}"
-
-
-@needs_kernels
-def test_native_gumbel_noise_is_xlas_to_float32_rounding():
-    """The kernel draws the same u as prng.uniform (so the same words), its logarithms within
-    float32 rounding of XLA's: every length (whole vectors and tails), under vmap over seeds."""
-    keys = jax.random.split(jax.random.PRNGKey(11), 3)
-    xla = lambda k, n: -jnp.log(-jnp.log(prng.uniform(k, (n,), jnp.float32)))  # noqa: E731
-    for n in (1, 15, 16, 17, 63, 64, 65, 4095, 4096, 4097, 10240):
-        assert kernels.gumbel_applies(keys[0], jnp.float32)
-        native = np.asarray(jax.jit(jax.vmap(lambda k: prng.gumbel(k, (n,), jnp.float32)))(keys))
-        want = np.stack([np.asarray(jax.jit(xla, static_argnums=1)(k, n)) for k in keys])
-        assert_float32_close(native, want)
-
-
-@needs_kernels
-def test_native_gumbel_of_extreme_and_random_words():
-    """The kernel's mapping of words to noise, at u = tiny (all-zero words), u just below 1
-    (all-one words) and random words, against the same formula on XLA."""
-    import ctypes
-
-    lib = ctypes.CDLL(str(kernels._compile()))
-    rng = np.random.default_rng(0)
-    words = np.concatenate([np.array([0, 0xFFFFFFFF, 1 << 9, 0xFFFFFE00], np.uint32),
-                            rng.integers(0, 2**32, 10_000, dtype=np.uint32)])
-    out = np.empty(words.shape, np.float32)
-    lib.riskmarl_gumbel_of_words(words.ctypes.data_as(ctypes.c_void_p), ctypes.c_int64(words.size),
-                                 out.ctypes.data_as(ctypes.c_void_p))
-    u = jnp.maximum(prng._unit_floats(jnp.asarray(words), jnp.float32), jnp.finfo(jnp.float32).tiny)
-    want = np.asarray(-jnp.log(-jnp.log(u)))
-    assert np.all(np.isfinite(out))
-    assert_float32_close(out, want)
-
-
-def test_native_gumbel_only_for_float32_raw_keys(monkeypatch):
-    assert not kernels.gumbel_applies(jnp.zeros((2,), jnp.uint32), jnp.float64)
-    assert not kernels.gumbel_applies(jnp.zeros((3,), jnp.uint32), jnp.float32)
-    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
-    assert not kernels.gumbel_applies(jnp.zeros((2,), jnp.uint32), jnp.float32)

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
-from riskmarl.keepaway import ACTION_DIM, KeepAway
-from riskmarl.render import random_episode_gif, random_policy, render_frame, rollout_states, write_gif
+from riskmarl.envs.keepaway import ACTION_DIM, KeepAway
+from riskmarl.envs.render import random_episode_gif, random_policy, render_frame, rollout_states, write_gif
 
 
 def test_render_frame():

@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 from riskmarl.cli import main
-from riskmarl.evaluate import read_eval
-from riskmarl.reproduce import plan_jobs, resolve, seed_bytes, split_seeds
-from riskmarl.training import UsageError
+from riskmarl.experiments.evaluate import read_eval
+from riskmarl.experiments.reproduce import plan_jobs, resolve, seed_bytes, split_seeds
+from riskmarl.errors import UsageError
 
 pytestmark = pytest.mark.xdist_group("reproduce")  # one worker: the module's runs share a fixture
 
@@ -150,7 +150,7 @@ def test_risk_overrides_reach_rc_maddpg_and_are_validated():
     rc = demo.config((1, 1), "rc-maddpg", "actor", (0.1,))
     assert (rc.actor_variance, rc.variance_estimate, rc.multiplier) == ("step", "rollout", "normalised")
     paper = resolve("paper", {})
-    assert paper.config((1, 1), "rc-maddpg", "actor", (0.1,)).actor_variance == "action"  # literal SPEC
+    assert paper.config((1, 1), "rc-maddpg", "actor", (0.1,)).actor_variance == "action"  # the paper, literally
     changed = resolve("paper", {"actor_variance": "step", "variance_estimate": "rollout", "lr_lambda": 0.2})
     rc = changed.config((2, 1), "rc-maddpg", "actor", (0.1,))
     assert (rc.actor_variance, rc.variance_estimate, rc.lr_lambda) == ("step", "rollout", 0.2)
@@ -175,7 +175,7 @@ def test_job_split_follows_the_memory_budget():
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # Ray starts its processes from this one
 def test_ray_backend_equals_local_bit_for_bit(local_run, jax_env, tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
-    from riskmarl.reproduce import reproduce
+    from riskmarl.experiments.reproduce import reproduce
 
     out, _, _ = local_run
     ray_out = tmp_path / "ray"

@@ -1,4 +1,4 @@
-"""The risk part of RC-MADDPG (SPEC.md section 3): moment critics, variance, multiplier.
+"""The risk part of RC-MADDPG (docs/algorithm.md, "RC-MADDPG"): moment critics, variance, multiplier.
 
 1. The second-moment TD target (Sobel 1982) learns the true variance of return on a
    small MDP whose moments are solved exactly; broken targets do not (the test has teeth).
@@ -17,8 +17,9 @@ import pytest
 import jax
 import jax.numpy as jnp
 
-from riskmarl import risk
-from riskmarl.maddpg import Config, ConfigError, Trainer
+from riskmarl.algos import risk
+from riskmarl.algos import Config, Trainer
+from riskmarl.errors import ConfigError
 
 GAMMA = 0.95
 
@@ -513,13 +514,13 @@ def _train(cfg: Config):
     tr = Trainer(cfg)
 
     def program(seeds):
-        return tr.train_chunk(jax.vmap(tr.init)(seeds), jnp.int32(0), cfg.total_rounds)
+        return tr.train_chunk(jax.vmap(tr.init)(seeds), jnp.int32(0), tr.total_rounds)
 
     runs, frame, out = jax.jit(program, compiler_options=_FAST_COMPILE)(jnp.arange(cfg.seeds))
     out = {k: np.asarray(v) for k, v in out.items()}
     assert int(frame) == cfg.episodes * 25
     upd = out["updated"]
-    assert upd.sum() == cfg.total_rounds - cfg.warmup // cfg.train_every + 1
+    assert upd.sum() == tr.total_rounds - cfg.warmup // cfg.train_every + 1
     return tr, runs, {k: v[upd] for k, v in out.items()}  # the rounds with an update
 
 
@@ -574,16 +575,17 @@ def test_trainer_gradient_multiplier(gradient_runs, name):
         np.testing.assert_allclose(lam[k], want, rtol=1e-5, atol=1e-9, err_msg=f"update {k}")
         prev = lam[k]
     np.testing.assert_array_equal(np.asarray(runs.lam), lam[-1])
-    # critic kinds per agent: Q_pen, Q, W (target mode) or Q, W (actor mode)
-    kinds = 3 if mode == "target" else 2
-    assert out["critic_loss"].shape == (len(lam), c.seeds, kinds, c.n_agents)
-    assert np.all(np.isfinite(out["critic_loss"]))
+    # the critics of each mode: Q and the variance critic, and the penalised Q in target mode
+    losses = {"q_loss", "moment_loss"} | ({"penalised_loss"} if mode == "target" else set())
+    assert losses == {k for k in out if k.endswith("_loss") and k != "actor_loss"}
+    for name in losses:
+        assert out[name].shape == (len(lam), c.seeds, c.n_agents) and np.all(np.isfinite(out[name]))
 
 
 def test_rollout_estimate_is_the_evaluated_vor():
     """``variance_estimate="rollout"`` measures what ``riskmarl evaluate`` reports as ``vor``:
     two independent estimates of the same policies agree within their sampling error."""
-    from riskmarl.evaluate import simulate_returns, EvalSettings
+    from riskmarl.experiments.evaluate import simulate_returns, EvalSettings
 
     cfg = Config(algo="rc-maddpg", delta=(1.0,), variance_estimate="rollout", rollout_states=96,
                  rollout_samples=16, hidden=16, buffer_size=100, warmup=100)
@@ -654,11 +656,22 @@ def test_trainer_pid_multiplier():
          "--actor-variance step needs --variance-samples >= 2"),
         (dict(algo="rc-maddpg", delta=(1.0,), rollout_samples=1), "--rollout-samples must be >= 2"),
         (dict(algo="rc-maddpg", delta=(1.0,), variance_ema=0.0), r"--variance-ema must be in \(0, 1\]"),
+        # a choice field takes exactly its listed values: a typo is an error, not another default
+        (dict(clip_mode="per_variable"), "unknown --clip-mode 'per_variable'; allowed: per-variable, global"),
+        (dict(schedule="Constant"), "unknown --schedule 'Constant'"),
+        (dict(algo="rc-maddpg", delta=(1.0,), constraint="Actor"), "unknown --constraint 'Actor'"),
+        (dict(task="simple_push"), "unknown --task"),
+        (dict(seeds=2.0), "--seeds must be of type int"),
+        (dict(bootstrap_at_time_limit="yes"), "--bootstrap-at-time-limit must be of type bool"),
+        (dict(gamma="0.9"), "--gamma must be of type float"),
+        (dict(algo="rc-maddpg", delta=0.1), "--delta must be of type"),
+        (dict(train_every=30), "--train-every must divide the episode length 25"),
     ],
 )
 def test_config_validate_rejects(kwargs, message):
-    with pytest.raises(ConfigError, match=message):
-        Config(**kwargs).validate()
+    if "train_every" not in kwargs:  # the cadence needs the environment's episode length
+        with pytest.raises(ConfigError, match=message):
+            Config(**kwargs).validate()
     with pytest.raises(ConfigError, match=message):
         Trainer(Config(**kwargs))  # the trainer validates its configuration
 

@@ -13,9 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from riskmarl.checkpoint import read_meta
+from riskmarl.experiments.files import read_meta
 from riskmarl.cli import main
-from riskmarl.maddpg import Config, Trainer
+from riskmarl.algos import Config, Trainer
 
 TINY = dict(episodes=80, buffer_size=4000, warmup=500, batch_size=64, hidden=16)
 
@@ -28,7 +28,7 @@ def _train_in_memory(cfg: Config, fast_compile: bool = False):
     tr = Trainer(cfg)
     runs = jax.vmap(tr.init)(jnp.arange(cfg.seeds) + cfg.seed)
     step = jax.jit(tr.train_chunk, static_argnums=2, compiler_options=FAST_COMPILE if fast_compile else None)
-    return tr, step(runs, jnp.int32(0), cfg.total_rounds)
+    return tr, step(runs, jnp.int32(0), tr.total_rounds)
 
 
 def test_learns_to_beat_a_random_policy():
@@ -128,6 +128,41 @@ def test_bad_values_exit_2_with_a_message(tmp_path, capsys, extra, message):
     assert not out.exists()
 
 
+def test_a_config_json_read_back_is_validated(tmp_path, trained_run, capsys):
+    """A config.json edited by hand (a typo in a choice field) is refused on --resume and by
+    evaluate with one message, exit 2, nothing changed."""
+    import json
+
+    out, args = trained_run
+    edited = tmp_path / "edited"
+    edited.mkdir()
+    for name in ("config.json", "metrics.csv", "checkpoint.npz"):
+        (edited / name).write_bytes((out / name).read_bytes())
+    saved = json.loads((edited / "config.json").read_text())
+    saved["config"]["clip_mode"] = "per_variable"
+    (edited / "config.json").write_text(json.dumps(saved))
+    before = _snapshot(edited)
+    assert main(["evaluate", str(edited)]) == 2
+    err = capsys.readouterr().err
+    assert "config.json is invalid: unknown --clip-mode 'per_variable'" in err and "Traceback" not in err
+    assert main(args[:-1] + [str(edited), "--resume"]) == 2
+    assert "per_variable" in capsys.readouterr().err
+    assert _snapshot(edited) == before
+
+
+def test_a_bug_keeps_its_traceback(tmp_path, monkeypatch):
+    """Only usage, configuration and checkpoint errors become exit 2: a ValueError from a bug
+    propagates with its traceback."""
+    from riskmarl.experiments import run
+
+    def broken(*args, **kwargs):
+        raise ValueError("a bug")
+
+    monkeypatch.setattr(run, "train", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        main(["train", "--out", str(tmp_path / "x"), "--quiet"])
+
+
 def test_unknown_option_exits_2(tmp_path):
     r = subprocess.run(_cli("train", "--out", tmp_path / "x", "--bogus", "1"), capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr and "--bogus" in (r.stderr + r.stdout)
@@ -222,4 +257,5 @@ def test_finite_horizon_option_trains(constraint):
     tr, (_, _, out) = _train_in_memory(cfg, fast_compile=True)
     assert tr.critic_in == sum(tr.env.obs_dims) + 2 * 5 + 1
     assert np.asarray(out["updated"]).any()
-    assert np.isfinite(np.asarray(out["critic_loss"])).all() and np.isfinite(np.asarray(out["actor_loss"])).all()
+    for name in ("q_loss", "moment_loss", "actor_loss"):
+        assert np.isfinite(np.asarray(out[name])).all(), name

@@ -1,6 +1,6 @@
 """riskmarl: risk-averse multi-agent RL (RC-MADDPG) on MPE Keep-Away, in JAX."""
 
-from riskmarl.keepaway import EnvState, KeepAway
+from riskmarl.envs import KeepAway
 
-__all__ = ["EnvState", "KeepAway"]
-__version__ = "0.1.0"
+__all__ = ["KeepAway"]
+__version__ = "0.2.0"

@@ -13,9 +13,8 @@ from typing import Annotated, Literal, Optional, TypeVar
 
 import tyro
 
-from riskmarl.checkpoint import CheckpointError
-from riskmarl.maddpg import Config, ConfigError
-from riskmarl.training import TrainingDiverged, UsageError
+from riskmarl.algos import Config
+from riskmarl.errors import CheckpointError, TrainingDiverged, UsageError
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3
@@ -39,7 +38,7 @@ def train(
         checkpoint_minutes: minimum time between two checkpoints (one is always written at the end).
         quiet: no progress display.
     """
-    from riskmarl.training import train as run_training
+    from riskmarl.experiments.run import train as run_training
 
     run_training(config, out, resume=resume, chunk_episodes=chunk_episodes,
                  checkpoint_seconds=checkpoint_minutes * 60, quiet=quiet)
@@ -72,8 +71,8 @@ def evaluate(
     """
     import jax
 
-    from riskmarl.evaluate import evaluate_runs, write_eval
-    from riskmarl.training import load_run
+    from riskmarl.experiments.evaluate import evaluate_runs, write_eval
+    from riskmarl.experiments.run import load_run
 
     for name, v in (("episodes", episodes), ("start-states", start_states), ("rollouts", rollouts),
                     ("continuing-steps", continuing_steps)):
@@ -149,8 +148,8 @@ def render(
     """
     import jax
 
-    from riskmarl import render as rd
-    from riskmarl.keepaway import KeepAway
+    from riskmarl.envs import KeepAway
+    from riskmarl.envs import render as rd
 
     key = jax.random.PRNGKey(seed)
     if run_dir is None:
@@ -158,7 +157,7 @@ def render(
         policy, title = rd.random_policy(env), f"random actions, {dynamics}"
         out = out or Path("keepaway_random.gif")
     else:
-        from riskmarl.training import load_run
+        from riskmarl.experiments.run import load_run
 
         trainer, runs, _ = load_run(run_dir)
         if not 0 <= run_index < trainer.cfg.seeds:
@@ -213,15 +212,15 @@ def reproduce(
     checkpoint_minutes: float = 5.0,
     quiet: bool = False,
 ) -> None:
-    """The paper's protocol end to end (SPEC.md section 5): MADDPG, delta, RC-MADDPG, Table 1.
+    """The paper's protocol end to end (docs/algorithm.md, "Protocol"): MADDPG, delta, RC-MADDPG, Table 1.
 
     Resumable: rerun the same command to continue or skip finished work. Every setting
     is recorded in OUT/protocol.json; another setting on the same OUT is refused.
     Presets: ``paper`` = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, constraint both,
     evaluation 1000 episodes and S=200 x K=32, the paper's risk mechanism; ``demo`` = 1,1 x 3
     seeds x 10,000 episodes, constraint actor with the per-step action variance, the Monte
-    Carlo estimate and the normalised multiplier (README), the same evaluation (2.5 minutes on
-    an idle 2-core machine); ``tiny`` = seconds, for tests. Every preset bootstraps at the
+    Carlo estimate and the normalised multiplier (docs/algorithm.md), the same evaluation (a few
+    minutes on a 2-core CPU); ``tiny`` = seconds, for tests. Every preset bootstraps at the
     time limit (the reference's choice) and keeps the time out of the critics' input.
 
     Args:
@@ -235,8 +234,8 @@ def reproduce(
         critic_sees_time: the critics see t/25 (both algorithms).
         variance_critic: RC-MADDPG's variance critic: ``second-moment`` (W - Q^2, the paper's)
             or ``direct`` (Sherstan et al. 2018); every preset uses the paper's.
-        actor_variance: the actor-mode variance term (see train --help and the README):
-            ``action`` (SPEC, the paper preset), ``state`` or ``step`` (demo).
+        actor_variance: the actor-mode variance term (see train --help and docs/algorithm.md):
+            ``action`` (the paper's, the paper preset), ``state`` or ``step`` (demo).
         variance_estimate: the multiplier's Lambda_hat(s0): ``critic`` (paper) or ``rollout`` (demo).
         multiplier: ``gradient`` (paper), ``normalised`` (demo) or ``pid``.
         lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1).
@@ -260,8 +259,8 @@ def reproduce(
     # every protocol setting given on the command line (None = the preset's); first, so locals() = the arguments
     overrides = {k: v for k, v in locals().items()
                  if k not in ("preset", "out", "backend", "ray_address", "memory_gb", "checkpoint_minutes", "quiet")}
-    from riskmarl.report import print_report
-    from riskmarl.reproduce import reproduce as run_protocol
+    from riskmarl.experiments.report import print_report
+    from riskmarl.experiments.reproduce import reproduce as run_protocol
 
     report = run_protocol(out, preset, overrides, backend=backend, ray_address=ray_address,
                           memory_gb=memory_gb, checkpoint_minutes=checkpoint_minutes, quiet=quiet)
@@ -274,7 +273,7 @@ def report(out: tyro.conf.Positional[Path]) -> None:
     Args:
         out: a directory written by ``riskmarl reproduce``.
     """
-    from riskmarl.report import print_report, write_report
+    from riskmarl.experiments.report import print_report, write_report
 
     print_report(write_report(out))
 
@@ -298,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="riskmarl", args=argv,
                                              description=__doc__.split("\n\n")[0])
-    except (UsageError, ConfigError, CheckpointError, ValueError) as e:
+    except (UsageError, CheckpointError) as e:  # ConfigError is a UsageError; a bug keeps its traceback
         print(f"riskmarl: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except TrainingDiverged as e:

@@ -21,8 +21,6 @@ import math
 import jax
 import jax.numpy as jnp
 
-from riskmarl import kernels
-
 ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))  # Threefry-2x32 (Salmon et al. 2011)
 KEY_PARITY = 0x1BD11BDA
 
@@ -123,12 +121,8 @@ def uniform(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
 
 
 def gumbel(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
-    """Standard Gumbel noise, -log(-log u): drawn by a native kernel where it applies
-    (riskmarl.kernels.gumbel: the same u, logarithms within float32 rounding of XLA's)."""
-    raw = _key_data(key)
-    if kernels.gumbel_applies(raw, dtype):
-        return kernels.gumbel(raw, math.prod(shape)).reshape(shape)
-    return -jnp.log(-jnp.log(uniform(raw, shape, dtype)))
+    """Standard Gumbel noise, -log(-log u)."""
+    return -jnp.log(-jnp.log(uniform(key, shape, dtype)))
 
 
 def normal(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:

@@ -1,0 +1,72 @@
+"""The exact matrix products of one update round, from the network shapes alone.
+
+``update_matmuls(trainer)`` lists every product of ``Trainer.update`` of every agent as
+(kind, rows, k, n): forward passes, weight gradients where parameters are trained and input
+gradients where something upstream is differentiated. ``tests/test_cost_model.py`` checks
+the count against the products JAX traces; ``train_throughput.py`` turns it into the
+round's FLOPs and its FLOP floor.
+"""
+
+from __future__ import annotations
+
+
+def mlp_matmuls(sizes: tuple[int, ...], batch: int, weight_grad: bool = False, input_grad: bool = False) -> list:
+    """The products of an MLP's forward pass over ``batch`` rows and of its backward pass:
+    forward x @ W is ("forward", batch, in, out); the backward pass has weight gradients
+    x^T @ dy ("weight_grad", batch, in, out) if ``weight_grad``, and input gradients dy @ W^T
+    ("input_grad", batch, in, out) of every layer but the first whenever anything is
+    differentiated, and of the first if ``input_grad``."""
+    layers = list(zip(sizes[:-1], sizes[1:]))
+    out = [("forward", batch, k, n) for k, n in layers]
+    if weight_grad:
+        out += [("weight_grad", batch, k, n) for k, n in layers]
+    if weight_grad or input_grad:
+        out += [("input_grad", batch, k, n) for k, n in layers[0 if input_grad else 1 :]]
+    return out
+
+
+def matmul_flops(matmuls: list) -> int:
+    """FLOPs of (kind, rows, k, n) products, 2 per multiply-add."""
+    return sum(2 * rows * k * n for _, rows, k, n in matmuls)
+
+
+def update_matmuls(trainer) -> list:
+    """Every matrix product of one update of every agent (``Trainer.update``)."""
+    c = trainer.cfg
+    B, K, A, C = c.batch_size, c.variance_samples, c.n_agents, len(trainer.critic_names)
+    H, D = trainer.critic_sizes[1], trainer.action_dim
+
+    def actors(batch, **kw):
+        return [m for s in trainer.actor_sizes for m in mlp_matmuls(s, batch, **kw)]
+
+    def critics(n, batch, **kw):
+        return n * mlp_matmuls(trainer.critic_sizes, batch, **kw)
+
+    total = actors(B) + critics(C * A, B)  # target actions and target critics
+    total += critics(C * A, B, weight_grad=True)  # critic regression
+    total += actors(B, weight_grad=True)  # actor forward + backward
+    # critics in the actor loss, differentiated down to the own action: the input's first-layer
+    # product once, then per sample the own action's rows and the layers above
+    scored = 2 if trainer.actor_uses_moment else 1
+    total += scored * A * [("forward", B, trainer.critic_in, H)]
+    own = [("forward", B, D, H), ("input_grad", B, D, H)]
+    total += scored * trainer.own_samples * A * (own + mlp_matmuls(trainer.critic_sizes[1:], B, input_grad=True))
+    if c.other_actions == "current":
+        total += actors(B)
+    if c.risk:
+        if c.variance_critic == "direct":
+            total += critics(A, B)  # Q(x, a) in the TD error
+        # Lambda(x) from K sampled joint actions: the actors run once (the samples share their
+        # outputs), the Q and variance critics once per sample
+        if trainer.penalised:
+            total += actors(B) + critics(2 * A * K, B)  # in the penalised target
+        if c.variance_estimate == "rollout":  # Lambda_hat(s0): one actor pass per rollout step
+            total += trainer.T * actors(c.rollout_states * c.rollout_samples)
+        else:
+            total += actors(c.start_states) + critics(2 * A * K, c.start_states)
+    return total
+
+
+def update_flops(trainer) -> int:
+    """Matmul FLOPs of one update of every agent (2 per multiply-add), exactly."""
+    return matmul_flops(update_matmuls(trainer))

@@ -1,0 +1,233 @@
+"""The training configuration: one dataclass, a docstring per field, validated before use.
+
+Defaults are the openai/maddpg reference (docs/algorithm.md, "MADDPG") and the paper's
+RC-MADDPG (docs/algorithm.md, "RC-MADDPG"); every field is a flag of ``riskmarl train``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Literal
+
+import numpy as np
+
+from riskmarl.errors import ConfigError
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """One training run (all its seeds). Defaults are the openai/maddpg reference and the paper."""
+
+    algo: Literal["maddpg", "rc-maddpg"] = "maddpg"
+    """``maddpg`` (risk-neutral) or ``rc-maddpg`` (variance-of-return constrained, the paper)."""
+    task: Literal["keepaway"] = "keepaway"
+    """The environment (``riskmarl.envs.TASKS``): ``keepaway``, MPE's simple_push."""
+    adversaries: int = 1
+    """N, the number of adversaries (>= 1)."""
+    good: int = 1
+    """M, the number of good agents (>= 1)."""
+    dynamics: Literal["classic", "mpe2"] = "classic"
+    """Environment physics: ``classic`` (openai MPE, the paper's) or ``mpe2`` (Farama)."""
+    action_head: Literal["gumbel", "gaussian"] = "gumbel"
+    """``gumbel``: 5 logits, soft Gumbel-softmax samples (reference). ``gaussian``: tanh-bounded
+    deterministic actor in [0,1]^5 plus Gaussian noise (continuous actions; use with mpe2)."""
+    episodes: int = 60_000
+    """Training episodes per seed; episodes x the episode length must be a multiple of train_every."""
+    seed: int = 0
+    """Seed of the first run; the runs use seed, seed+1, ..."""
+    seeds: int = 1
+    """Independent runs trained together in one program (vmapped)."""
+    gamma: float = 0.95
+    """Discount factor."""
+    lr_critic: float = 1e-2
+    """Adam step size of the critics (the fastest timescale)."""
+    lr_actor: float | None = None
+    """Adam step size of the actors; default 1e-2 for maddpg (reference), 5e-3 for rc-maddpg (authors)."""
+    tau: float = 0.01
+    """Soft target update rate, applied after every update."""
+    batch_size: int = 1024
+    """Transitions per update (all agents use the same sampled indices)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions (stored as compact physical states)."""
+    warmup: int = 25_600
+    """Frames collected before the first update (batch_size * 25 in the reference)."""
+    train_every: int = 100
+    """Frames between two updates of every agent."""
+    hidden: int = 64
+    """Width of the two hidden layers of every actor and critic."""
+    grad_clip: float = 0.5
+    """Gradient norm clip (0 disables)."""
+    clip_mode: Literal["per-variable", "global"] = "per-variable"
+    """``per-variable``: each weight/bias clipped alone (openai); ``global``: one norm per network."""
+    logit_reg: float = 1e-3
+    """Weight of mean(logits^2) in the actor loss (reference)."""
+    other_actions: Literal["replay", "current"] = "replay"
+    """Other agents' actions in the actor loss: from the replay batch (reference) or sampled
+    from their current policies."""
+    bootstrap_at_time_limit: bool = True
+    """Bootstrap through the 25-step time limit as the reference does (critics then estimate an
+    episode that continues). False masks the bootstrap at step 25 (finite-horizon return)."""
+    critic_sees_time: bool = False
+    """Append the normalised step t/25 to the centralised critics' input (actors never see it)."""
+    exploration_std: float = 0.1
+    """Std of the Gaussian exploration noise (gaussian head only)."""
+    constraint: Literal["target", "actor"] = "target"
+    """Where the variance constraint acts (rc-maddpg): ``target`` = Algorithm 1 line 9, penalty in
+    the actor's critic target; ``actor`` = mean-variance term in the actor loss (a heuristic)."""
+    variance_critic: Literal["second-moment", "direct"] = "second-moment"
+    """``second-moment``: a critic of W = E[R^2 | x, a], variance W - Q^2 (the paper, Sobel's
+    equation). ``direct``: a critic of Var[R | x, a] trained on the squared TD error
+    (Sherstan et al. 2018; beyond the paper), which avoids the cancellation in W - Q^2."""
+    actor_variance: Literal["action", "state", "step"] = "action"
+    """``actor`` mode's variance term: ``action`` = W(x, a) - Q(x, a)^2 at the policy's one sampled
+    action (docs/algorithm.md, "RC-MADDPG", literal); ``state`` = Lambda(x) of eq. 1 over ``variance_samples``
+    reparameterised samples of the agent's own action; ``step`` = Var_k Q(x, a_k) over those
+    samples alone, the variance one step of the agent's own noise adds (in Keep-Away, deterministic
+    given the joint action, these terms sum to the return's variance; no variance critic enters).
+    Averaged over the agent's own noise the ``action`` form is Lambda(x) - Var_a Q(x, a): it leaves
+    out, and so rewards, the variance the agent's own randomness causes (``state`` and ``step``
+    are beyond the paper)."""
+    delta: tuple[float, ...] = ()
+    """Variance bound delta_i: one value for every agent, or one per agent in world order."""
+    lr_lambda: float = 1e-3
+    """Step size b of the Lagrange multiplier (the slowest timescale)."""
+    variance_ema: float = 1.0
+    """EMA rate of Lambda_hat(s0) before the ``gradient`` or ``normalised`` multiplier sees it
+    (seeded by the first estimate; 1 = none, the paper). A Monte Carlo estimate from a few
+    start states is heavy-tailed, and the clipped ``normalised`` error would be biased by it."""
+    lambda_init: float = 0.0
+    """Initial multiplier."""
+    lambda_max: float = 100.0
+    """Upper end of the multiplier's projection interval [0, lambda_max]."""
+    multiplier: Literal["gradient", "normalised", "pid"] = "gradient"
+    """Multiplier update: ``gradient`` = projected gradient ascent on Lambda_hat - delta (paper);
+    ``normalised`` = the same on (Lambda_hat - delta) / delta clipped to [-1, 1], so lambda moves
+    at most lr_lambda per update whatever the variance's scale; ``pid`` = PID Lagrangian
+    (Stooke et al. 2020)."""
+    pid_kp: float = 1.0
+    """PID: proportional gain."""
+    pid_ki: float = 1e-3
+    """PID: integral gain."""
+    pid_kd: float = 1.0
+    """PID: derivative gain."""
+    pid_ema: float = 0.05
+    """PID: EMA rate of the error and of the variance estimate."""
+    pid_delay: int = 10
+    """PID: updates between the two variance values whose difference is the derivative."""
+    variance_estimate: Literal["critic", "rollout"] = "critic"
+    """The multiplier's Lambda_hat(s0): ``critic`` = the critics' estimate at fresh start states
+    (the paper); ``rollout`` = Monte Carlo, the variance of the discounted 25-step return over
+    ``rollout_samples`` rollouts of the current policies from each of ``rollout_states`` fresh
+    start states: the evaluated ``vor`` itself, unbiased (beyond the paper)."""
+    start_states: int = 128
+    """Fresh start states averaged in the critics' estimate Lambda_hat(s0)."""
+    rollout_states: int = 16
+    """Fresh start states of the ``rollout`` estimate of Lambda_hat(s0)."""
+    rollout_samples: int = 8
+    """Rollouts per start state in the ``rollout`` estimate of Lambda_hat(s0) (>= 2)."""
+    variance_samples: int = 4
+    """Sampled joint actions K per state in the variance estimate of a stochastic policy."""
+    schedule: Literal["constant", "decay"] = "constant"
+    """Step sizes: constant (default) or a_n = a_0 / (1 + n / decay_updates)^p with p = 0.6
+    (critic), 0.8 (actor), 1.0 (multiplier), which satisfies the two-timescale conditions."""
+    decay_updates: int = 1000
+    """Updates after which a decaying step size has fallen by 2^p."""
+
+    @property
+    def actor_lr(self) -> float:
+        if self.lr_actor is not None:
+            return self.lr_actor
+        return 1e-2 if self.algo == "maddpg" else 5e-3
+
+    @property
+    def n_agents(self) -> int:
+        return self.adversaries + self.good
+
+    @property
+    def risk(self) -> bool:
+        return self.algo == "rc-maddpg"
+
+    def deltas(self) -> np.ndarray:
+        d = np.asarray(self.delta, np.float64)
+        return np.broadcast_to(d, (self.n_agents,)) if d.size == 1 else d
+
+
+    def validate(self) -> "Config":
+        """Check every field's type and range; raise ConfigError naming the first bad one and
+        what is allowed. Choice fields accept exactly their listed values."""
+        hints = typing.get_type_hints(Config)
+        for f in dataclasses.fields(self):
+            _check_type(f.name, getattr(self, f.name), hints[f.name])
+
+        def need(ok, msg):
+            if not ok:
+                raise ConfigError(msg)
+
+        for name in ("adversaries", "good", "episodes", "seeds", "batch_size", "buffer_size",
+                     "train_every", "hidden", "start_states", "variance_samples", "pid_delay",
+                     "decay_updates", "rollout_states", "rollout_samples"):
+            need(getattr(self, name) >= 1, f"{_flag(name)} must be an integer >= 1, got {getattr(self, name)!r}")
+        need(self.seed >= 0, f"--seed must be >= 0, got {self.seed}")
+        need(self.rollout_samples >= 2, f"--rollout-samples must be >= 2 (a variance needs two rollouts), got {self.rollout_samples}")
+        need(self.actor_variance == "action" or self.variance_samples >= 2,
+             f"--actor-variance {self.actor_variance} needs --variance-samples >= 2, got {self.variance_samples}")
+        need(self.warmup >= 0, f"--warmup must be >= 0, got {self.warmup}")
+        need(self.warmup <= self.buffer_size, f"--warmup ({self.warmup}) cannot exceed --buffer-size ({self.buffer_size})")
+        need(0.0 <= self.gamma < 1.0, f"--gamma must be in [0, 1), got {self.gamma}")
+        need(0.0 < self.tau <= 1.0, f"--tau must be in (0, 1], got {self.tau}")
+        for name in ("lr_critic", "lr_lambda"):
+            need(getattr(self, name) > 0, f"{_flag(name)} must be > 0, got {getattr(self, name)}")
+        need(self.actor_lr > 0, f"--lr-actor must be > 0, got {self.lr_actor}")
+        for name in ("grad_clip", "exploration_std", "logit_reg", "pid_kp", "pid_ki", "pid_kd"):
+            need(getattr(self, name) >= 0, f"{_flag(name)} must be >= 0, got {getattr(self, name)}")
+        need(self.lambda_max > 0, f"--lambda-max must be > 0, got {self.lambda_max}")
+        need(0 <= self.lambda_init <= self.lambda_max,
+             f"--lambda-init must be in [0, lambda-max={self.lambda_max}], got {self.lambda_init}")
+        need(0 < self.pid_ema <= 1, f"--pid-ema must be in (0, 1], got {self.pid_ema}")
+        need(0 < self.variance_ema <= 1, f"--variance-ema must be in (0, 1], got {self.variance_ema}")
+        if self.risk:
+            d = np.asarray(self.delta, np.float64)
+            need(d.size in (1, self.n_agents),
+                 f"--delta needs 1 value or {self.n_agents} (one per agent, adversaries first), got {d.size}")
+            need(bool(np.all(np.isfinite(d))) and bool(np.all(d >= 0)), f"--delta must be >= 0, got {list(self.delta)}")
+        else:
+            need(len(self.delta) == 0, "--delta is only used with --algo rc-maddpg")
+        return self
+
+    def check_cadence(self, episode_steps: int) -> None:
+        """Raise ConfigError unless rounds of ``train_every`` frames tile episodes of
+        ``episode_steps`` frames and the run's length (the environment's episode length)."""
+        if not (self.train_every % episode_steps == 0 or episode_steps % self.train_every == 0):
+            raise ConfigError(f"--train-every must divide the episode length {episode_steps} or be a multiple "
+                              f"of it, got {self.train_every}")
+        if (self.episodes * episode_steps) % self.train_every:
+            raise ConfigError(f"--episodes x {episode_steps} (the episode length) must be a multiple of "
+                              f"--train-every ({self.train_every}); got {self.episodes} episodes")
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _check_type(name: str, value, hint) -> None:
+    """Raise ConfigError unless ``value`` is of the field's annotated type: a Literal's listed
+    values, bool, int (not bool), float (int accepted), an optional float, a tuple of floats."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    number = (int, float, np.integer, np.floating)
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(f"unknown {_flag(name)} {value!r}; allowed: {', '.join(map(str, args))}")
+        return
+    if hint is bool:
+        ok = isinstance(value, (bool, np.bool_))
+    elif hint is int:
+        ok = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    elif hint is float:
+        ok = isinstance(value, number) and not isinstance(value, (bool, np.bool_))
+    elif args and type(None) in args:  # float | None
+        ok = value is None or (isinstance(value, number) and not isinstance(value, bool))
+    else:  # tuple[float, ...]
+        ok = isinstance(value, tuple) and all(isinstance(v, number) and not isinstance(v, bool) for v in value)
+    if not ok:
+        raise ConfigError(f"{_flag(name)} must be of type {getattr(hint, '__name__', hint)}, got {value!r}")

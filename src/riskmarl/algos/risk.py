@@ -1,0 +1,158 @@
+"""The risk part of RC-MADDPG: moment critics, variance of return, Lagrange multiplier.
+
+Each function is one equation; its docstring names where it comes from. Conventions:
+rewards (MPE), not costs, so the penalty is subtracted where the paper adds it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+
+def q_target(r, q_next, gamma, mask):
+    """TD target of the first moment: y = r + gamma * Q'(x', a') (Algorithm 1 line 9, lambda = 0)."""
+    return r + gamma * mask * q_next
+
+
+def second_moment_target(r, q_next, w_next, gamma, mask):
+    """TD target of the second moment W ~ E[R^2 | x, a] (Sobel 1982; Tamar et al. 2016).
+
+    y^W = r^2 + 2 gamma r Q'(x', a') + gamma^2 W'(x', a'); ``mask`` is 0 where the
+    return ends (no bootstrap), 1 otherwise.
+    """
+    return r**2 + mask * (2.0 * gamma * r * q_next + gamma**2 * w_next)
+
+
+def variance_of_return(w, q):
+    """Lambda = U - V^2 (paper eq. 1), with W standing for U = E[R^2] and Q for V.
+
+    Inputs carry the sampled joint actions on axis 0: with stochastic policies the
+    state's variance is mean_k W(x, a_k) - (mean_k Q(x, a_k))^2. Not clamped: it can be
+    negative while the critics learn.
+    """
+    return jnp.mean(w, axis=0) - jnp.mean(q, axis=0) ** 2
+
+
+VARIANCE_DDOF = 1  # unbiased sample variances wherever a variance of returns is measured
+
+
+def monte_carlo_vor(returns):
+    """E_s0[Var(R | s0)] from sampled returns (..., S0, K, A): the per-start-state variance over
+    the K rollouts (unbiased) averaged over the start states, (..., A). docs/algorithm.md, "Metrics"
+    ``vor``; a NumPy array (evaluation, float64) or a JAX array (training) alike."""
+    return returns.var(axis=-2, ddof=VARIANCE_DDOF).mean(axis=-2)
+
+
+def direct_variance_target(r, q, q_next, var_next, gamma, mask):
+    """TD target of a critic of Var[R | x, a] itself (Sherstan et al. 2018), beyond the paper.
+
+    y^Var = delta^2 + gamma^2 Var'(x', a') with the TD error delta = r + gamma Q'(x', a') - Q(x, a).
+    It learns the variance directly instead of as W - Q^2, a small difference of two
+    large, separately learned numbers when |Q| is large and the variance is small.
+    """
+    td = r + gamma * mask * q_next - q
+    return td**2 + mask * gamma**2 * var_next
+
+
+def direct_state_variance(var, q):
+    """Lambda(x) from a direct variance critic (law of total variance over K sampled joint
+    actions on axis 0): mean_k Var(x, a_k) + variance over k of Q(x, a_k)."""
+    return jnp.mean(var, axis=0) + jnp.var(q, axis=0)
+
+
+def action_variance(q):
+    """Var_k Q(x, a_k) over K sampled actions on axis 0 (unbiased): the variance one step of
+    action noise adds to the return.
+
+    Where transitions and rewards are deterministic given the joint action (Keep-Away),
+    R - V(s0) = sum_t gamma^t (Q(x_t, a_t) - V(x_t)) is a sum of martingale differences, so
+    Var(R | s0) = E[sum_t gamma^(2t) Var_a Q(x_t, a)] exactly: the return's variance is these
+    per-step terms along the trajectory, with no variance critic (beyond the paper).
+    """
+    return jnp.var(q, axis=0, ddof=VARIANCE_DDOF)
+
+
+def penalised_reward(r, lam, variance, delta):
+    """Reward of the actor's critic in ``target`` mode (Algorithm 1 line 9, eq. 4).
+
+    The paper's cost c + lambda (Lambda(s) - delta) in reward convention.
+    """
+    return r - lam * (variance - delta)
+
+
+def mean_variance_actor_loss(q, variance, lam):
+    """``actor`` mode: -Q + lambda Lambda, the Lagrangian of eq. 4 at the replay state, with
+    Lambda = W - Q^2 at the sampled action (docs/algorithm.md, "RC-MADDPG") or Lambda(x) of eq. 1 over
+    several samples of the agent's own action (``actor_variance="state"``).
+
+    A heuristic gradient: it differentiates the variance at replay states instead of
+    Lambda(s0), and drops the 2 gamma r grad V(s') term.
+    """
+    return -q + lam * variance
+
+
+def lagrange_update(lam, variance_s0, delta, step, lam_max):
+    """Projected gradient ascent on the multiplier (eq. 4; Algorithm 1 line 12).
+
+    lambda <- clip(lambda + b (Lambda_hat(s0) - delta), 0, lambda_max).
+    """
+    return jnp.clip(lam + step * (variance_s0 - delta), 0.0, lam_max)
+
+
+def seeded_ema(average, value, rate, first):
+    """Exponential moving average (1 - rate) average + rate value, seeded by the first value
+    (``first``), so that no zero start biases it: the multiplier's smoothed estimate and the
+    PID Lagrangian's EMA of it."""
+    return jnp.where(first, value, (1.0 - rate) * average + rate * value)
+
+
+def relative_violation(variance_s0, delta):
+    """(Lambda_hat(s0) - delta) / delta clipped to [-1, 1] (+-1 by sign where delta = 0): the
+    error of ``multiplier="normalised"``, beyond the paper.
+
+    The paper's step b (Lambda_hat - delta) has the units of the variance, so one b cannot
+    serve agents whose variances differ tenfold, and a random policy's variance (tens of
+    times a trained one's) winds the multiplier up before anything is learned. Relative
+    and bounded, the error moves lambda by at most b per update, for every agent alike.
+    """
+    safe = jnp.where(delta > 0, delta, 1.0)
+    return jnp.where(delta > 0, jnp.clip((variance_s0 - delta) / safe, -1.0, 1.0), jnp.sign(variance_s0 - delta))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class PIDState:
+    integral: jax.Array  # (A,)
+    error_ema: jax.Array  # (A,)
+    variance_ema: jax.Array  # (A,)
+    variance_history: jax.Array  # (delay, A) past values of variance_ema, oldest first
+    count: jax.Array  # () int32, updates so far
+
+
+def pid_init(n_agents: int, delay: int, dtype, lam_init: float = 0.0) -> PIDState:
+    """The integral starts at the initial multiplier (as in Stooke et al.'s code)."""
+    z = jnp.zeros((n_agents,), dtype)
+    return PIDState(jnp.full((n_agents,), lam_init, dtype), z, z, jnp.zeros((delay, n_agents), dtype),
+                    jnp.zeros((), jnp.int32))
+
+
+def pid_lagrange_update(pid: PIDState, variance_s0, delta, kp, ki, kd, ema, lam_max):
+    """PID Lagrangian (Stooke, Achiam, Abbeel, ICML 2020, Algorithm 2).
+
+    lambda = clip(Kp P + I + Kd D, 0, lambda_max) with I <- max(0, I + Ki err),
+    P = EMA of err, D = max(0, EMA(Lambda_hat) - its value ``delay`` updates ago).
+    """
+    err = variance_s0 - delta
+    integral = jnp.maximum(0.0, pid.integral + ki * err)
+    error_ema = (1.0 - ema) * pid.error_ema + ema * err
+    # the first estimate seeds the EMA and its history, so a constant estimate has no derivative
+    first = pid.count == 0
+    variance_ema = seeded_ema(pid.variance_ema, variance_s0, ema, first)
+    past = jnp.where(first, jnp.broadcast_to(variance_ema, pid.variance_history.shape), pid.variance_history)
+    derivative = jnp.maximum(0.0, variance_ema - past[0])
+    history = jnp.concatenate([past[1:], variance_ema[None]], axis=0)
+    lam = jnp.clip(kp * error_ema + integral + kd * derivative, 0.0, lam_max)
+    return lam, PIDState(integral, error_ema, variance_ema, history, pid.count + 1)

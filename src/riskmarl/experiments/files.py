@@ -1,0 +1,91 @@
+"""Atomic files: pytrees as plain ``.npz`` (no pickle), JSON and CSV via temp file + rename."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from riskmarl.errors import CheckpointError
+
+
+def _atomic(path: Path, write) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_json(path: Path, obj: Any) -> None:
+    _atomic(path, lambda f: f.write((json.dumps(obj, indent=2, sort_keys=False) + "\n").encode()))
+
+
+def write_text(path: Path, text: str) -> None:
+    _atomic(path, lambda f: f.write(text.encode()))
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    _atomic(path, lambda f: np.savez(f, **arrays))
+
+
+def save_pytree(path: Path, tree: Any, meta: dict) -> None:
+    """Every leaf as ``leaf_00000``.. in order, plus ``meta`` as a JSON string."""
+    leaves = jax.tree_util.tree_leaves(tree)
+    arrays = {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(leaves)}
+    arrays["meta"] = np.array(json.dumps(meta))
+    write_npz(path, arrays)
+
+
+def read_meta(path: Path) -> dict:
+    """The ``meta`` of a file written by :func:`save_pytree`, without loading its arrays."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return json.loads(str(data["meta"]))
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"checkpoint {path} is unreadable or corrupt ({type(e).__name__}: {e})") from None
+
+
+def load_pytree(path: Path, template: Any) -> tuple[Any, dict]:
+    """Restore a pytree saved by :func:`save_pytree` into the structure of ``template``
+    (arrays or ShapeDtypeStructs), checking every shape and dtype."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint at {path}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            leaves_t, treedef = jax.tree_util.tree_flatten(template)
+            names = sorted(k for k in data.files if k.startswith("leaf_"))
+            if len(names) != len(leaves_t):
+                raise CheckpointError(
+                    f"checkpoint {path} holds {len(names)} arrays, this configuration needs {len(leaves_t)}"
+                )
+            leaves = []
+            for name, t in zip(names, leaves_t):
+                x = data[name]
+                if x.shape != tuple(t.shape) or x.dtype != np.dtype(t.dtype):
+                    raise CheckpointError(
+                        f"checkpoint {path}: array {name} is {x.dtype}{list(x.shape)}, "
+                        f"this configuration needs {np.dtype(t.dtype)}{list(t.shape)}"
+                    )
+                leaves.append(x)
+    except CheckpointError:
+        raise
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"checkpoint {path} is unreadable or corrupt ({type(e).__name__}: {e})") from None
+    return jax.tree_util.tree_unflatten(treedef, leaves), meta

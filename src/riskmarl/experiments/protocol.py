@@ -1,0 +1,179 @@
+"""The paper's protocol as data: its settings (``Protocol``), the presets, and the names of
+a reproduction's files and folders (docs/algorithm.md, "Protocol").
+
+A reproduction's directory holds ``protocol.json`` and per scenario ``NvM/`` with one folder
+per algorithm (``stage_name``) and ``delta.json``; :mod:`riskmarl.experiments.reproduce`
+runs it and :mod:`riskmarl.experiments.report` reads it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Literal
+
+from riskmarl.algos import Config, Trainer
+from riskmarl.errors import UsageError
+from riskmarl.experiments.evaluate import EvalSettings
+
+PROTOCOL_JSON = "protocol.json"
+DELTA_JSON = "delta.json"
+CONSTRAINT_MODES = ("target", "actor")
+Constraint = Literal["target", "actor", "both"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """Every setting that decides a reproduction's numbers (``protocol.json``'s ``settings``)."""
+
+    scenarios: tuple[tuple[int, int], ...]
+    """(N adversaries, M good agents) of every scenario."""
+    seeds: int
+    """Training seeds 0..seeds-1 per scenario and algorithm (RC-MADDPG uses the same seeds)."""
+    episodes: int
+    """Training episodes per seed, for MADDPG and RC-MADDPG alike."""
+    constraint: Constraint
+    """RC-MADDPG's constraint mode: ``target``, ``actor`` or ``both`` (one run of each)."""
+    bootstrap_at_time_limit: bool
+    """Config.bootstrap_at_time_limit of both algorithms."""
+    critic_sees_time: bool
+    """Config.critic_sees_time of both algorithms."""
+    training: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Further Config fields of both algorithms (the rest are Config's defaults: the paper's)."""
+    eval_episodes: int = 1000
+    """Evaluation episodes per seed (return_mean, return_var_total)."""
+    eval_start_states: int = 200
+    """Start states S of ``vor``."""
+    eval_rollouts: int = 32
+    """Rollouts K per start state of ``vor``."""
+    eval_continuing_steps: int = 200
+    """Length of the ``vor_continuing`` rollouts."""
+    eval_seed: int = 12345
+    """Seed of the evaluation key (the same for every algorithm: common start states)."""
+    chunk_episodes: int = 400
+    """Episodes per metrics row (the resolution of the learning curves)."""
+
+    @property
+    def modes(self) -> tuple[str, ...]:
+        return CONSTRAINT_MODES if self.constraint == "both" else (self.constraint,)
+
+    def config(self, scenario: tuple[int, int], algo: str, mode: str = "target", delta=()) -> Config:
+        """The Config of all seeds of one (scenario, algorithm)."""
+        n, m = scenario
+        return Config(
+            algo=algo, adversaries=n, good=m, episodes=self.episodes, seed=0, seeds=self.seeds,
+            bootstrap_at_time_limit=self.bootstrap_at_time_limit, critic_sees_time=self.critic_sees_time,
+            constraint=mode, delta=tuple(delta), **self.training,
+        )
+
+    def eval_settings(self) -> dict:
+        """Keyword arguments of ``evaluate_runs`` (the fields of EvalSettings)."""
+        return {"episodes": self.eval_episodes, "start_states": self.eval_start_states,
+                "rollouts": self.eval_rollouts, "continuing_steps": self.eval_continuing_steps}
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["scenarios"] = [list(s) for s in self.scenarios]
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Protocol":
+        return cls(**{**d, "scenarios": tuple(tuple(s) for s in d["scenarios"])})
+
+    def validate(self) -> "Protocol":
+        """Raise UsageError for a bad setting, before anything is written."""
+        if not self.scenarios:
+            raise UsageError("--scenarios needs at least one N,M")
+        unknown = set(self.training) - {f.name for f in dataclasses.fields(Config)}
+        if unknown:
+            raise UsageError(f"unknown training settings: {', '.join(sorted(unknown))}")
+        if self.constraint not in CONSTRAINT_MODES + ("both",):
+            raise UsageError(f"--constraint must be target, actor or both, got {self.constraint!r}")
+        for s in self.scenarios:
+            trainer = Trainer(self.config(s, "maddpg"))
+            for mode in self.modes:
+                Trainer(self.config(s, "rc-maddpg", mode, (0.0,)))
+            EvalSettings(**self.eval_settings()).validate(trainer.T)
+            train_every = trainer.cfg.train_every
+            if self.chunk_episodes < 1 or (self.chunk_episodes * trainer.T) % train_every:
+                raise UsageError(f"chunk_episodes x {trainer.T} (the episode length) must be a positive multiple "
+                                 f"of train_every ({train_every}), got {self.chunk_episodes}")
+        return self
+
+
+# RC-MADDPG's risk part as the demo runs it (each field documented in maddpg.Config)
+DEMO_RISK = {"actor_variance": "step", "variance_estimate": "rollout", "multiplier": "normalised",
+             "lr_lambda": 0.1, "variance_ema": 0.05, "variance_critic": "direct"}
+
+PRESETS: dict[str, Protocol] = {
+    # docs/algorithm.md, "Protocol" as written; the reference's time-limit bootstrap (docs/environment.md).
+    "paper": Protocol(
+        scenarios=((1, 1), (1, 2), (2, 1), (2, 2)), seeds=30, episodes=60_000, constraint="both",
+        bootstrap_at_time_limit=True, critic_sees_time=False,
+    ),
+    # 1v1 with 1/6 of the paper's training, and the RC-MADDPG variant beyond the paper
+    # (docs/algorithm.md, "Beyond the paper"): the actor's own-noise variance term, the
+    # Monte Carlo estimate of Lambda_hat(s0), the normalised multiplier.
+    "demo": Protocol(
+        scenarios=((1, 1),), seeds=3, episodes=10_000, constraint="actor",
+        bootstrap_at_time_limit=True, critic_sees_time=False, chunk_episodes=200,
+        training=DEMO_RISK,
+    ),
+    # For tests and smoke runs: seconds, not learning.
+    "tiny": Protocol(
+        scenarios=((1, 1),), seeds=2, episodes=60, constraint="target",
+        bootstrap_at_time_limit=True, critic_sees_time=False,
+        training={"buffer_size": 2000, "warmup": 400, "batch_size": 32, "hidden": 16, "train_every": 25},
+        eval_episodes=8, eval_start_states=4, eval_rollouts=4, eval_continuing_steps=50, chunk_episodes=20,
+    ),
+}
+
+# Overrides that go into Protocol.training rather than a Protocol field of their own.
+TRAINING_OVERRIDES = ("buffer_size", "warmup", "batch_size", "hidden", "train_every", "variance_critic",
+                      "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema")
+
+
+def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
+    """The preset with the given overrides (None = keep the preset's value) applied."""
+    if preset not in PRESETS:
+        raise UsageError(f"unknown preset {preset!r}; allowed: {', '.join(PRESETS)}")
+    base = PRESETS[preset]
+    given = {k: v for k, v in overrides.items() if v is not None}
+    training = {**base.training, **{k: given.pop(k) for k in TRAINING_OVERRIDES if k in given}}
+    if "scenarios" in given:
+        given["scenarios"] = tuple(parse_scenario(s) for s in given["scenarios"])
+    fields = {f.name for f in dataclasses.fields(Protocol)}
+    unknown = set(given) - fields
+    if unknown:
+        raise UsageError(f"unknown settings: {', '.join(sorted(unknown))}")
+    return dataclasses.replace(base, training=training, **given).validate()
+
+
+def parse_scenario(text) -> tuple[int, int]:
+    """``"2,1"`` (or a pair) -> (2, 1): N adversaries, M good agents."""
+    parts = text.split(",") if isinstance(text, str) else list(text)
+    try:
+        n, m = (int(p) for p in parts)
+    except ValueError:
+        raise UsageError(f"a scenario is N,M (adversaries,good agents), e.g. 1,2; got {text!r}") from None
+    if n < 1 or m < 1:
+        raise UsageError(f"a scenario needs N >= 1 and M >= 1, got {text!r}")
+    return n, m
+
+
+# ---------------------------------------------------------------------- layout
+def scenario_name(scenario) -> str:
+    return f"{scenario[0]}v{scenario[1]}"
+
+
+def stage_name(algo: str, mode: str | None = None) -> str:
+    """``maddpg`` or ``rc-maddpg-<mode>``: the folder of one algorithm in a scenario."""
+    return algo if algo == "maddpg" else f"{algo}-{mode}"
+
+
+def stages(protocol: Protocol) -> list[tuple[str, str | None]]:
+    """(algo, mode) of every algorithm the protocol trains, MADDPG first."""
+    return [("maddpg", None)] + [("rc-maddpg", m) for m in protocol.modes]
+
+
+def group_name(first: int, last: int) -> str:
+    return f"seeds_{first}-{last}"

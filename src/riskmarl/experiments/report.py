@@ -1,0 +1,508 @@
+"""Table 1 and the plots of a reproduction, from its saved results alone.
+
+Reads what :mod:`riskmarl.reproduce` saved in ``DIR`` (protocol.json, every stage's
+eval.json, delta.json, the jobs' metrics.csv) and writes::
+
+    table1.md   Table 1 with 95% CIs, our numbers beside the paper's, and notes on what is shown
+    table1.csv  the same figures and more, one row per (scenario, constraint mode)
+    plots/learning_<NvM>.png   learning curves: team returns, Lambda_hat(s0) against delta, lambda
+    plots/reward_vs_vor.png    every seed's good-team reward against its vor
+
+What the table shows (docs/algorithm.md, "Metrics" and "Protocol"): "reward" is the good team's summed
+undiscounted episode return (``return_mean`` of team ``good``), the reading under which
+the paper's Reward scales with M. "vor" is the per-agent ``vor`` summed over the
+good agents (for 1v1: the good agent's): the paper's VOR also scales with M, and its
+VOR-delta column is exactly half its VOR column, as a sum of per-agent deltas is. A
+constrained entry is bold when every good agent's mean vor is <= its delta (
+``satisfied``), as the paper bolds VOR <= delta. Runs that are not finished show n/a.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from riskmarl.errors import UsageError
+from riskmarl.experiments.evaluate import evaluated, read_eval
+from riskmarl.experiments.files import write_text
+from riskmarl.experiments.protocol import DELTA_JSON, PROTOCOL_JSON, Protocol, scenario_name, stage_name
+from riskmarl.experiments.run import read_run_config
+from riskmarl.experiments.stats import bootstrap_ci
+
+TABLE_MD = "table1.md"
+TABLE_CSV = "table1.csv"
+PLOTS = "plots"
+
+# docs/algorithm.md, "Protocol": the paper's Table 1 (their implementation; definitions unstated).
+PAPER_TABLE1 = {
+    (1, 1): {"uncon_vor": 0.653, "uncon_reward": -9.293, "delta": 0.327, "con_vor": 0.276, "con_reward": -11.036},
+    (1, 2): {"uncon_vor": 1.2, "uncon_reward": -19.187, "delta": 0.6, "con_vor": 0.532, "con_reward": -20.542},
+    (2, 1): {"uncon_vor": 0.749, "uncon_reward": -12.519, "delta": 0.375, "con_vor": 0.246, "con_reward": -15.689},
+    (2, 2): {"uncon_vor": 1.385, "uncon_reward": -26.587, "delta": 0.693, "con_vor": 0.477, "con_reward": -30.403},
+}
+
+# (csv name, eval.json metric, how the good agents are combined)
+FIGURES = (
+    ("vor_good", "vor", "sum"),
+    ("reward_good", "return_mean", "team"),
+    ("return_var_total_good", "return_var_total", "sum"),
+    ("return_var_total_undiscounted_good", "return_var_total_undiscounted", "sum"),
+    ("vor_good_team", "vor", "team"),
+    ("vor_continuing_good", "vor_continuing", "sum"),
+)
+
+
+@dataclasses.dataclass
+class Report:
+    """What :func:`write_report` wrote, and the table rows it printed."""
+
+    out: Path
+    protocol: Protocol
+    preset: str
+    rows: list[dict]
+    files: list[Path]
+
+
+# ---------------------------------------------------------------------- figures
+def _good_indices(summary: dict) -> list[int]:
+    return summary["team_members"]["good"]
+
+
+def figure(summary: dict | None, metric: str, how: str):
+    """(mean, lo, hi) over seeds of a good-agent figure, or None where the stage is missing.
+
+    ``sum``: per seed, the sum over the good agents of the per-agent metric, then its
+    bootstrap CI; ``team``: the metric of the good team's summed return (eval.json's own CI).
+    """
+    if summary is None or metric not in summary["per_seed"]:
+        return None
+    if how == "team":
+        e = summary["mean_ci"][metric]["teams"][summary["teams"].index("good")]
+        return _floats(e["mean"], *e["ci95"])
+    per_seed = np.asarray(summary["per_seed"][metric], np.float64)[:, _good_indices(summary)].sum(axis=1)
+    return _floats(*bootstrap_ci(per_seed))
+
+
+def _floats(*values):
+    return tuple(float("nan") if v is None else float(v) for v in values)
+
+
+def _satisfied(summary: dict | None):
+    """(fraction of seeds where every good agent has vor <= delta, the same over all agents,
+    every good agent's mean vor <= its delta) or None."""
+    if summary is None or "satisfied" not in summary:
+        return None
+    sat = np.asarray(summary["satisfied"], bool)
+    good = _good_indices(summary)
+    return float(sat[:, good].all(axis=1).mean()), float(sat.all(axis=1).mean()), bool(
+        np.all(np.asarray(summary["satisfied_mean"], bool)[good]))
+
+
+def per_agent(uncon: dict | None, con: dict | None, delta, seeds: int) -> list[dict]:
+    """Every agent's vor and return under both algorithms, its delta and the seeds meeting it
+    (the adversaries are constrained too; Table 1 shows only the good agents)."""
+    if uncon is None:
+        return []
+
+    def ci(summary, metric, i):
+        if summary is None:
+            return None
+        return _floats(*bootstrap_ci(np.asarray(summary["per_seed"][metric], np.float64)[:, i]))
+
+    rows = []
+    for i, agent in enumerate(uncon["agents"]):
+        sat = None if con is None or "satisfied" not in con else np.asarray(con["satisfied"], bool)[:, i]
+        rows.append({
+            "agent": agent, "delta": None if delta is None else float(delta[i]),
+            "uncon_vor": ci(uncon, "vor", i), "con_vor": ci(con, "vor", i),
+            "uncon_return": ci(uncon, "return_mean", i), "con_return": ci(con, "return_mean", i),
+            "satisfied": None if sat is None else f"{int(sat.sum())}/{seeds}",
+        })
+    return rows
+
+
+def per_agent_cells(row: dict, agent: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
+    """N,M, mode, agent, MADDPG vor, delta, RC-MADDPG vor (bold if its mean <= delta), seeds
+    satisfied, MADDPG return, RC-MADDPG return."""
+    con = agent["con_vor"]
+    bold = con is not None and agent["delta"] is not None and con[0] <= agent["delta"]
+    return [f"{row['scenario'][0]},{row['scenario'][1]}", row["constraint"], agent["agent"],
+            _ci(agent["uncon_vor"], 4, sep=sep), _num(agent["delta"], 4), _ci(con, 4, bold, mark, sep),
+            agent["satisfied"] or "n/a", _ci(agent["uncon_return"], 2, sep=sep), _ci(agent["con_return"], 2, sep=sep)]
+
+
+PER_AGENT_HEADER = ["N,M", "mode", "agent", "MADDPG vor", "delta", "RC-MADDPG vor", "satisfied",
+                    "MADDPG return", "RC-MADDPG return"]
+
+
+def _read_summary(stage_dir: Path) -> dict | None:
+    return read_eval(stage_dir)[0] if evaluated(stage_dir) else None
+
+
+def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
+    """(preset, protocol, one row per (scenario, constraint mode)) from ``out``'s saved results."""
+    path = out / PROTOCOL_JSON
+    if not path.exists():
+        raise UsageError(f"{out} is not a reproduction (no {PROTOCOL_JSON}); run riskmarl reproduce first")
+    record = json.loads(path.read_text())
+    protocol = Protocol.from_json(record["settings"])
+    rows = []
+    for s in protocol.scenarios:
+        scn = out / scenario_name(s)
+        uncon = _read_summary(scn / stage_name("maddpg"))
+        delta_path = scn / DELTA_JSON
+        delta = json.loads(delta_path.read_text())["delta"] if delta_path.exists() else None
+        for mode in protocol.modes:
+            con = _read_summary(scn / stage_name("rc-maddpg", mode))
+            row = {"scenario": s, "constraint": mode, "seeds": protocol.seeds, "episodes": protocol.episodes}
+            for prefix, summary in (("uncon", uncon), ("con", con)):
+                for name, metric, how in FIGURES:
+                    row[f"{prefix}_{name}"] = figure(summary, metric, how)
+            good = _good_indices(uncon) if uncon else list(range(s[0], s[0] + s[1]))
+            row["delta"] = delta
+            row["delta_good"] = None if delta is None else float(np.sum(np.asarray(delta)[good]))
+            row["satisfied"] = _satisfied(con)
+            row["con_vor_critic_good"] = figure(con, "vor_critic", "sum")
+            row["vor_critic_compare_with"] = con.get("vor_critic_compare_with") if con else None
+            row["paper"] = PAPER_TABLE1.get(tuple(s))
+            row["agents"] = per_agent(uncon, con, delta, protocol.seeds)
+            rows.append(row)
+    return record["preset"], protocol, rows
+
+
+# ---------------------------------------------------------------------- tables
+def _ci(x, digits: int = 3, bold: bool = False, mark=("**", "**"), sep: str = " ") -> str:
+    if x is None or not np.isfinite(x[0]):
+        return "n/a"
+    m, lo, hi = x
+    head = f"{m:.{digits}f}"
+    if bold:
+        head = f"{mark[0]}{head}{mark[1]}"
+    return f"{head}{sep}[{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def _num(v, digits: int = 3, bold: bool = False, mark=("**", "**")) -> str:
+    if v is None:
+        return "n/a"
+    return f"{mark[0]}{v:.{digits}f}{mark[1]}" if bold else f"{v:.{digits}f}"
+
+
+def _sat_text(row) -> str:
+    if row["satisfied"] is None:
+        return "n/a"
+    return f"{round(row['satisfied'][0] * row['seeds'])}/{row['seeds']}"
+
+
+TABLE1_HEADER = ["N,M", "mode", "uncon. vor", "paper", "uncon. reward", "paper", "delta", "paper",
+                 "con. vor", "paper", "satisfied", "con. reward", "paper"]
+
+
+def table1_cells(row: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
+    """One row of Table 1 as text, ours and the paper's alternating; ``mark`` wraps the
+    satisfied (bold) entries, ``sep`` separates a mean from its CI."""
+    p = row["paper"] or {}
+    ok = bool(row["satisfied"] and row["satisfied"][2])
+    paper_ok = bool(p) and p["con_vor"] <= p["delta"]
+    ci = lambda key, digits=3, bold=False: _ci(row[key], digits, bold, mark, sep)  # noqa: E731
+    num = lambda key, digits=3, bold=False: _num(p.get(key), digits, bold, mark)  # noqa: E731
+    return [
+        f"{row['scenario'][0]},{row['scenario'][1]}", row["constraint"],
+        ci("uncon_vor_good"), num("uncon_vor"),
+        ci("uncon_reward_good", 2), num("uncon_reward", 2),
+        _num(row["delta_good"]), num("delta"),
+        ci("con_vor_good", bold=ok), num("con_vor", bold=paper_ok),
+        _sat_text(row),
+        ci("con_reward_good", 2), num("con_reward", 2),
+    ]
+
+
+def _md_table(header: list[str], rows: list[list[str]], right_from: int = 2) -> str:
+    align = ["---" if i < right_from else "---:" for i in range(len(header))]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(align) + " |"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
+    s0, k = protocol.eval_start_states, protocol.eval_rollouts
+    other = [[f"{r['scenario'][0]},{r['scenario'][1]}", r["constraint"]]
+             + [_ci(r[f"{p}_{n}"]) for p in ("uncon", "con") for n in
+                ("return_var_total_good", "return_var_total_undiscounted_good", "vor_good_team")]
+             for r in rows]
+    monte_carlo = lambda r: r["con_vor_continuing_good" if r["vor_critic_compare_with"] == "vor_continuing"  # noqa: E731
+                              else "con_vor_good"]
+    critic = [[f"{r['scenario'][0]},{r['scenario'][1]}", r["constraint"], r["vor_critic_compare_with"] or "n/a",
+               _ci(r["con_vor_critic_good"]), _ci(monte_carlo(r))] for r in rows]
+    boot = "bootstrap through the time limit" if protocol.bootstrap_at_time_limit else "no bootstrap at the time limit"
+    sees = ", critics see t/25" if protocol.critic_sees_time else ""
+    extra = ", ".join(f"{k_}={v}" for k_, v in protocol.training.items())
+    return "\n".join([
+        f"# Table 1: MADDPG and RC-MADDPG on Keep-Away (preset `{preset}`)",
+        "",
+        f"{protocol.seeds} seeds x {protocol.episodes} training episodes per scenario and algorithm; "
+        f"{boot}{sees}" + (f"; other training settings: {extra}" if extra else "") + ". "
+        f"Evaluation: {protocol.eval_episodes} episodes per seed for the reward, "
+        f"S={s0} start states x K={k} rollouts for vor. "
+        "Ours: mean over seeds [95% bootstrap CI across seeds]; paper: its Table 1 (docs/algorithm.md, Protocol).",
+        "",
+        _md_table(TABLE1_HEADER, [table1_cells(r) for r in rows]),
+        "",
+        "Notes:",
+        "",
+        "- **reward** = the good team's summed undiscounted episode return, mean over evaluation "
+        "episodes (`return_mean`, team `good` in eval.json): the reading under which the paper's "
+        "Reward scales with M (docs/algorithm.md, Protocol).",
+        "- **vor** = E_s0[Var(R | s0)] of the discounted 25-step return (docs/algorithm.md, Metrics), per agent, "
+        "summed over the good agents (for one good agent: that agent's). The paper does not say whether "
+        "its VOR is per agent or per team; it scales with M, and its VOR-delta is exactly half its VOR, "
+        "as this sum is. The adversaries are constrained too (their deltas are in delta.json and table1.csv).",
+        "- **mode** = RC-MADDPG's constraint mode (Config.constraint; MADDPG's columns repeat per mode).",
+        "- **delta** = the sum over the good agents of delta_i = 0.5 x (MADDPG's vor_i, mean over seeds).",
+        "- **bold**: every good agent's mean vor is <= its delta (the paper bolds VOR <= delta). "
+        "**satisfied** = the seeds whose good agents all have vor_i <= delta_i.",
+        "",
+        "Every agent, adversaries included (vor and undiscounted return per agent; bold = mean vor <= delta):",
+        "",
+        _md_table(PER_AGENT_HEADER, [per_agent_cells(r, a) for r in rows for a in r["agents"]], right_from=3),
+        "",
+        "Other readings of the paper's VOR (good agents; uncon. = MADDPG, con. = RC-MADDPG): "
+        "the total variance of the discounted return across episodes, start states included "
+        "(`return_var_total`), the same of the undiscounted return, both summed over the good agents, "
+        "and the vor of the good team's summed return (`vor`, team `good`):",
+        "",
+        _md_table(["N,M", "mode", "uncon. var total", "uncon. var total undisc.", "uncon. team vor",
+                   "con. var total", "con. var total undisc.", "con. team vor"], other),
+        "",
+        "RC-MADDPG's critics' own estimate of the good agents' vor at the evaluation start states "
+        "(`vor_critic`), against the Monte Carlo figure that matches how they were trained "
+        "(`vor_continuing` when they bootstrap through the time limit, else `vor`):",
+        "",
+        _md_table(["N,M", "mode", "compared with", "vor_critic", "Monte Carlo"], critic),
+        "",
+    ])
+
+
+def table1_csv(rows: list[dict]) -> str:
+    header = ["scenario", "N", "M", "constraint", "seeds", "episodes"]
+    for prefix in ("uncon", "con"):
+        for name, _, _ in FIGURES:
+            header += [f"{prefix}_{name}", f"{prefix}_{name}_ci_lo", f"{prefix}_{name}_ci_hi"]
+    header += ["delta_good", "delta_per_agent", "satisfied_fraction_good", "satisfied_fraction_all_agents",
+               "satisfied_mean_good", "con_vor_critic_good", "vor_critic_compare_with",
+               "paper_uncon_vor", "paper_uncon_reward", "paper_delta", "paper_con_vor", "paper_con_reward"]
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    blank = lambda x, n: list(x) if x is not None else [""] * n  # noqa: E731
+    for r in rows:
+        line = [scenario_name(r["scenario"]), *r["scenario"], r["constraint"], r["seeds"], r["episodes"]]
+        for prefix in ("uncon", "con"):
+            for name, _, _ in FIGURES:
+                line += blank(r[f"{prefix}_{name}"], 3)
+        line += ["" if r["delta_good"] is None else r["delta_good"],
+                 "" if r["delta"] is None else ";".join(repr(d) for d in r["delta"])]
+        line += blank(r["satisfied"], 3)
+        line += [blank(r["con_vor_critic_good"], 3)[0], r["vor_critic_compare_with"] or ""]
+        p = r["paper"] or {}
+        line += [p.get(k, "") for k in ("uncon_vor", "uncon_reward", "delta", "con_vor", "con_reward")]
+        w.writerow(line)
+    return buf.getvalue()
+
+
+# ---------------------------------------------------------------------- plots
+STAGE_STYLE = {"maddpg": ("MADDPG", "tab:blue"), "rc-maddpg-target": ("RC-MADDPG target", "tab:orange"),
+               "rc-maddpg-actor": ("RC-MADDPG actor", "tab:green")}
+
+
+def read_curves(stage_dir: Path) -> dict | None:
+    """Every job's metrics.csv of one stage as arrays: episode (T,), agents, and
+    return_mean / lambda / variance_s0 / delta of shape (seeds, T, agents), and how the
+    multiplier's estimate was made (``estimate``);
+    variance_s0 is NaN until the first update (metrics.csv holds 0 there)."""
+    jobs = sorted((p for p in stage_dir.glob("seeds_*") if (p / "metrics.csv").exists()),
+                  key=lambda p: int(p.name.split("_")[1].split("-")[0]))
+    if not jobs:
+        return None
+    rows = []
+    for job in jobs:
+        cfg = read_run_config(job)[0]
+        warmup = cfg.warmup
+        with (job / "metrics.csv").open() as f:
+            rows += [r | ({"variance_s0": "nan"} if int(r["frame"]) <= warmup else {}) for r in csv.DictReader(f)]
+    episodes = sorted({int(r["episode"]) for r in rows})
+    agents = list(dict.fromkeys(r["agent"] for r in rows))
+    seeds = sorted({int(r["seed"]) for r in rows})
+    e_ix, a_ix, s_ix = ({v: i for i, v in enumerate(x)} for x in (episodes, agents, seeds))
+    names = ("return_mean", "lambda", "variance_s0", "delta")
+    arrays = {n: np.full((len(seeds), len(episodes), len(agents)), np.nan) for n in names}
+    for r in rows:
+        at = (s_ix[int(r["seed"])], e_ix[int(r["episode"])], a_ix[r["agent"]])
+        for n in names:
+            arrays[n][at] = float(r[n]) if r[n] not in ("", "nan") else np.nan
+    estimate = "Monte Carlo rollouts" if cfg.variance_estimate == "rollout" else "critics at start states"
+    return {"episode": np.asarray(episodes), "agents": agents, "estimate": estimate, **arrays}
+
+
+def _band(ax, x, per_seed, label, color):
+    """Mean over seeds with its 95% bootstrap CI as a band (seeds on axis 0)."""
+    ok = np.isfinite(per_seed).all(axis=0)
+    if not ok.any():
+        return
+    mean, lo, hi = bootstrap_ci(per_seed[:, ok], n_resamples=2000)
+    ax.plot(x[ok], mean, color=color, label=label, lw=1.6)
+    ax.fill_between(x[ok], lo, hi, color=color, alpha=0.2, lw=0)
+
+
+def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n, m = scenario
+    A = n + m
+    cols = max(2, A)
+    fig, axes = plt.subplots(3, cols, figsize=(3.6 * cols, 9.0), squeeze=False, constrained_layout=True)
+    scn = out / scenario_name(scenario)
+    stage_dirs = [stage_name("maddpg")] + [stage_name("rc-maddpg", mode) for mode in protocol.modes]
+    for name in stage_dirs:
+        curves = read_curves(scn / name)
+        if curves is None:
+            continue
+        label, color = STAGE_STYLE[name]
+        x, ret = curves["episode"], curves["return_mean"]
+        for j, (team, members) in enumerate((("good team", slice(n, A)), ("adversary team", slice(0, n)))):
+            _band(axes[0, j], x, ret[:, :, members].sum(axis=2), label, color)
+            axes[0, j].set_title(f"{team}: summed episode return", fontsize=10)
+        if name == "maddpg":
+            continue
+        for i, agent in enumerate(curves["agents"]):
+            _band(axes[1, i], x, curves["variance_s0"][:, :, i], label, color)
+            _band(axes[2, i], x, curves["lambda"][:, :, i], label, color)
+            delta = np.nanmean(curves["delta"][:, :, i])
+            axes[1, i].axhline(delta, color="black", ls="--", lw=1.2, label="delta" if name == stage_dirs[1] else None)
+            axes[1, i].set_title(f"{agent}: Lambda_hat(s0)\n(the multiplier's estimate; {curves['estimate']})",
+                                 fontsize=10)
+            v = curves["variance_s0"][:, :, i]
+            if np.nanmin(v, initial=np.inf) > 0:  # early values are 100x delta
+                axes[1, i].set_yscale("log")
+            else:  # a critics' estimate W - Q^2 can be negative
+                axes[1, i].set_yscale("symlog", linthresh=max(delta, 1e-6))
+            axes[2, i].set_title(f"{agent}: lambda (multiplier)", fontsize=10)
+    for j in range(2, cols):
+        axes[0, j].axis("off")
+    for i in range(A, cols):
+        axes[1, i].axis("off")
+        axes[2, i].axis("off")
+    for ax in axes.ravel():
+        if ax.axison:
+            ax.set_xlim(0, protocol.episodes)
+            ax.set_xlabel("training episode")
+            ax.grid(alpha=0.3)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=8)
+    fig.suptitle(f"Keep-Away {n},{m}: training curves\nmean over {protocol.seeds} seeds, band: 95% bootstrap CI",
+                 fontsize=11)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_scatter(out: Path, protocol: Protocol, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    k = len(protocol.scenarios)
+    cols = min(k, 2)
+    rows_ = -(-k // cols)
+    fig, axes = plt.subplots(rows_, cols, figsize=(5.5 * cols, 4.5 * rows_), squeeze=False, constrained_layout=True)
+    for ax, s in zip(axes.ravel(), protocol.scenarios):
+        scn = out / scenario_name(s)
+        for name in [stage_name("maddpg")] + [stage_name("rc-maddpg", mode) for mode in protocol.modes]:
+            summary = _read_summary(scn / name)
+            if summary is None:
+                continue
+            good = _good_indices(summary)
+            vor = np.asarray(summary["per_seed"]["vor"], np.float64)[:, good].sum(axis=1)
+            reward = np.asarray(summary["per_seed_team"]["return_mean"], np.float64)[:, summary["teams"].index("good")]
+            label, color = STAGE_STYLE[name]
+            ax.scatter(vor, reward, s=28, color=color, alpha=0.8, label=f"{label} (seeds)")
+        delta_path = scn / DELTA_JSON
+        if delta_path.exists():
+            delta = np.asarray(json.loads(delta_path.read_text())["delta"])[s[0]:].sum()
+            ax.axvline(delta, color="black", ls="--", lw=1.2, label="delta (good agents)")
+        paper = PAPER_TABLE1.get(tuple(s))
+        if paper:
+            ax.scatter([paper["uncon_vor"]], [paper["uncon_reward"]], marker="*", s=160, color="tab:blue",
+                       edgecolor="black", label="paper, unconstrained")
+            ax.scatter([paper["con_vor"]], [paper["con_reward"]], marker="*", s=160, color="tab:orange",
+                       edgecolor="black", label="paper, constrained")
+        ax.set_title(f"Keep-Away {s[0]},{s[1]}")
+        ax.set_xscale("log")  # ours and the paper's differ by orders of magnitude
+        ax.set_xlabel("vor of the good agents (summed; log scale)")
+        ax.set_ylabel("good team's episode return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in axes.ravel()[k:]:
+        ax.axis("off")
+    fig.suptitle("Reward against vor, every seed (evaluation)", fontsize=11)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------- entry points
+def write_report(out: Path) -> Report:
+    """Rebuild table1.md, table1.csv and the plots of ``out`` from its saved results."""
+    out = Path(out)
+    preset, protocol, rows = collect(out)
+    write_text(out / TABLE_MD, table1_markdown(preset, protocol, rows))
+    write_text(out / TABLE_CSV, table1_csv(rows))
+    files = [out / TABLE_MD, out / TABLE_CSV]
+    for s in protocol.scenarios:
+        files.append(plot_learning(out, protocol, s, out / PLOTS / f"learning_{scenario_name(s)}.png"))
+    files.append(plot_scatter(out, protocol, out / PLOTS / "reward_vs_vor.png"))
+    return Report(out, protocol, preset, rows, files)
+
+
+def print_report(report: Report, console=None) -> None:
+    """Table 1 on the terminal (rich), then where the files are."""
+    from rich.console import Console
+    from rich.table import Table
+
+    if console is None:
+        console = Console()
+        if not console.is_terminal:  # logs: wide enough that the CIs are not folded
+            console = Console(width=160)
+    table = Table(title=f"Table 1 (preset {report.preset}): ours = mean [95% CI] over {report.protocol.seeds} seeds, "
+                        "paper's below; bold = vor <= delta", title_justify="left")
+    ours = [i for i, h in enumerate(TABLE1_HEADER) if h != "paper"]  # each "paper" column goes under ours
+    has_paper = [TABLE1_HEADER[i + 1:i + 2] == ["paper"] for i in ours]
+    for i in ours:
+        table.add_column(TABLE1_HEADER[i], justify="left" if i < 2 else "right")
+    for r in report.rows:
+        cells = table1_cells(r, mark=("[bold]", "[/bold]"), sep="\n")
+        table.add_row(*(cells[i] + (f"\n[dim]paper {cells[i + 1]}[/dim]" if p else "")
+                        for i, p in zip(ours, has_paper)))
+    console.print(table)
+    console.print("reward = good team's summed undiscounted episode return; vor = per-agent vor summed over "
+                  f"the good agents; notes in {report.out / TABLE_MD}")
+    agents = Table(title="Every agent (the adversaries are constrained too): mean [95% CI]; bold = vor <= delta",
+                   title_justify="left")
+    for i, h in enumerate(PER_AGENT_HEADER):
+        agents.add_column(h, justify="left" if i < 3 else "right")
+    for r in report.rows:
+        for a in r["agents"]:
+            agents.add_row(*per_agent_cells(r, a, mark=("[bold]", "[/bold]"), sep="\n"))
+    console.print(agents)
+    for f in report.files:
+        console.print(f"wrote {f}")

@@ -1,0 +1,359 @@
+"""The paper's protocol (docs/algorithm.md, "Protocol") end to end: resumable, on this machine or on Ray.
+
+For every scenario (N adversaries, M good agents):
+
+1. train MADDPG for every seed and evaluate it (docs/algorithm.md, "Metrics");
+2. delta_i = 0.5 * (MADDPG's ``vor`` of agent i, mean over seeds);
+3. train RC-MADDPG with those deltas, once per constraint mode, and evaluate it the same way;
+
+then write Table 1 and the plots (:mod:`riskmarl.report`). Layout of ``DIR``::
+
+    protocol.json                      the preset, the overrides, every resolved setting and the
+                                       job split; written once, checked on every rerun
+    1v1/maddpg/seeds_0-14/             one job: a train run dir (config.json, checkpoint.npz,
+                                       metrics.csv) and its evaluation (eval.json, eval_returns.npz)
+    1v1/maddpg/eval.json               the evaluation of all seeds (the jobs' raw returns merged)
+    1v1/delta.json                     the deltas and the MADDPG vor they come from
+    1v1/rc-maddpg-target/...           as maddpg/, one folder per constraint mode
+    table1.md, table1.csv, plots/      riskmarl.report
+    .jax_cache/                        compiled programs (JAX's persistent cache; safe to delete)
+
+Resumability: a job's training is finished when its checkpoint is at the final frame,
+its evaluation when its eval.json exists; finished work is skipped, unfinished training
+continues from its last checkpoint (``training.train(resume=True)``). Rerunning with
+another setting on the same ``DIR`` raises :class:`UsageError` naming the setting.
+
+Scale: the seeds of one (scenario, algorithm) are vmapped in one program, split into
+jobs of contiguous seeds as the memory budget needs (:func:`seed_bytes`). The split is
+decided when ``DIR`` is made and recorded, so every later run, on either backend, runs
+exactly the same programs. ``local`` runs the jobs one after another in this process
+(JAX starts once); ``ray`` sends each job to a Ray task (``DIR`` must then be on a file
+system every Ray node sees, and riskmarl installed on every node). Each seed's
+numbers depend only on its seed, so both backends give the same results bit for bit.
+Compiled programs are cached in ``DIR/.jax_cache`` unless JAX already has a cache
+directory (``JAX_COMPILATION_CACHE_DIR``): the jobs of one (scenario, algorithm) run
+the same program, and a resumed run compiles nothing it compiled before.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any, Literal
+
+import jax
+import numpy as np
+
+from riskmarl import __version__
+from riskmarl.algos import Config, Trainer
+from riskmarl.errors import UsageError
+from riskmarl.experiments.evaluate import (
+    EVAL_JSON, EvalSettings, evaluate_runs, evaluated, read_eval, summarise_returns, write_eval,
+)
+from riskmarl.experiments.files import read_meta, write_json
+from riskmarl.experiments.protocol import (
+    DELTA_JSON, PROTOCOL_JSON, Protocol, resolve, scenario_name, stage_name, stages, group_name,
+)
+from riskmarl.experiments.report import write_report
+from riskmarl.experiments.run import config_from_dict, config_to_dict, load_run, run_template, train
+
+CACHE_DIR = ".jax_cache"
+
+# Memory model of one job (see seed_bytes). Measured peak RSS, 1e6-transition buffers: 1.3 GiB for the
+# whole 3-seed 1v1 demo (estimate 1.8), 1.7 GiB for 8 seeds of 2v2 MADDPG (4.1), 2.5 GiB for 2v2
+# RC-MADDPG target (4.1): the estimate errs on the safe side.
+PROCESS_BYTES = 1 << 30  # JAX runtime, compiled programs, what earlier jobs of the process leave behind
+SEED_WORK_BYTES = 64 << 20  # a seed's batch activations, gradients and optimiser temporaries
+
+
+# ---------------------------------------------------------------------- memory and jobs
+def seed_bytes(cfg: Config) -> int:
+    """Memory one seed of ``cfg`` needs: its whole run state (replay buffer: the compact
+    states and actions times buffer_size; networks; optimiser states) twice, because a
+    checkpoint copies it to the host, plus working memory."""
+    one = run_template(Trainer(dataclasses.replace(cfg, seed=0, seeds=1)))
+    state = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(one))
+    return 2 * state + SEED_WORK_BYTES
+
+
+def split_seeds(n_seeds: int, per_job: int) -> list[list[int]]:
+    """Contiguous [first, last] seed groups of at most ``per_job`` seeds, sizes as equal as possible."""
+    n_jobs = -(-n_seeds // max(1, per_job))
+    bounds = [round(i * n_seeds / n_jobs) for i in range(n_jobs + 1)]
+    return [[a, b - 1] for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def plan_jobs(protocol: Protocol, memory_bytes: float) -> dict[str, list[list[int]]]:
+    """The seed groups of every (scenario, algorithm): ``{"1v1/maddpg": [[0, 14], [15, 29]], ...}``."""
+    plan = {}
+    for s in protocol.scenarios:
+        for algo, mode in stages(protocol):
+            per_seed = seed_bytes(protocol.config(s, algo, mode or "target", (0.0,) if mode else ()))
+            per_job = int((memory_bytes - PROCESS_BYTES) // per_seed)
+            if per_job < 1:
+                raise UsageError(
+                    f"--memory-gb {memory_bytes / 2**30:.2f} is too small: one seed of {scenario_name(s)} "
+                    f"{stage_name(algo, mode)} needs about {(PROCESS_BYTES + per_seed) / 2**30:.2f} GB"
+                )
+            plan[f"{scenario_name(s)}/{stage_name(algo, mode)}"] = split_seeds(protocol.seeds, per_job)
+    return plan
+
+
+def default_memory_gb() -> float:
+    """60% of this machine's RAM."""
+    return 0.6 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One train run dir over a contiguous group of seeds, and its evaluation (plain data: Ray ships it)."""
+
+    run_dir: str
+    config: dict  # config_to_dict of the group's Config
+    eval_settings: dict
+    eval_seed: int
+    chunk_episodes: int
+    memory_bytes: int  # what the job declares to Ray's scheduler
+    cache_dir: str  # JAX's persistent compilation cache, shared by all jobs
+    checkpoint_seconds: float
+    final_frame: int  # the checkpoint's frame when training is done
+
+    @property
+    def label(self) -> str:
+        return "/".join(Path(self.run_dir).parts[-3:])
+
+
+def _checkpoint_frame(run_dir: Path) -> int | None:
+    """The frame of a run dir's checkpoint (its metadata only), None without one."""
+    path = run_dir / "checkpoint.npz"
+    if not path.exists():
+        return None
+    return int(read_meta(path)["frame"])
+
+
+def use_compilation_cache(path) -> None:
+    """Cache compiled programs in ``path`` unless JAX has a cache directory already
+    (it only takes effect before the process's first compilation)."""
+    if not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", str(path))
+
+
+def run_job(job: Job, quiet: bool = False) -> str:
+    """Train (or continue, or skip) one job, then evaluate it unless eval.json exists."""
+    use_compilation_cache(job.cache_dir)
+    cfg = config_from_dict(job.config)
+    run_dir = Path(job.run_dir)
+    frame = _checkpoint_frame(run_dir)
+    if frame != job.final_frame:
+        if frame is None and run_dir.exists():  # killed before its first checkpoint: start again
+            for name in ("config.json", "metrics.csv"):
+                (run_dir / name).unlink(missing_ok=True)
+            run_dir.rmdir()
+        _say(quiet, f"[{job.label}] {'continuing from frame ' + str(frame) if frame else 'training'}"
+                    f" ({cfg.seeds} seeds x {cfg.episodes} episodes)")
+        train(cfg, run_dir, resume=frame is not None, chunk_episodes=job.chunk_episodes,
+              checkpoint_seconds=job.checkpoint_seconds, quiet=quiet)
+    if not evaluated(run_dir):
+        _say(quiet, f"[{job.label}] evaluating")
+        trainer, runs, frame = load_run(run_dir)
+        summary, raw = evaluate_runs(trainer, runs, jax.random.PRNGKey(job.eval_seed), **job.eval_settings)
+        summary["trained_frames"] = frame
+        write_eval(run_dir, summary, raw)
+    return job.run_dir
+
+
+def _say(quiet: bool, text: str) -> None:
+    if not quiet:
+        print(text, file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------- backends
+def _import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise UsageError("--backend ray needs Ray: pip install 'riskmarl[ray]'") from None
+    return ray
+
+
+def run_jobs(jobs: list[Job], backend: str, ray_address: str | None, quiet: bool) -> None:
+    """Run every job: in this process one after another (``local``), or as Ray tasks (``ray``)."""
+    todo = [j for j in jobs if not _job_done(j)]
+    for j in jobs:
+        if j not in todo:
+            _say(quiet, f"[{j.label}] done, skipped")
+    if not todo:
+        return
+    if backend == "local":
+        for j in todo:
+            run_job(j, quiet)
+        return
+    ray = _import_ray()
+    if not ray.is_initialized():
+        ray.init(address=ray_address)
+    # Ray schedules by the memory a job declares, so jobs on one node never exceed it together
+    task = ray.remote(run_job)
+    refs = [task.options(memory=j.memory_bytes, name=j.label).remote(j, True) for j in todo]
+    for done in ray.get(refs):
+        _say(quiet, f"[{'/'.join(Path(done).parts[-3:])}] finished on Ray")
+
+
+def _job_done(job: Job) -> bool:
+    return evaluated(job.run_dir) and _checkpoint_frame(Path(job.run_dir)) == job.final_frame
+
+
+# ---------------------------------------------------------------------- the protocol
+def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory_gb: float | None,
+             quiet: bool = False) -> dict:
+    """protocol.json of ``out``: written for a new ``out``, checked against this command otherwise.
+
+    The job split is made once, for the memory budget of the first run; later runs keep it
+    (a different split could change the last bits of the results).
+    """
+    path = out / PROTOCOL_JSON
+    if path.exists():
+        saved = json.loads(path.read_text())
+        diffs = []
+        if saved["preset"] != preset:
+            diffs.append(f"preset: {out} was made with {saved['preset']!r}, this command gives {preset!r}")
+        diffs += _diff(saved["settings"], protocol.to_json())
+        if diffs:
+            raise UsageError(f"{out} holds a reproduction with other settings (use another --out):\n  "
+                             + "\n  ".join(diffs))
+        if memory_gb is not None and memory_gb != saved["memory_gb"]:
+            _say(quiet, f"keeping the job split of {path} (made for --memory-gb {saved['memory_gb']:.2f})")
+        return saved
+    if out.exists() and any(out.iterdir()):
+        raise UsageError(f"{out} exists and is not a reproduction (no {PROTOCOL_JSON}); choose another --out")
+    memory_gb = default_memory_gb() if memory_gb is None else memory_gb
+    record = {
+        "preset": preset,
+        "overrides": {k: v for k, v in overrides.items() if v is not None},
+        "settings": protocol.to_json(),
+        "memory_gb": memory_gb,
+        "jobs": plan_jobs(protocol, memory_gb * 2**30),
+        "riskmarl_version": __version__,
+    }
+    write_json(path, record)
+    return record
+
+
+def _diff(saved: dict, given: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(saved) | set(given)):
+        a, b = saved.get(k), given.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _diff(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: saved {a!r}, this command gives {b!r}")
+    return out
+
+
+def stage_jobs(out: Path, record: dict, protocol: Protocol, checkpoint_seconds: float,
+               scenario, algo: str, mode, delta=()) -> list[Job]:
+    """The jobs of one (scenario, algorithm), with their seed groups from protocol.json."""
+    key = f"{scenario_name(scenario)}/{stage_name(algo, mode)}"
+    cfg = protocol.config(scenario, algo, mode or "target", delta)
+    per_seed = seed_bytes(cfg)
+    final_frame = cfg.episodes * Trainer(cfg).T
+    return [
+        Job(
+            run_dir=str(out / key / group_name(a, b)),
+            config=config_to_dict(dataclasses.replace(cfg, seed=a, seeds=b - a + 1)),
+            eval_settings=protocol.eval_settings(),
+            eval_seed=protocol.eval_seed,
+            chunk_episodes=protocol.chunk_episodes,
+            memory_bytes=PROCESS_BYTES + per_seed * (b - a + 1),
+            cache_dir=str(out / CACHE_DIR),
+            checkpoint_seconds=checkpoint_seconds,
+            final_frame=final_frame,
+        )
+        for a, b in record["jobs"][key]
+    ]
+
+
+def merge_evaluations(stage_dir: Path, jobs: list[Job], protocol: Protocol) -> dict:
+    """The stage's eval.json over all its seeds, from its jobs' raw returns (written once)."""
+    if evaluated(stage_dir):
+        return read_eval(stage_dir)[0]
+    parts = [read_eval(j.run_dir) for j in jobs]
+    raw = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
+    cfg = dataclasses.replace(config_from_dict(jobs[0].config), seeds=protocol.seeds)
+    settings = EvalSettings(**protocol.eval_settings())
+    summary = summarise_returns(Trainer(cfg), raw, settings, jax.random.PRNGKey(protocol.eval_seed))
+    summary["trained_frames"] = parts[0][0]["trained_frames"]
+    summary["jobs"] = [Path(j.run_dir).name for j in jobs]
+    write_eval(stage_dir, summary, raw)
+    return summary
+
+
+def deltas_from(maddpg_summary: dict) -> list[float]:
+    """docs/algorithm.md, "Protocol" step 2: delta_i = 0.5 * (vor of agent i, mean over seeds)."""
+    vor = [a["mean"] for a in maddpg_summary["mean_ci"]["vor"]["agents"]]
+    if any(v is None for v in vor):
+        raise RuntimeError(f"MADDPG's vor is not finite ({vor}); no delta can be derived")
+    return [0.5 * v for v in vor]
+
+
+def write_deltas(scenario_dir: Path, maddpg_summary: dict) -> list[float]:
+    """delta.json (written once; a rerun must derive the same deltas)."""
+    delta = deltas_from(maddpg_summary)
+    path = scenario_dir / DELTA_JSON
+    if path.exists():
+        saved = json.loads(path.read_text())["delta"]
+        if saved != delta:
+            raise UsageError(f"{path} holds deltas {saved} but maddpg/eval.json gives {delta}; "
+                             "it was changed by hand: remove the RC-MADDPG folders and delta.json to redo them")
+        return saved
+    write_json(path, {
+        "rule": "delta_i = 0.5 * mean over seeds of MADDPG's vor_i (docs/algorithm.md, Protocol)",
+        "agents": maddpg_summary["agents"],
+        "maddpg_vor_mean": [a["mean"] for a in maddpg_summary["mean_ci"]["vor"]["agents"]],
+        "delta": delta,
+        "source": f"{scenario_dir.name}/maddpg/{EVAL_JSON}",
+    })
+    return delta
+
+
+def reproduce(
+    out: Path,
+    preset: str,
+    overrides: dict[str, Any] | None = None,
+    backend: Literal["local", "ray"] = "local",
+    ray_address: str | None = None,
+    memory_gb: float | None = None,
+    checkpoint_minutes: float = 5.0,
+    quiet: bool = False,
+):
+    """Run (or continue) the protocol into ``out``, then write the report; returns the Report.
+
+    ``overrides`` are Protocol fields (and TRAINING_OVERRIDES) to change in the preset;
+    None means the preset's value. The other arguments say how to run, not what.
+    """
+    out = Path(out)
+    overrides = dict(overrides or {})
+    protocol = resolve(preset, overrides)
+    if backend not in ("local", "ray"):
+        raise UsageError(f"--backend must be local or ray, got {backend!r}")
+    if backend == "ray":
+        _import_ray()
+    if memory_gb is not None and memory_gb <= 0:
+        raise UsageError(f"--memory-gb must be > 0, got {memory_gb}")
+    if checkpoint_minutes < 0:
+        raise UsageError(f"--checkpoint-minutes must be >= 0, got {checkpoint_minutes}")
+    record = open_dir(out, preset, protocol, overrides, memory_gb, quiet)
+
+    def run_stage(specs):
+        """The jobs of these (scenario, algo, mode, delta) together (one Ray batch), then each one's merge."""
+        jobs = {spec: stage_jobs(out, record, protocol, checkpoint_minutes * 60, *spec) for spec in specs}
+        run_jobs([j for js in jobs.values() for j in js], backend, ray_address, quiet)
+        return {spec[:3]: merge_evaluations(out / scenario_name(spec[0]) / stage_name(*spec[1:3]), js, protocol)
+                for spec, js in jobs.items()}
+
+    maddpg = run_stage([(s, "maddpg", None) for s in protocol.scenarios])
+    deltas = {s: write_deltas(out / scenario_name(s), maddpg[(s, "maddpg", None)]) for s in protocol.scenarios}
+    run_stage([(s, "rc-maddpg", m, tuple(deltas[s])) for s in protocol.scenarios for m in protocol.modes])
+    return write_report(out)
