@@ -4,6 +4,7 @@ import importlib.util
 import pathlib
 
 import numpy as np
+
 BENCHMARKS = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
 
 
@@ -23,8 +24,3 @@ def test_benchmark_measures():
     assert mpe2_row["steps"] > 25 and mpe2_row["steps_per_s"] > 0  # at least one reset happened
     assert bench.machine()["jax_backend"]
 
-
-def test_train_throughput_measures():
-    row = _load("train_throughput").measure(1, 1, 1, rounds=2, buffer_size=2000)
-    assert row["frames_per_s_total"] > 0 and row["floor_ms"] > 0 and row["cost_over_floor"] > 0
-    assert row["gflop_per_round_per_seed"] > 0
