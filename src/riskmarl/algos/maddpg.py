@@ -46,9 +46,6 @@ class Critics:
     penalised: tuple | None = None
     """RC-MADDPG ``constraint="target"``: the Q of the penalised reward, the actor's critic."""
 
-    def present(self) -> tuple[str, ...]:
-        return tuple(name for name in CRITICS if getattr(self, name) is not None)
-
     def map(self, fn) -> "Critics":
         """``fn`` applied to every network."""
         return Critics(**{name: None if (nets := getattr(self, name)) is None else tuple(fn(n) for n in nets)
