@@ -15,7 +15,7 @@ from riskmarl.experiments.stats import bootstrap_ci, summarise
 
 # max_batch=64: several chunks of start states, the last one padded
 SETTINGS = dict(episodes=96, start_states=5, rollouts=16, continuing_steps=60, max_batch=64)
-METRICS = ("return_mean", "return_var_total", "return_var_total_undiscounted", "vor", "vor_continuing")
+METRICS = ("return_mean", "return_var_total", "return_var_total_undiscounted", "vor", "vor_se", "vor_continuing")
 
 
 def untrained_runs(trainer, seeds):
@@ -180,9 +180,43 @@ def test_summary_without_moment_critics_or_constraint(sampled):
     trainer = Trainer(Config(good=2, episodes=8, buffer_size=200, warmup=100, batch_size=32, seeds=2))
     raw = {k: v for k, v in raw.items() if k != "vor_critic_states"}
     summary = ev.summarise_returns(trainer, raw, ev.EvalSettings(**SETTINGS))
-    for key in ("vor_critic_compare_with", "delta", "satisfied", "satisfied_mean"):
+    for key in ("vor_critic_compare_with", "delta", "satisfied", "satisfied_95", "satisfied_mean"):
         assert key not in summary
     assert set(summary["per_seed"]) == set(METRICS)
+
+
+def test_start_states_and_noise_are_paired_across_algorithms(setup, sampled):
+    """The evaluation key depends on the seed, not the algorithm: MADDPG given the RC-MADDPG
+    run's actors simulates exactly the same returns; only the first ``continuing_start_states``
+    start states run on past the episode, and their episodes are unchanged by it."""
+    trainer, runs = setup
+    _, raw = sampled
+    maddpg = Trainer(dataclasses.replace(trainer.cfg, algo="maddpg", delta=()))
+    few = {**SETTINGS, "continuing_start_states": 2}
+    summary, other = ev.evaluate_runs(maddpg, runs, jax.random.PRNGKey(1), **few)
+    for k in ("returns_discounted", "returns_undiscounted", "vor_returns"):
+        np.testing.assert_array_equal(other[k], raw[k], err_msg=k)
+    np.testing.assert_array_equal(other["vor_continuing_returns"], raw["vor_continuing_returns"][:, :2])
+    assert "vor_critic_states" not in other and "satisfied" not in summary
+
+
+def test_vor_standard_error_and_confident_satisfaction(setup, sampled):
+    """vor_se is the bootstrap standard error over start states; satisfied_95 asks vor's upper
+    95% limit, not vor itself, to be under delta."""
+    trainer, runs = setup
+    summary, raw = sampled
+    per_state = raw["vor_returns"].astype(np.float64).var(axis=2, ddof=1)  # (S, S0, A)
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, per_state.shape[1], (20000, per_state.shape[1]))
+    boot = per_state[:, idx].mean(axis=2).std(axis=1)
+    S0 = per_state.shape[1]
+    np.testing.assert_allclose(summary["per_seed"]["vor_se"], boot * np.sqrt(S0 / (S0 - 1)), rtol=0.03)
+    vor, se = np.array(summary["per_seed"]["vor"]), np.array(summary["per_seed"]["vor_se"])
+    assert np.all(se > 0)
+    between = vor + 0.5 * se  # over the point value, under its upper limit
+    assert np.all(ev.satisfied(vor, between)) and not np.any(ev.satisfied_95(vor, se, between))
+    assert np.all(ev.satisfied_95(vor, se, vor + 1.7 * se))
+    np.testing.assert_array_equal(summary["satisfied_95"], ev.satisfied_95(vor, se, summary["delta"]))
 
 
 def test_argmax_is_deterministic_given_start_state(setup):

@@ -7,6 +7,7 @@ and shared. Its processes compile with JAX's most expensive optimisations off
 one persistent compilation cache, so equal programs compile once.
 """
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -20,7 +21,8 @@ import pytest
 
 from riskmarl.cli import main
 from riskmarl.experiments.evaluate import read_eval
-from riskmarl.experiments.reproduce import plan_jobs, resolve, seed_bytes, split_seeds
+from riskmarl.experiments.protocol import stages
+from riskmarl.experiments.reproduce import plan_jobs, resolve, seed_bytes, split_seeds, stage_config, stage_jobs
 from riskmarl.errors import UsageError
 
 pytestmark = pytest.mark.xdist_group("reproduce")  # one worker: the module's runs share a fixture
@@ -158,6 +160,24 @@ def test_risk_overrides_reach_rc_maddpg_and_are_validated():
         resolve("paper", {"lr_lambda": -1.0})
 
 
+def test_control_and_first_seed():
+    """Each RC-MADDPG mode has a control with the multiplier held at 0 and otherwise its settings;
+    --seed shifts every stage's seeds and job folders alike."""
+    demo = resolve("demo", {"seed": 100})
+    assert [st.name for st in stages(demo)] == ["maddpg", "rc-maddpg-actor", "rc-maddpg-actor-lambda0"]
+    rc, ctrl = (stage_config(demo, (1, 1), st, (0.1,)) for st in stages(demo)[1:])
+    assert (ctrl.multiplier, ctrl.lambda_init) == ("fixed", 0.0) and rc.multiplier == "normalised"
+    assert dataclasses.replace(ctrl, multiplier=rc.multiplier, lambda_init=rc.lambda_init) == rc
+    assert rc.seed == ctrl.seed == stage_config(demo, (1, 1), stages(demo)[0]).seed == 100
+    record = {"jobs": {"1v1/rc-maddpg-actor-lambda0": [[0, 1], [2, 2]]}}
+    jobs = stage_jobs(Path("/x"), record, demo, 60.0, (1, 1), stages(demo)[2], (0.1,))
+    assert [Path(j.run_dir).name for j in jobs] == ["seeds_100-101", "seeds_102-102"]
+    assert [(j.config["seed"], j.config["seeds"]) for j in jobs] == [(100, 2), (102, 1)]
+    assert resolve("tiny", {}).control is False  # the tests' preset: seconds
+    with pytest.raises(UsageError, match="--seed must be >= 0"):
+        resolve("demo", {"seed": -1})
+
+
 def test_job_split_follows_the_memory_budget():
     assert split_seeds(30, 14) == [[0, 9], [10, 19], [20, 29]]
     assert split_seeds(30, 30) == [[0, 29]]
@@ -167,7 +187,7 @@ def test_job_split_follows_the_memory_budget():
     # the replay buffer dominates: 1e6 transitions of (2+2+1 positions and velocities ... actions) floats
     assert 2 * 1_000_000 * 4 * (4 * 2 * 2 + 2 * 2 + 1 + 1 + 4 * 5) <= seed_bytes(cfg) < 2 * 300e6 + 2**27
     plan = plan_jobs(paper, 4 * 2**30)
-    assert len(plan) == 4 * 3 and all(g[0][0] == 0 and g[-1][1] == 29 for g in plan.values())
+    assert len(plan) == 4 * 5 and all(g[0][0] == 0 and g[-1][1] == 29 for g in plan.values())
     assert len(plan["2v2/maddpg"]) > len(plan["1v1/maddpg"]) > 1  # bigger scenario, smaller jobs
 
 

@@ -273,6 +273,82 @@ def test_direct_variance_critic_learns_exact_variance(mdp):
     assert np.abs(_state_variance(Ql, Varl) / (U - V**2) - 1).max() > 0.10
 
 
+def _deterministic_mdp(seed: int = 3) -> MDP:
+    """Next state and reward a function of (s, a), as in Keep-Away; episodes can end."""
+    rng = np.random.default_rng(seed)
+    nxt = rng.integers(0, N_S + 1, size=(N_S, N_A))
+    nxt[0, 0] = TERMINAL
+    P = np.zeros((N_S, N_A, N_S + 1))
+    P[np.arange(N_S)[:, None], np.arange(N_A)[None, :], nxt] = 1.0
+    return MDP(P, rng.uniform(-1.0, 2.0, P.shape), np.zeros_like(P))
+
+
+def _to_go_gamma_not_squared(q_next, var_next, gamma, mask):
+    return mask * gamma * (risk.action_variance(q_next) + jnp.mean(var_next, axis=0))
+
+
+def _to_go_without_cost(q_next, var_next, gamma, mask):
+    return mask * gamma**2 * jnp.mean(var_next, axis=0)
+
+
+def _to_go_ignores_mask(q_next, var_next, gamma, mask):
+    return gamma**2 * (risk.action_variance(q_next) + jnp.mean(var_next, axis=0))
+
+
+TO_GO_TARGETS = {"correct": risk.variance_to_go_target, "gamma not squared": _to_go_gamma_not_squared,
+                 "no per-step cost": _to_go_without_cost, "ignores mask": _to_go_ignores_mask}
+
+
+@functools.partial(jax.jit, static_argnames=("target", "n_iter", "batch", "k"))
+def td_variance_to_go(key, nxt, mu, target, n_iter: int, batch: int, k: int):
+    """Tabular TD of Q and of the variance to go D(s, a) on a deterministic MDP: each update
+    bootstraps from ``k`` sampled next actions of the uniform policy, ``batch`` times per (s, a)."""
+    f32 = jnp.float32
+    mu = jnp.asarray(mu, f32)
+    s_idx, a_idx = jnp.arange(N_S)[:, None], jnp.arange(N_A)[None, :]
+    r = mu[s_idx, a_idx, nxt][..., None]  # (N_S, N_A, 1)
+    mask = (nxt != TERMINAL).astype(f32)[..., None]
+    s_next = nxt[:, :, None, None]
+    Q0 = jnp.zeros((N_S + 1, N_A), f32).at[TERMINAL].set(TERMINAL_Q)
+    D0 = jnp.zeros((N_S + 1, N_A), f32).at[TERMINAL].set(TERMINAL_W)
+    fn = TO_GO_TARGETS[target]
+
+    def step(carry, x):
+        Q, D = carry
+        kk, n = x
+        a_next = jax.random.randint(kk, (N_S, N_A, batch, k), 0, N_A)
+        alpha = 1.0 / (1.0 + n / 50.0)
+        y_q = risk.q_target(r, Q[s_next[..., 0], a_next[..., 0]], GAMMA, mask)
+        q_k, d_k = (jnp.moveaxis(T[s_next, a_next], -1, 0) for T in (Q, D))  # (k, N_S, N_A, batch)
+        y_d = fn(q_k, d_k, GAMMA, mask)
+        Q = Q.at[:N_S].add(alpha * (y_q.mean(-1) - Q[:N_S]))
+        D = D.at[:N_S].add(alpha * (y_d.mean(-1) - D[:N_S]))
+        return (Q, D), None
+
+    xs = (jax.random.split(key, n_iter), jnp.arange(n_iter, dtype=f32))
+    (Q, D), _ = jax.lax.scan(step, (Q0, D0), xs)
+    return Q[:N_S], D[:N_S]
+
+
+@pytest.mark.parametrize("target", list(TO_GO_TARGETS))
+def test_variance_to_go_critic_learns_exact_variance(target):
+    """``variance_critic="to-go"``: TD on the per-step cost Var_k Q(x', a'_k) with discount gamma^2
+    learns Var(R | s, a) of a deterministic MDP within 10%, and with Var_a Q the state's variance
+    of return; each broken target misses it by more."""
+    m = _deterministic_mdp()
+    Q, W, V, U = exact_moments(m)
+    nxt = jnp.asarray(m.P.argmax(-1))
+    Ql, Dl = (np.asarray(x) for x in td_variance_to_go(jax.random.PRNGKey(0), nxt, m.mu, target, 2000, 64, 4))
+    exact = W - Q**2
+    err = np.abs(Dl - exact) / np.abs(exact).max()  # some (s, a) have no variance to go at all
+    state_err = np.abs(np.mean(Dl, 1) + np.var(Ql, 1) - (U - V**2)) / (U - V**2)
+    if target == "correct":
+        assert err.max() < 0.10, f"(s, a) variance error {err.round(3)}"
+        assert state_err.max() < 0.10, f"state variance relative error {state_err.round(3)}"
+    else:
+        assert max(err.max(), state_err.max()) > 0.10, f"{target}: a broken target went unnoticed"
+
+
 def test_moment_equations_elementwise():
     """The equations of risk.py, one by one, on (agents, batch) arrays."""
     rng = np.random.default_rng(3)
@@ -580,6 +656,17 @@ def test_trainer_gradient_multiplier(gradient_runs, name):
     assert losses == {k for k in out if k.endswith("_loss") and k != "actor_loss"}
     for name in losses:
         assert out[name].shape == (len(lam), c.seeds, c.n_agents) and np.all(np.isfinite(out[name]))
+
+
+def test_trainer_fixed_multiplier_with_variance_to_go_critic():
+    """``multiplier="fixed"`` holds lambda at lambda_init (a frontier point) while the to-go
+    critic learns; the actor's loss then carries lambda times the variance."""
+    cfg = Config(**TINY, constraint="actor", actor_variance="state", variance_critic="to-go", multiplier="fixed",
+                 lambda_init=0.5, delta=DELTA)
+    tr, runs, out = _train(cfg)
+    assert np.all(out["lambda"] == np.float32(0.5)) and np.all(np.asarray(runs.lam) == np.float32(0.5))
+    assert np.all(np.isfinite(out["moment_loss"])) and np.all(out["moment_loss"] > 0)
+    assert np.all(np.isfinite(out["variance_s0"])) and np.any(out["variance_s0"] != 0)
 
 
 def test_rollout_estimate_is_the_evaluated_vor():

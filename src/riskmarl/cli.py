@@ -1,4 +1,4 @@
-"""The ``riskmarl`` command line: train, evaluate, render, reproduce, report, demo.
+"""The ``riskmarl`` command line: train, evaluate, render, reproduce, frontier, report, demo.
 
 Every option of the training configuration is a flag (``riskmarl train --help``). Bad
 input never produces a traceback: one message on stderr and exit code 2; a diverged
@@ -15,6 +15,7 @@ import tyro
 
 from riskmarl.algos import Config
 from riskmarl.errors import CheckpointError, TrainingDiverged, UsageError
+from riskmarl.experiments.evaluate import EvalSettings
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3
@@ -47,10 +48,10 @@ def train(
 
 def evaluate(
     run_dir: tyro.conf.Positional[Path],
-    episodes: int = 1000,
-    start_states: int = 200,
-    rollouts: int = 32,
-    continuing_steps: int = 200,
+    episodes: int = EvalSettings.episodes,
+    start_states: int = EvalSettings.start_states,
+    rollouts: int = EvalSettings.rollouts,
+    continuing_steps: int = EvalSettings.continuing_steps,
     actions: Literal["sample", "argmax"] = "sample",
     seed: int = 12345,
     force: bool = False,
@@ -186,15 +187,16 @@ def reproduce(
     preset: Literal["paper", "demo", "tiny"],
     out: Path,
     scenarios: Override[tuple[str, ...]] = None,
+    seed: Override[int] = None,
     seeds: Override[int] = None,
     episodes: Override[int] = None,
     constraint: Override[Literal["target", "actor", "both"]] = None,
     bootstrap_at_time_limit: Override[bool] = None,
     critic_sees_time: Override[bool] = None,
-    variance_critic: Override[Literal["second-moment", "direct"]] = None,
+    variance_critic: Override[Literal["second-moment", "direct", "to-go"]] = None,
     actor_variance: Override[Literal["action", "state", "step"]] = None,
     variance_estimate: Override[Literal["critic", "rollout"]] = None,
-    multiplier: Override[Literal["gradient", "normalised", "pid"]] = None,
+    multiplier: Override[Literal["gradient", "normalised", "pid", "fixed"]] = None,
     lr_lambda: Override[float] = None,
     variance_ema: Override[float] = None,
     buffer_size: Override[int] = None,
@@ -206,6 +208,7 @@ def reproduce(
     eval_start_states: Override[int] = None,
     eval_rollouts: Override[int] = None,
     eval_continuing_steps: Override[int] = None,
+    control: Override[bool] = None,
     backend: Literal["local", "ray"] = "local",
     ray_address: Optional[str] = None,
     memory_gb: Annotated[Optional[float], tyro.conf.DisallowNone] = None,
@@ -227,17 +230,18 @@ def reproduce(
         preset: the protocol's base settings, which the other options override.
         out: the reproduction's directory (created, or continued).
         scenarios: N,M pairs (adversaries,good agents), e.g. --scenarios 1,1 2,2.
+        seed: the first training seed (the seeds are seed, seed+1, ...; default 0).
         seeds: training seeds per scenario and algorithm.
         episodes: training episodes per seed (both algorithms).
         constraint: RC-MADDPG's constraint mode; ``both`` trains one of each.
         bootstrap_at_time_limit: bootstrap through the 25-step time limit (both algorithms).
         critic_sees_time: the critics see t/25 (both algorithms).
-        variance_critic: RC-MADDPG's variance critic: ``second-moment`` (W - Q^2, the paper's)
-            or ``direct`` (Sherstan et al. 2018); every preset uses the paper's.
+        variance_critic: RC-MADDPG's variance critic: ``second-moment`` (W - Q^2, the paper's),
+            ``direct`` (Sherstan et al. 2018) or ``to-go`` (the per-step cost; docs/algorithm.md).
         actor_variance: the actor-mode variance term (see train --help and docs/algorithm.md):
             ``action`` (the paper's, the paper preset), ``state`` or ``step`` (demo).
         variance_estimate: the multiplier's Lambda_hat(s0): ``critic`` (paper) or ``rollout`` (demo).
-        multiplier: ``gradient`` (paper), ``normalised`` (demo) or ``pid``.
+        multiplier: ``gradient`` (paper), ``normalised`` (demo), ``pid`` or ``fixed`` (lambda held).
         lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1).
         variance_ema: EMA rate of Lambda_hat(s0) before the multiplier (paper 1 = none, demo 0.05).
         buffer_size: replay capacity.
@@ -249,6 +253,7 @@ def reproduce(
         eval_start_states: start states S of vor.
         eval_rollouts: rollouts K per start state of vor.
         eval_continuing_steps: length of the vor_continuing rollouts.
+        control: also train each RC-MADDPG mode with its multiplier held at 0 (default true).
         backend: ``local`` (jobs one after another in this process) or ``ray`` (one Ray task per job).
         ray_address: the Ray cluster for --backend ray (default: start a local Ray).
         memory_gb: memory budget of one job, which decides how the seeds are split into jobs
@@ -259,23 +264,90 @@ def reproduce(
     # every protocol setting given on the command line (None = the preset's); first, so locals() = the arguments
     overrides = {k: v for k, v in locals().items()
                  if k not in ("preset", "out", "backend", "ray_address", "memory_gb", "checkpoint_minutes", "quiet")}
-    from riskmarl.experiments.report import print_report
     from riskmarl.experiments.reproduce import reproduce as run_protocol
 
-    report = run_protocol(out, preset, overrides, backend=backend, ray_address=ray_address,
-                          memory_gb=memory_gb, checkpoint_minutes=checkpoint_minutes, quiet=quiet)
-    print_report(report)
+    _print_results(run_protocol(out, preset, overrides, backend=backend, ray_address=ray_address,
+                                memory_gb=memory_gb, checkpoint_minutes=checkpoint_minutes, quiet=quiet))
+
+
+def _print_results(results) -> None:
+    from riskmarl.experiments.frontier import Frontier, print_frontier
+    from riskmarl.experiments.report import print_report
+
+    print_frontier(results) if isinstance(results, Frontier) else print_report(results)
+
+
+def frontier(
+    out: Path,
+    adversaries: int = 1,
+    good: int = 1,
+    lambdas: tuple[float, ...] = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0),
+    preset: Literal["paper", "demo", "tiny"] = "demo",
+    seed: Override[int] = None,
+    seeds: Override[int] = None,
+    episodes: Override[int] = None,
+    constraint: Override[Literal["target", "actor", "both"]] = None,
+    variance_critic: Override[Literal["second-moment", "direct", "to-go"]] = None,
+    actor_variance: Override[Literal["action", "state", "step"]] = None,
+    eval_episodes: Override[int] = None,
+    eval_start_states: Override[int] = None,
+    eval_rollouts: Override[int] = None,
+    backend: Literal["local", "ray"] = "local",
+    ray_address: Optional[str] = None,
+    memory_gb: Annotated[Optional[float], tyro.conf.DisallowNone] = None,
+    checkpoint_minutes: float = 5.0,
+    quiet: bool = False,
+) -> None:
+    """The reward-risk frontier: RC-MADDPG with its multiplier held at each of --lambdas.
+
+    Trains MADDPG (its vor gives delta_i = half, for reference), then RC-MADDPG once per
+    lambda, held fixed for every agent, all with the preset's settings; evaluates each and
+    writes OUT/frontier.md, frontier.csv, frontier.json and plots/frontier_<NvM>_<mode>.png
+    (per agent: return against vor, 95% CIs over seeds, MADDPG and delta_i marked). It tells
+    for each agent the lowest vor the method reaches and what it costs: whether its bound
+    is reachable at all. Resumable like ``reproduce``; ``riskmarl report OUT`` rebuilds it.
+
+    Args:
+        out: the frontier's directory (created, or continued).
+        adversaries: N, the number of adversaries.
+        good: M, the number of good agents.
+        lambdas: the multiplier values, one training per value (each held for every agent).
+        preset: the base settings (``demo``: the method of docs/algorithm.md; ``paper``: the paper's).
+        seed: the first training seed.
+        seeds: training seeds per point.
+        episodes: training episodes per seed.
+        constraint: RC-MADDPG's constraint mode (``both``: a frontier per mode).
+        variance_critic: RC-MADDPG's variance critic (see ``reproduce --help``).
+        actor_variance: the actor-mode variance term (see ``reproduce --help``).
+        eval_episodes: evaluation episodes per seed.
+        eval_start_states: start states S of vor.
+        eval_rollouts: rollouts K per start state of vor.
+        backend: ``local`` or ``ray`` (as for ``reproduce``).
+        ray_address: the Ray cluster for --backend ray.
+        memory_gb: memory budget of one job (as for ``reproduce``).
+        checkpoint_minutes: minimum time between two checkpoints of a training job.
+        quiet: no progress output.
+    """
+    overrides = {k: v for k, v in locals().items()
+                 if k not in ("out", "adversaries", "good", "lambdas", "preset", "backend", "ray_address",
+                              "memory_gb", "checkpoint_minutes", "quiet")}
+    from riskmarl.experiments.reproduce import reproduce as run_protocol
+
+    overrides |= {"scenarios": (f"{adversaries},{good}",), "frontier": tuple(lambdas), "control": False}
+    _print_results(run_protocol(out, preset, overrides, backend=backend, ray_address=ray_address,
+                                memory_gb=memory_gb, checkpoint_minutes=checkpoint_minutes, quiet=quiet))
 
 
 def report(out: tyro.conf.Positional[Path]) -> None:
-    """Rebuild OUT's Table 1 (table1.md, table1.csv) and plots from its saved results alone.
+    """Rebuild OUT's Table 1 (table1.md, table1.csv) and plots, or a frontier's tables and plots,
+    from its saved results alone.
 
     Args:
-        out: a directory written by ``riskmarl reproduce``.
+        out: a directory written by ``riskmarl reproduce`` or ``riskmarl frontier``.
     """
-    from riskmarl.experiments.report import print_report, write_report
+    from riskmarl.experiments.reproduce import write_results
 
-    print_report(write_report(out))
+    _print_results(write_results(out))
 
 
 def demo(out: Path = Path("runs/demo")) -> None:
@@ -290,7 +362,7 @@ def demo(out: Path = Path("runs/demo")) -> None:
 
 
 COMMANDS = {"train": train, "evaluate": evaluate, "render": render, "reproduce": reproduce,
-            "report": report, "demo": demo}
+            "frontier": frontier, "report": report, "demo": demo}
 
 
 def main(argv: list[str] | None = None) -> int:

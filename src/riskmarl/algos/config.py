@@ -75,10 +75,15 @@ class Config:
     constraint: Literal["target", "actor"] = "target"
     """Where the variance constraint acts (rc-maddpg): ``target`` = Algorithm 1 line 9, penalty in
     the actor's critic target; ``actor`` = mean-variance term in the actor loss (a heuristic)."""
-    variance_critic: Literal["second-moment", "direct"] = "second-moment"
+    variance_critic: Literal["second-moment", "direct", "to-go"] = "second-moment"
     """``second-moment``: a critic of W = E[R^2 | x, a], variance W - Q^2 (the paper, Sobel's
     equation). ``direct``: a critic of Var[R | x, a] trained on the squared TD error
-    (Sherstan et al. 2018; beyond the paper), which avoids the cancellation in W - Q^2."""
+    (Sherstan et al. 2018; beyond the paper), which avoids the cancellation in W - Q^2.
+    ``to-go``: a critic of the same Var[R | x, a] trained on the per-step cost, the variance of
+    Q over ``variance_samples`` sampled next joint actions, with discount gamma^2 (beyond the
+    paper; needs an environment deterministic given the joint action, as Keep-Away is). With
+    ``actor_variance="state"`` the actor then sees how its action changes the variance of the
+    future, not only its own next action's."""
     actor_variance: Literal["action", "state", "step"] = "action"
     """``actor`` mode's variance term: ``action`` = W(x, a) - Q(x, a)^2 at the policy's one sampled
     action (docs/algorithm.md, "RC-MADDPG", literal); ``state`` = Lambda(x) of eq. 1 over ``variance_samples``
@@ -100,11 +105,12 @@ class Config:
     """Initial multiplier."""
     lambda_max: float = 100.0
     """Upper end of the multiplier's projection interval [0, lambda_max]."""
-    multiplier: Literal["gradient", "normalised", "pid"] = "gradient"
+    multiplier: Literal["gradient", "normalised", "pid", "fixed"] = "gradient"
     """Multiplier update: ``gradient`` = projected gradient ascent on Lambda_hat - delta (paper);
     ``normalised`` = the same on (Lambda_hat - delta) / delta clipped to [-1, 1], so lambda moves
     at most lr_lambda per update whatever the variance's scale; ``pid`` = PID Lagrangian
-    (Stooke et al. 2020)."""
+    (Stooke et al. 2020); ``fixed`` = lambda held at lambda_init (a point of the reward-risk
+    frontier; at 0, the control that trains like RC-MADDPG without the constraint)."""
     pid_kp: float = 1.0
     """PID: proportional gain."""
     pid_ki: float = 1e-3

@@ -244,18 +244,24 @@ class Trainer:
             out.append(mlp_above(above, base + (own[..., i, :] - actions[..., i, :]) @ w_own)[..., 0])
         return jnp.stack(out)
 
-    def state_variance(self, critics: Critics, actors, obs, t, key):
-        """Lambda(x) of every agent at each state, averaged over K sampled joint actions (eq. 1), (A, *batch)."""
+    def sampled_values(self, critics: Critics, actors, obs, t, key, mode="sample"):
+        """Q and the variance critic of every agent at K = ``variance_samples`` sampled joint
+        actions of ``actors``, each (K, A, *batch)."""
         keys = prng.split(key, self.cfg.variance_samples)
-        acts = jax.vmap(lambda k: self.policy(actors, obs, k, "sample")[0])(keys)  # (K, *batch, A, action_dim)
+        acts = jax.vmap(lambda k: self.policy(actors, obs, k, mode)[0])(keys)  # (K, *batch, A, action_dim)
         x = jax.vmap(lambda a: self.critic_input(obs, a, t))(acts)
         q = jax.vmap(lambda x: self.critics_apply(critics.q, x))(x)
         m = jax.vmap(lambda x: self.critics_apply(critics.moment, x))(x)
+        return q, m
+
+    def state_variance(self, critics: Critics, actors, obs, t, key):
+        """Lambda(x) of every agent at each state, averaged over K sampled joint actions (eq. 1), (A, *batch)."""
+        q, m = self.sampled_values(critics, actors, obs, t, key)
         return self.moments_variance(m, q)
 
     def moments_variance(self, m, q):
         """Lambda(x) from the variance critic's and Q's values at K sampled joint actions on axis 0."""
-        if self.cfg.variance_critic == "direct":
+        if self.cfg.variance_critic in ("direct", "to-go"):
             return risk.direct_state_variance(m, q)
         return risk.variance_of_return(m, q)
 
@@ -373,6 +379,10 @@ class Trainer:
             if c.variance_critic == "direct":
                 q_now = self.critics_apply(run.critics.q, batch.x)
                 targets["moment"] = risk.direct_variance_target(batch.r, q_now, q_next, m_next, c.gamma, batch.mask)
+            elif c.variance_critic == "to-go":
+                q_k, var_k = self.sampled_values(run.critics_target, run.actors_target, batch.obs_next,
+                                                 batch.t_next, prng.fold_in(k_var, 1), self._target_mode())
+                targets["moment"] = risk.variance_to_go_target(q_k, var_k, c.gamma, batch.mask)
             else:
                 targets["moment"] = risk.second_moment_target(batch.r, q_next, m_next, c.gamma, batch.mask)
         if self.penalised:
@@ -445,6 +455,8 @@ class Trainer:
             variance_s0 = self.rollout_start_state_variance(run.actors, key, c.rollout_states, c.rollout_samples)
         else:
             variance_s0 = self.start_state_variance(run.critics, run.actors, key, c.start_states)
+        if c.multiplier == "fixed":
+            return run, variance_s0
         if c.multiplier == "pid":
             lam, pid = risk.pid_lagrange_update(
                 run.pid, variance_s0, self.delta, c.pid_kp, c.pid_ki, c.pid_kd, c.pid_ema, c.lambda_max

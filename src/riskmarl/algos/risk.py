@@ -63,6 +63,19 @@ def direct_state_variance(var, q):
     return jnp.mean(var, axis=0) + jnp.var(q, axis=0)
 
 
+def variance_to_go_target(q_next, var_next, gamma, mask):
+    """TD target of a critic of the variance to go D(x, a) = Var(R | x, a), from K sampled joint
+    actions a'_k at the next state on axis 0 (beyond the paper).
+
+    With the transition and the reward deterministic given (x, a) (Keep-Away), R = r + gamma R'
+    and Var(R | x, a) = gamma^2 Var(R' | x'); by the law of total variance over the next joint
+    action, y^D = gamma^2 (Var_k Q(x', a'_k) + mean_k D(x', a'_k)): every agent's noise enters
+    through the per-step cost Var_k Q, and no squared TD error does. ``mask`` is 0 where the
+    return ends.
+    """
+    return mask * gamma**2 * (action_variance(q_next) + jnp.mean(var_next, axis=0))
+
+
 def action_variance(q):
     """Var_k Q(x, a_k) over K sampled actions on axis 0 (unbiased): the variance one step of
     action noise adds to the return.

@@ -17,10 +17,11 @@ r_{t+1} the reward after step t, gamma = ``cfg.gamma``, as in the critics' TD ta
 - ``episodes`` independent 25-step episodes, each from its own random start state:
   ``return_mean``, ``return_var_total``, ``return_var_total_undiscounted``.
 - ``start_states`` random start states s0, ``rollouts`` K rollouts from each with
-  independent policy noise, ``continuing_steps`` physics steps each, never reset
-  (``KeepAway.physics_step``). The first 25 steps of a rollout are its episode
-  (``vor``); the whole rollout gives ``vor_continuing``. Both therefore come from the
-  same rollouts, so their difference is measured with little noise.
+  independent policy noise (``vor``, and its standard error ``vor_se`` over the start
+  states). The first ``continuing_start_states`` of them run on to ``continuing_steps``
+  physics steps, never reset (``KeepAway.physics_step``): the first 25 steps of such a
+  rollout are its episode (``vor``); the whole rollout gives ``vor_continuing``. Both
+  therefore come from the same rollouts, so their difference is measured with little noise.
 - ``vor_critic``: ``Trainer.state_variance`` at the same start states as ``vor``
   (only for RC-MADDPG, whose variance critic it reads). It always uses the
   trainer's own K = ``cfg.variance_samples`` sampled joint actions, whatever
@@ -41,13 +42,16 @@ team's summed return in each episode / rollout, not sums of per-agent statistics
 Randomness: seed s uses ``fold_in(key, cfg.seed + s)``; from it one split draws every
 start state and one split a key per rollout, before the rollouts are chunked, so a
 seed's numbers do not depend on how many seeds are evaluated together or on
-``max_batch``.
+``max_batch``. Nothing of the algorithm enters the key: with the same ``key``, MADDPG,
+RC-MADDPG and a control of the same seed are evaluated from the same start states with the
+same noise, so their comparison is paired.
 
 ``eval.json`` schema (lists of agents are in world order; ``null`` stands for NaN):
 
     {
-      "settings": {"episodes": 1000, "start_states": 200, "rollouts": 32,
-                   "continuing_steps": 200, "actions": "sample", "max_batch": 4096,
+      "settings": {"episodes": 1000, "start_states": 10000, "rollouts": 16,
+                   "continuing_steps": 200, "continuing_start_states": 200,
+                   "actions": "sample", "max_batch": 4096,
                    "gamma": 0.95, "episode_steps": 25, "variance_ddof": 1,
                    "critic_variance_samples": 4, "algo": "maddpg",
                    "variance_critic": "second-moment", "bootstrap_at_time_limit": true,
@@ -65,11 +69,12 @@ seed's numbers do not depend on how many seeds are evaluated together or on
       # only for rc-maddpg (cfg.risk):
       "delta": [delta per agent],
       "satisfied": [[vor <= delta per agent] per seed],
+      "satisfied_95": [[vor + 1.645 vor_se <= delta per agent] per seed],
       "satisfied_mean": [mean over seeds of vor <= delta, per agent]
     }
 
 Metrics (keys of ``per_seed`` / ``mean_ci``): ``return_mean``, ``return_var_total``,
-``return_var_total_undiscounted``, ``vor``, ``vor_continuing`` (agents and teams);
+``return_var_total_undiscounted``, ``vor``, ``vor_se``, ``vor_continuing`` (agents and teams);
 with moment critics also ``vor_critic`` and ``vor_critic_rel_error`` =
 (vor_critic - reference) / reference with the reference named by
 ``vor_critic_compare_with`` (agents only: the critics estimate per-agent variances).
@@ -77,8 +82,8 @@ CIs are 95% percentile bootstraps of the mean across seeds (``riskmarl.stats``).
 
 ``eval_returns.npz`` (no pickled objects; ``np.load(..., allow_pickle=False)``):
 ``returns_discounted`` and ``returns_undiscounted`` (S, episodes, A),
-``vor_returns`` and ``vor_continuing_returns`` (S, start_states, rollouts, A),
-both discounted, ``seeds`` (S,), and with moment critics ``vor_critic_states``
+``vor_returns`` (S, start_states, rollouts, A) and ``vor_continuing_returns``
+(S, min(start_states, continuing_start_states), rollouts, A), both discounted, ``seeds`` (S,), and with moment critics ``vor_critic_states``
 (S, start_states, A), the critics' estimate at each start state. Returns are in the
 trainer's float dtype (float32; float64 under ``jax_enable_x64``).
 """
@@ -111,10 +116,17 @@ class EvalSettings:
     """How much to simulate; defaults are those of docs/algorithm.md, "Metrics"."""
 
     episodes: int = 1000
-    start_states: int = 200
-    rollouts: int = 32
+    start_states: int = 10_000
+    """Start states S of ``vor``: the per-state variance is heavy-tailed (docs/algorithm.md,
+    "Metrics"), and S = 10,000 keeps a trained agent's standard error under about 5%."""
+    rollouts: int = 16
+    """Rollouts K per start state: for a given cost S x K, 16 gave a smaller standard error than 32."""
     continuing_steps: int = 200
     """Total length of a ``vor_continuing`` rollout (gamma^200 ~ 3e-5: the tail is negligible)."""
+    continuing_start_states: int = 200
+    """The first this many of the ``vor`` start states (all, if fewer) also run on to
+    ``continuing_steps`` for ``vor_continuing``: such a rollout costs 8x an episode, and that
+    metric (a check of the critics) needs no more."""
     actions: Literal["sample", "argmax"] = "sample"
     max_batch: int = 4096
     """Rollouts simulated at once: bounds memory. 4096 was the fastest on the 2-core CPU
@@ -125,7 +137,7 @@ class EvalSettings:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 2:
                 raise ConfigError(f"{name} must be an integer >= 2, got {v!r}")
-        for name in ("start_states", "max_batch"):
+        for name in ("start_states", "max_batch", "continuing_start_states"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
@@ -218,6 +230,14 @@ def vor(returns):
     return monte_carlo_vor(np.asarray(returns, np.float64))
 
 
+def vor_standard_error(returns):
+    """Metrics: ``vor_se``: the standard error of ``vor`` over its start states, sd / sqrt(S0) of
+    the per-state variances (the start states are independent draws, each with its own
+    rollouts: the bootstrap over start states gives the same to O(1/S0)), (S, S0, K, U) -> (S, U)."""
+    per_state = np.asarray(returns, np.float64).var(axis=-2, ddof=VARIANCE_DDOF)
+    return per_state.std(axis=1, ddof=1) / np.sqrt(per_state.shape[1])
+
+
 def vor_critic(critic_states):
     """Metrics: ``vor_critic``: the critics' Lambda_hat(s0) averaged over the ``vor`` start
     states, (S, S0, A) -> (S, A)."""
@@ -232,8 +252,17 @@ def relative_error(estimate, reference):
 
 
 def satisfied(vor_values, delta):
-    """Metrics: ``satisfied``: vor <= delta per agent (the bold entries of Table 1)."""
+    """Metrics: ``satisfied``: vor <= delta per agent (the point comparison)."""
     return np.asarray(vor_values) <= np.asarray(delta)
+
+
+Z_95 = 1.6448536269514722  # one-sided 95% quantile of the standard normal
+
+
+def satisfied_95(vor_values, standard_error, delta):
+    """Metrics: ``satisfied_95``: the bound holds at 95% confidence, the upper confidence limit
+    vor + z_0.95 * vor_se <= delta (one-sided; vor is a mean over many start states, so normal)."""
+    return np.asarray(vor_values) + Z_95 * np.asarray(standard_error) <= np.asarray(delta)
 
 
 def evaluated(path) -> bool:
@@ -264,9 +293,14 @@ def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettin
     mode = settings.actions
 
     ep_disc, ep_undisc, _ = _rollouts(trainer, runs.actors, ep_states, ep_keys, trainer.T, mode, chunk(E, 1))
-    vor_disc, _, cont_disc = _rollouts(
-        trainer, runs.actors, vor_states, vor_keys, settings.continuing_steps, mode, chunk(S0, K)
-    )
+    Sc = min(S0, settings.continuing_start_states)
+    first = lambda tree, a, b: jax.tree_util.tree_map(lambda x: x[:, a:b], tree)  # noqa: E731
+    vor_disc, _, cont_disc = _rollouts(trainer, runs.actors, first(vor_states, 0, Sc), vor_keys[:, :Sc],
+                                       settings.continuing_steps, mode, chunk(Sc, K))
+    if Sc < S0:  # the other start states' rollouts end with their episode
+        rest, _, _ = _rollouts(trainer, runs.actors, first(vor_states, Sc, S0), vor_keys[:, Sc:], trainer.T, mode,
+                               chunk(S0 - Sc, K))
+        vor_disc = jnp.concatenate([vor_disc, rest], axis=1)
     raw = {
         "returns_discounted": ep_disc[:, :, 0],
         "returns_undiscounted": ep_undisc[:, :, 0],
@@ -311,6 +345,7 @@ def summarise_returns(trainer: Trainer, raw: dict[str, np.ndarray], settings: Ev
         ("return_var_total", return_var_total, "returns_discounted"),
         ("return_var_total_undiscounted", return_var_total, "returns_undiscounted"),
         ("vor", vor, "vor_returns"),
+        ("vor_se", vor_standard_error, "vor_returns"),
         ("vor_continuing", vor, "vor_continuing_returns"),
     ):
         agents_and_teams[name] = (fn(raw[data]), fn(team_returns(raw[data], N)))
@@ -326,6 +361,7 @@ def summarise_returns(trainer: Trainer, raw: dict[str, np.ndarray], settings: Ev
         vor_agents = agents_and_teams["vor"][0]
         extra["delta"] = _nested(delta)
         extra["satisfied"] = _nested(satisfied(vor_agents, delta))
+        extra["satisfied_95"] = _nested(satisfied_95(vor_agents, agents_and_teams["vor_se"][0], delta))
         extra["satisfied_mean"] = _nested(satisfied(vor_agents.mean(axis=0), delta))
 
     summary = {

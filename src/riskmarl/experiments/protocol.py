@@ -2,14 +2,14 @@
 a reproduction's files and folders (docs/algorithm.md, "Protocol").
 
 A reproduction's directory holds ``protocol.json`` and per scenario ``NvM/`` with one folder
-per algorithm (``stage_name``) and ``delta.json``; :mod:`riskmarl.experiments.reproduce`
+per algorithm (``Stage.name``) and ``delta.json``; :mod:`riskmarl.experiments.reproduce`
 runs it and :mod:`riskmarl.experiments.report` reads it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from riskmarl.algos import Config, Trainer
 from riskmarl.errors import UsageError
@@ -28,7 +28,7 @@ class Protocol:
     scenarios: tuple[tuple[int, int], ...]
     """(N adversaries, M good agents) of every scenario."""
     seeds: int
-    """Training seeds 0..seeds-1 per scenario and algorithm (RC-MADDPG uses the same seeds)."""
+    """Training seeds seed..seed+seeds-1 per scenario and algorithm (every algorithm the same seeds)."""
     episodes: int
     """Training episodes per seed, for MADDPG and RC-MADDPG alike."""
     constraint: Constraint
@@ -41,9 +41,9 @@ class Protocol:
     """Further Config fields of both algorithms (the rest are Config's defaults: the paper's)."""
     eval_episodes: int = 1000
     """Evaluation episodes per seed (return_mean, return_var_total)."""
-    eval_start_states: int = 200
+    eval_start_states: int = EvalSettings.start_states
     """Start states S of ``vor``."""
-    eval_rollouts: int = 32
+    eval_rollouts: int = EvalSettings.rollouts
     """Rollouts K per start state of ``vor``."""
     eval_continuing_steps: int = 200
     """Length of the ``vor_continuing`` rollouts."""
@@ -51,18 +51,30 @@ class Protocol:
     """Seed of the evaluation key (the same for every algorithm: common start states)."""
     chunk_episodes: int = 400
     """Episodes per metrics row (the resolution of the learning curves)."""
+    seed: int = 0
+    """The first training seed."""
+    control: bool = True
+    """Also train every RC-MADDPG configuration with its multiplier held at 0 (the control: the
+    same critics, step sizes and seeds without the constraint), so that the report shows what
+    the constraint itself changes."""
+    frontier: tuple[float, ...] = ()
+    """The reward-risk frontier (``riskmarl frontier``): RC-MADDPG once per multiplier value,
+    held fixed for every agent, instead of the learned multiplier and its control."""
 
     @property
     def modes(self) -> tuple[str, ...]:
         return CONSTRAINT_MODES if self.constraint == "both" else (self.constraint,)
 
-    def config(self, scenario: tuple[int, int], algo: str, mode: str = "target", delta=()) -> Config:
-        """The Config of all seeds of one (scenario, algorithm)."""
+    def config(self, scenario: tuple[int, int], algo: str, mode: str = "target", delta=(),
+               lam: float | None = None) -> Config:
+        """The Config of all seeds of one (scenario, algorithm); ``lam``: the multiplier held there."""
         n, m = scenario
+        held = {} if lam is None else {"multiplier": "fixed", "lambda_init": float(lam),
+                                       "lambda_max": max(float(lam), Config.lambda_max)}
         return Config(
-            algo=algo, adversaries=n, good=m, episodes=self.episodes, seed=0, seeds=self.seeds,
+            algo=algo, adversaries=n, good=m, episodes=self.episodes, seed=self.seed, seeds=self.seeds,
             bootstrap_at_time_limit=self.bootstrap_at_time_limit, critic_sees_time=self.critic_sees_time,
-            constraint=mode, delta=tuple(delta), **self.training,
+            constraint=mode, delta=tuple(delta), **{**self.training, **held},
         )
 
     def eval_settings(self) -> dict:
@@ -73,11 +85,14 @@ class Protocol:
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         d["scenarios"] = [list(s) for s in self.scenarios]
+        d["frontier"] = list(self.frontier)
         return d
 
     @classmethod
     def from_json(cls, d: dict) -> "Protocol":
-        return cls(**{**d, "scenarios": tuple(tuple(s) for s in d["scenarios"])})
+        # reproductions made before the seed and control settings existed had neither
+        d = {"seed": 0, "control": False, "frontier": (), **d}
+        return cls(**{**d, "scenarios": tuple(tuple(s) for s in d["scenarios"]), "frontier": tuple(d["frontier"])})
 
     def validate(self) -> "Protocol":
         """Raise UsageError for a bad setting, before anything is written."""
@@ -86,6 +101,10 @@ class Protocol:
         unknown = set(self.training) - {f.name for f in dataclasses.fields(Config)}
         if unknown:
             raise UsageError(f"unknown training settings: {', '.join(sorted(unknown))}")
+        if self.seed < 0:
+            raise UsageError(f"--seed must be >= 0, got {self.seed}")
+        if any(not lam >= 0 for lam in self.frontier) or len(set(self.frontier)) != len(self.frontier):
+            raise UsageError(f"--lambdas must be distinct values >= 0, got {list(self.frontier)}")
         if self.constraint not in CONSTRAINT_MODES + ("both",):
             raise UsageError(f"--constraint must be target, actor or both, got {self.constraint!r}")
         for s in self.scenarios:
@@ -124,6 +143,7 @@ PRESETS: dict[str, Protocol] = {
         bootstrap_at_time_limit=True, critic_sees_time=False,
         training={"buffer_size": 2000, "warmup": 400, "batch_size": 32, "hidden": 16, "train_every": 25},
         eval_episodes=8, eval_start_states=4, eval_rollouts=4, eval_continuing_steps=50, chunk_episodes=20,
+        control=False,
     ),
 }
 
@@ -165,14 +185,30 @@ def scenario_name(scenario) -> str:
     return f"{scenario[0]}v{scenario[1]}"
 
 
-def stage_name(algo: str, mode: str | None = None) -> str:
-    """``maddpg`` or ``rc-maddpg-<mode>``: the folder of one algorithm in a scenario."""
-    return algo if algo == "maddpg" else f"{algo}-{mode}"
+class Stage(NamedTuple):
+    """One algorithm of a scenario: MADDPG, or RC-MADDPG in a constraint mode with its multiplier
+    learned (``held`` None) or held at ``held`` (0: the control; a frontier's points)."""
+
+    algo: str
+    mode: str | None = None
+    held: float | None = None
+
+    @property
+    def name(self) -> str:
+        """``maddpg``, ``rc-maddpg-<mode>`` or ``rc-maddpg-<mode>-lambda<held>``: the stage's folder."""
+        if self.algo == "maddpg":
+            return self.algo
+        return f"{self.algo}-{self.mode}" + ("" if self.held is None else f"-lambda{self.held:g}")
 
 
-def stages(protocol: Protocol) -> list[tuple[str, str | None]]:
-    """(algo, mode) of every algorithm the protocol trains, MADDPG first."""
-    return [("maddpg", None)] + [("rc-maddpg", m) for m in protocol.modes]
+def stages(protocol: Protocol) -> list[Stage]:
+    """Every algorithm the protocol trains, MADDPG first: per RC-MADDPG mode the learned multiplier
+    and its control, or a frontier's held multipliers."""
+    if protocol.frontier:
+        held = list(protocol.frontier)
+    else:
+        held = [None] + ([0.0] if protocol.control else [])
+    return [Stage("maddpg")] + [Stage("rc-maddpg", m, h) for m in protocol.modes for h in held]
 
 
 def group_name(first: int, last: int) -> str:

@@ -30,7 +30,7 @@ import numpy as np
 from riskmarl.errors import UsageError
 from riskmarl.experiments.evaluate import evaluated, read_eval
 from riskmarl.experiments.files import write_text
-from riskmarl.experiments.protocol import DELTA_JSON, PROTOCOL_JSON, Protocol, scenario_name, stage_name
+from riskmarl.experiments.protocol import DELTA_JSON, PROTOCOL_JSON, Protocol, Stage, scenario_name, stages
 from riskmarl.experiments.run import read_run_config
 from riskmarl.experiments.stats import bootstrap_ci
 
@@ -94,18 +94,21 @@ def _floats(*values):
 
 def _satisfied(summary: dict | None):
     """(fraction of seeds where every good agent has vor <= delta, the same over all agents,
-    every good agent's mean vor <= its delta) or None."""
+    every good agent's mean vor <= its delta, the fraction of seeds where every good agent's
+    bound holds at 95% confidence) or None."""
     if summary is None or "satisfied" not in summary:
         return None
     sat = np.asarray(summary["satisfied"], bool)
     good = _good_indices(summary)
+    confident = np.asarray(summary.get("satisfied_95", np.zeros_like(sat)), bool)  # older eval.json: none
     return float(sat[:, good].all(axis=1).mean()), float(sat.all(axis=1).mean()), bool(
-        np.all(np.asarray(summary["satisfied_mean"], bool)[good]))
+        np.all(np.asarray(summary["satisfied_mean"], bool)[good])), float(confident[:, good].all(axis=1).mean())
 
 
-def per_agent(uncon: dict | None, con: dict | None, delta, seeds: int) -> list[dict]:
-    """Every agent's vor and return under both algorithms, its delta and the seeds meeting it
-    (the adversaries are constrained too; Table 1 shows only the good agents)."""
+def per_agent(uncon: dict | None, con: dict | None, delta, seeds: int, ctrl: dict | None = None) -> list[dict]:
+    """Every agent's vor and return under MADDPG, RC-MADDPG and its control, its delta and the
+    seeds meeting it, by the point value and at 95% confidence (the adversaries are constrained
+    too; Table 1 shows only the good agents)."""
     if uncon is None:
         return []
 
@@ -117,50 +120,61 @@ def per_agent(uncon: dict | None, con: dict | None, delta, seeds: int) -> list[d
     rows = []
     for i, agent in enumerate(uncon["agents"]):
         sat = None if con is None or "satisfied" not in con else np.asarray(con["satisfied"], bool)[:, i]
+        sure = None if sat is None or "satisfied_95" not in con else np.asarray(con["satisfied_95"], bool)[:, i]
         rows.append({
             "agent": agent, "delta": None if delta is None else float(delta[i]),
-            "uncon_vor": ci(uncon, "vor", i), "con_vor": ci(con, "vor", i),
+            "uncon_vor": ci(uncon, "vor", i), "con_vor": ci(con, "vor", i), "ctrl_vor": ci(ctrl, "vor", i),
             "uncon_return": ci(uncon, "return_mean", i), "con_return": ci(con, "return_mean", i),
+            "ctrl_return": ci(ctrl, "return_mean", i),
             "satisfied": None if sat is None else f"{int(sat.sum())}/{seeds}",
+            "satisfied_95": None if sure is None else f"{int(sure.sum())}/{seeds}",
         })
     return rows
 
 
 def per_agent_cells(row: dict, agent: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
     """N,M, mode, agent, MADDPG vor, delta, RC-MADDPG vor (bold if its mean <= delta), seeds
-    satisfied, MADDPG return, RC-MADDPG return."""
+    satisfied (point; at 95% confidence), the control's vor, the three returns."""
     con = agent["con_vor"]
     bold = con is not None and agent["delta"] is not None and con[0] <= agent["delta"]
+    sat = "n/a" if agent["satisfied"] is None else f"{agent['satisfied']} ({agent['satisfied_95'] or 'n/a'})"
     return [f"{row['scenario'][0]},{row['scenario'][1]}", row["constraint"], agent["agent"],
-            _ci(agent["uncon_vor"], 4, sep=sep), _num(agent["delta"], 4), _ci(con, 4, bold, mark, sep),
-            agent["satisfied"] or "n/a", _ci(agent["uncon_return"], 2, sep=sep), _ci(agent["con_return"], 2, sep=sep)]
+            ci_text(agent["uncon_vor"], 4, sep=sep), _num(agent["delta"], 4), ci_text(con, 4, bold, mark, sep), sat,
+            ci_text(agent["ctrl_vor"], 4, sep=sep), ci_text(agent["uncon_return"], 2, sep=sep),
+            ci_text(agent["con_return"], 2, sep=sep), ci_text(agent["ctrl_return"], 2, sep=sep)]
 
 
-PER_AGENT_HEADER = ["N,M", "mode", "agent", "MADDPG vor", "delta", "RC-MADDPG vor", "satisfied",
-                    "MADDPG return", "RC-MADDPG return"]
+PER_AGENT_HEADER = ["N,M", "mode", "agent", "MADDPG vor", "delta", "RC-MADDPG vor", "satisfied (95%)",
+                    "control vor", "MADDPG return", "RC-MADDPG return", "control return"]
 
 
-def _read_summary(stage_dir: Path) -> dict | None:
+def read_summary(stage_dir: Path) -> dict | None:
     return read_eval(stage_dir)[0] if evaluated(stage_dir) else None
+
+
+def read_protocol(out: Path) -> tuple[dict, Protocol]:
+    """protocol.json of a reproduction: the record and its Protocol."""
+    path = Path(out) / PROTOCOL_JSON
+    if not path.exists():
+        raise UsageError(f"{out} is not a reproduction (no {PROTOCOL_JSON}); run riskmarl reproduce first")
+    record = json.loads(path.read_text())
+    return record, Protocol.from_json(record["settings"])
 
 
 def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
     """(preset, protocol, one row per (scenario, constraint mode)) from ``out``'s saved results."""
-    path = out / PROTOCOL_JSON
-    if not path.exists():
-        raise UsageError(f"{out} is not a reproduction (no {PROTOCOL_JSON}); run riskmarl reproduce first")
-    record = json.loads(path.read_text())
-    protocol = Protocol.from_json(record["settings"])
+    record, protocol = read_protocol(out)
     rows = []
     for s in protocol.scenarios:
         scn = out / scenario_name(s)
-        uncon = _read_summary(scn / stage_name("maddpg"))
+        uncon = read_summary(scn / Stage("maddpg").name)
         delta_path = scn / DELTA_JSON
         delta = json.loads(delta_path.read_text())["delta"] if delta_path.exists() else None
         for mode in protocol.modes:
-            con = _read_summary(scn / stage_name("rc-maddpg", mode))
+            con = read_summary(scn / Stage("rc-maddpg", mode).name)
+            ctrl = read_summary(scn / Stage("rc-maddpg", mode, 0.0).name) if protocol.control else None
             row = {"scenario": s, "constraint": mode, "seeds": protocol.seeds, "episodes": protocol.episodes}
-            for prefix, summary in (("uncon", uncon), ("con", con)):
+            for prefix, summary in (("uncon", uncon), ("con", con), ("ctrl", ctrl)):
                 for name, metric, how in FIGURES:
                     row[f"{prefix}_{name}"] = figure(summary, metric, how)
             good = _good_indices(uncon) if uncon else list(range(s[0], s[0] + s[1]))
@@ -170,13 +184,13 @@ def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
             row["con_vor_critic_good"] = figure(con, "vor_critic", "sum")
             row["vor_critic_compare_with"] = con.get("vor_critic_compare_with") if con else None
             row["paper"] = PAPER_TABLE1.get(tuple(s))
-            row["agents"] = per_agent(uncon, con, delta, protocol.seeds)
+            row["agents"] = per_agent(uncon, con, delta, protocol.seeds, ctrl)
             rows.append(row)
     return record["preset"], protocol, rows
 
 
 # ---------------------------------------------------------------------- tables
-def _ci(x, digits: int = 3, bold: bool = False, mark=("**", "**"), sep: str = " ") -> str:
+def ci_text(x, digits: int = 3, bold: bool = False, mark=("**", "**"), sep: str = " ") -> str:
     if x is None or not np.isfinite(x[0]):
         return "n/a"
     m, lo, hi = x
@@ -193,13 +207,15 @@ def _num(v, digits: int = 3, bold: bool = False, mark=("**", "**")) -> str:
 
 
 def _sat_text(row) -> str:
+    """Seeds whose good agents all meet their bounds: by the point value (at 95% confidence)."""
     if row["satisfied"] is None:
         return "n/a"
-    return f"{round(row['satisfied'][0] * row['seeds'])}/{row['seeds']}"
+    n = row["seeds"]
+    return f"{round(row['satisfied'][0] * n)}/{n} ({round(row['satisfied'][3] * n)}/{n})"
 
 
 TABLE1_HEADER = ["N,M", "mode", "uncon. vor", "paper", "uncon. reward", "paper", "delta", "paper",
-                 "con. vor", "paper", "satisfied", "con. reward", "paper"]
+                 "con. vor", "paper", "satisfied (95%)", "con. reward", "paper", "control vor", "control reward"]
 
 
 def table1_cells(row: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
@@ -208,7 +224,7 @@ def table1_cells(row: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
     p = row["paper"] or {}
     ok = bool(row["satisfied"] and row["satisfied"][2])
     paper_ok = bool(p) and p["con_vor"] <= p["delta"]
-    ci = lambda key, digits=3, bold=False: _ci(row[key], digits, bold, mark, sep)  # noqa: E731
+    ci = lambda key, digits=3, bold=False: ci_text(row[key], digits, bold, mark, sep)  # noqa: E731
     num = lambda key, digits=3, bold=False: _num(p.get(key), digits, bold, mark)  # noqa: E731
     return [
         f"{row['scenario'][0]},{row['scenario'][1]}", row["constraint"],
@@ -218,10 +234,11 @@ def table1_cells(row: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
         ci("con_vor_good", bold=ok), num("con_vor", bold=paper_ok),
         _sat_text(row),
         ci("con_reward_good", 2), num("con_reward", 2),
+        ci("ctrl_vor_good"), ci("ctrl_reward_good", 2),
     ]
 
 
-def _md_table(header: list[str], rows: list[list[str]], right_from: int = 2) -> str:
+def md_table(header: list[str], rows: list[list[str]], right_from: int = 2) -> str:
     align = ["---" if i < right_from else "---:" for i in range(len(header))]
     lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(align) + " |"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -231,13 +248,13 @@ def _md_table(header: list[str], rows: list[list[str]], right_from: int = 2) -> 
 def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
     s0, k = protocol.eval_start_states, protocol.eval_rollouts
     other = [[f"{r['scenario'][0]},{r['scenario'][1]}", r["constraint"]]
-             + [_ci(r[f"{p}_{n}"]) for p in ("uncon", "con") for n in
+             + [ci_text(r[f"{p}_{n}"]) for p in ("uncon", "con") for n in
                 ("return_var_total_good", "return_var_total_undiscounted_good", "vor_good_team")]
              for r in rows]
     monte_carlo = lambda r: r["con_vor_continuing_good" if r["vor_critic_compare_with"] == "vor_continuing"  # noqa: E731
                               else "con_vor_good"]
     critic = [[f"{r['scenario'][0]},{r['scenario'][1]}", r["constraint"], r["vor_critic_compare_with"] or "n/a",
-               _ci(r["con_vor_critic_good"]), _ci(monte_carlo(r))] for r in rows]
+               ci_text(r["con_vor_critic_good"]), ci_text(monte_carlo(r))] for r in rows]
     boot = "bootstrap through the time limit" if protocol.bootstrap_at_time_limit else "no bootstrap at the time limit"
     sees = ", critics see t/25" if protocol.critic_sees_time else ""
     extra = ", ".join(f"{k_}={v}" for k_, v in protocol.training.items())
@@ -250,7 +267,7 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
         f"S={s0} start states x K={k} rollouts for vor. "
         "Ours: mean over seeds [95% bootstrap CI across seeds]; paper: its Table 1 (docs/algorithm.md, Protocol).",
         "",
-        _md_table(TABLE1_HEADER, [table1_cells(r) for r in rows]),
+        md_table(TABLE1_HEADER, [table1_cells(r) for r in rows]),
         "",
         "Notes:",
         "",
@@ -263,37 +280,41 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
         "as this sum is. The adversaries are constrained too (their deltas are in delta.json and table1.csv).",
         "- **mode** = RC-MADDPG's constraint mode (Config.constraint; MADDPG's columns repeat per mode).",
         "- **delta** = the sum over the good agents of delta_i = 0.5 x (MADDPG's vor_i, mean over seeds).",
-        "- **bold**: every good agent's mean vor is <= its delta (the paper bolds VOR <= delta). "
-        "**satisfied** = the seeds whose good agents all have vor_i <= delta_i.",
+        "- **bold**: every good agent's mean vor over the seeds is <= its delta (the point value, "
+        "as the paper bolds VOR <= delta). **satisfied** = the seeds whose good agents all have "
+        "vor_i <= delta_i; in brackets, the seeds where that holds at 95% confidence (each good agent's "
+        "vor_i + 1.645 x its standard error over the start states <= delta_i; docs/algorithm.md, Metrics).",
+        "- **control** = RC-MADDPG with its multiplier held at 0: the same critics, step sizes and seeds "
+        "without the constraint, so RC-MADDPG against the control is what the constraint itself changes.",
         "",
         "Every agent, adversaries included (vor and undiscounted return per agent; bold = mean vor <= delta):",
         "",
-        _md_table(PER_AGENT_HEADER, [per_agent_cells(r, a) for r in rows for a in r["agents"]], right_from=3),
+        md_table(PER_AGENT_HEADER, [per_agent_cells(r, a) for r in rows for a in r["agents"]], right_from=3),
         "",
         "Other readings of the paper's VOR (good agents; uncon. = MADDPG, con. = RC-MADDPG): "
         "the total variance of the discounted return across episodes, start states included "
         "(`return_var_total`), the same of the undiscounted return, both summed over the good agents, "
         "and the vor of the good team's summed return (`vor`, team `good`):",
         "",
-        _md_table(["N,M", "mode", "uncon. var total", "uncon. var total undisc.", "uncon. team vor",
+        md_table(["N,M", "mode", "uncon. var total", "uncon. var total undisc.", "uncon. team vor",
                    "con. var total", "con. var total undisc.", "con. team vor"], other),
         "",
         "RC-MADDPG's critics' own estimate of the good agents' vor at the evaluation start states "
         "(`vor_critic`), against the Monte Carlo figure that matches how they were trained "
         "(`vor_continuing` when they bootstrap through the time limit, else `vor`):",
         "",
-        _md_table(["N,M", "mode", "compared with", "vor_critic", "Monte Carlo"], critic),
+        md_table(["N,M", "mode", "compared with", "vor_critic", "Monte Carlo"], critic),
         "",
     ])
 
 
 def table1_csv(rows: list[dict]) -> str:
     header = ["scenario", "N", "M", "constraint", "seeds", "episodes"]
-    for prefix in ("uncon", "con"):
+    for prefix in ("uncon", "con", "ctrl"):
         for name, _, _ in FIGURES:
             header += [f"{prefix}_{name}", f"{prefix}_{name}_ci_lo", f"{prefix}_{name}_ci_hi"]
     header += ["delta_good", "delta_per_agent", "satisfied_fraction_good", "satisfied_fraction_all_agents",
-               "satisfied_mean_good", "con_vor_critic_good", "vor_critic_compare_with",
+               "satisfied_mean_good", "satisfied_95_fraction_good", "con_vor_critic_good", "vor_critic_compare_with",
                "paper_uncon_vor", "paper_uncon_reward", "paper_delta", "paper_con_vor", "paper_con_reward"]
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -301,12 +322,12 @@ def table1_csv(rows: list[dict]) -> str:
     blank = lambda x, n: list(x) if x is not None else [""] * n  # noqa: E731
     for r in rows:
         line = [scenario_name(r["scenario"]), *r["scenario"], r["constraint"], r["seeds"], r["episodes"]]
-        for prefix in ("uncon", "con"):
+        for prefix in ("uncon", "con", "ctrl"):
             for name, _, _ in FIGURES:
                 line += blank(r[f"{prefix}_{name}"], 3)
         line += ["" if r["delta_good"] is None else r["delta_good"],
                  "" if r["delta"] is None else ";".join(repr(d) for d in r["delta"])]
-        line += blank(r["satisfied"], 3)
+        line += blank(r["satisfied"], 4)
         line += [blank(r["con_vor_critic_good"], 3)[0], r["vor_critic_compare_with"] or ""]
         p = r["paper"] or {}
         line += [p.get(k, "") for k in ("uncon_vor", "uncon_reward", "delta", "con_vor", "con_reward")]
@@ -316,7 +337,9 @@ def table1_csv(rows: list[dict]) -> str:
 
 # ---------------------------------------------------------------------- plots
 STAGE_STYLE = {"maddpg": ("MADDPG", "tab:blue"), "rc-maddpg-target": ("RC-MADDPG target", "tab:orange"),
-               "rc-maddpg-actor": ("RC-MADDPG actor", "tab:green")}
+               "rc-maddpg-actor": ("RC-MADDPG actor", "tab:green"),
+               "rc-maddpg-target-lambda0": ("control (lambda = 0), target", "tab:brown"),
+               "rc-maddpg-actor-lambda0": ("control (lambda = 0), actor", "tab:gray")}
 
 
 def read_curves(stage_dir: Path) -> dict | None:
@@ -369,7 +392,7 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
     cols = max(2, A)
     fig, axes = plt.subplots(3, cols, figsize=(3.6 * cols, 9.0), squeeze=False, constrained_layout=True)
     scn = out / scenario_name(scenario)
-    stage_dirs = [stage_name("maddpg")] + [stage_name("rc-maddpg", mode) for mode in protocol.modes]
+    stage_dirs = [st.name for st in stages(protocol)]
     for name in stage_dirs:
         curves = read_curves(scn / name)
         if curves is None:
@@ -426,8 +449,8 @@ def plot_scatter(out: Path, protocol: Protocol, path: Path) -> Path:
     fig, axes = plt.subplots(rows_, cols, figsize=(5.5 * cols, 4.5 * rows_), squeeze=False, constrained_layout=True)
     for ax, s in zip(axes.ravel(), protocol.scenarios):
         scn = out / scenario_name(s)
-        for name in [stage_name("maddpg")] + [stage_name("rc-maddpg", mode) for mode in protocol.modes]:
-            summary = _read_summary(scn / name)
+        for name in (st.name for st in stages(protocol)):
+            summary = read_summary(scn / name)
             if summary is None:
                 continue
             good = _good_indices(summary)

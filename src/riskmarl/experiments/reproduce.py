@@ -4,7 +4,8 @@ For every scenario (N adversaries, M good agents):
 
 1. train MADDPG for every seed and evaluate it (docs/algorithm.md, "Metrics");
 2. delta_i = 0.5 * (MADDPG's ``vor`` of agent i, mean over seeds);
-3. train RC-MADDPG with those deltas, once per constraint mode, and evaluate it the same way;
+3. train RC-MADDPG with those deltas, once per constraint mode, and its control (the same
+   with the multiplier held at 0), and evaluate them the same way;
 
 then write Table 1 and the plots (:mod:`riskmarl.report`). Layout of ``DIR``::
 
@@ -15,6 +16,8 @@ then write Table 1 and the plots (:mod:`riskmarl.report`). Layout of ``DIR``::
     1v1/maddpg/eval.json               the evaluation of all seeds (the jobs' raw returns merged)
     1v1/delta.json                     the deltas and the MADDPG vor they come from
     1v1/rc-maddpg-target/...           as maddpg/, one folder per constraint mode
+    1v1/rc-maddpg-target-lambda0/...   the same with the multiplier held at 0 (the control), or
+                                       held at each value of a frontier (Protocol.frontier)
     table1.md, table1.csv, plots/      riskmarl.report
     .jax_cache/                        compiled programs (JAX's persistent cache; safe to delete)
 
@@ -55,9 +58,10 @@ from riskmarl.experiments.evaluate import (
 )
 from riskmarl.experiments.files import read_meta, write_json
 from riskmarl.experiments.protocol import (
-    DELTA_JSON, PROTOCOL_JSON, Protocol, resolve, scenario_name, stage_name, stages, group_name,
+    DELTA_JSON, PROTOCOL_JSON, Protocol, Stage, group_name, resolve, scenario_name, stages,
 )
-from riskmarl.experiments.report import write_report
+from riskmarl.experiments.frontier import write_frontier
+from riskmarl.experiments.report import read_protocol, write_report
 from riskmarl.experiments.run import config_from_dict, config_to_dict, load_run, run_template, train
 
 CACHE_DIR = ".jax_cache"
@@ -90,16 +94,21 @@ def plan_jobs(protocol: Protocol, memory_bytes: float) -> dict[str, list[list[in
     """The seed groups of every (scenario, algorithm): ``{"1v1/maddpg": [[0, 14], [15, 29]], ...}``."""
     plan = {}
     for s in protocol.scenarios:
-        for algo, mode in stages(protocol):
-            per_seed = seed_bytes(protocol.config(s, algo, mode or "target", (0.0,) if mode else ()))
+        for st in stages(protocol):
+            per_seed = seed_bytes(stage_config(protocol, s, st, (0.0,) if st.mode else ()))
             per_job = int((memory_bytes - PROCESS_BYTES) // per_seed)
             if per_job < 1:
                 raise UsageError(
                     f"--memory-gb {memory_bytes / 2**30:.2f} is too small: one seed of {scenario_name(s)} "
-                    f"{stage_name(algo, mode)} needs about {(PROCESS_BYTES + per_seed) / 2**30:.2f} GB"
+                    f"{st.name} needs about {(PROCESS_BYTES + per_seed) / 2**30:.2f} GB"
                 )
-            plan[f"{scenario_name(s)}/{stage_name(algo, mode)}"] = split_seeds(protocol.seeds, per_job)
+            plan[f"{scenario_name(s)}/{st.name}"] = split_seeds(protocol.seeds, per_job)
     return plan
+
+
+def stage_config(protocol: Protocol, scenario, stage: Stage, delta=()) -> Config:
+    """The Config of all seeds of one stage of a scenario."""
+    return protocol.config(scenario, stage.algo, stage.mode or "target", delta, stage.held)
 
 
 def default_memory_gb() -> float:
@@ -253,16 +262,18 @@ def _diff(saved: dict, given: dict, prefix: str = "") -> list[str]:
 
 
 def stage_jobs(out: Path, record: dict, protocol: Protocol, checkpoint_seconds: float,
-               scenario, algo: str, mode, delta=()) -> list[Job]:
-    """The jobs of one (scenario, algorithm), with their seed groups from protocol.json."""
-    key = f"{scenario_name(scenario)}/{stage_name(algo, mode)}"
-    cfg = protocol.config(scenario, algo, mode or "target", delta)
+               scenario, stage: Stage, delta=()) -> list[Job]:
+    """The jobs of one stage of a scenario, with their seed groups from protocol.json (seed
+    indices, counted from the protocol's first seed)."""
+    key = f"{scenario_name(scenario)}/{stage.name}"
+    cfg = stage_config(protocol, scenario, stage, delta)
     per_seed = seed_bytes(cfg)
     final_frame = cfg.episodes * Trainer(cfg).T
+    first = protocol.seed
     return [
         Job(
-            run_dir=str(out / key / group_name(a, b)),
-            config=config_to_dict(dataclasses.replace(cfg, seed=a, seeds=b - a + 1)),
+            run_dir=str(out / key / group_name(first + a, first + b)),
+            config=config_to_dict(dataclasses.replace(cfg, seed=first + a, seeds=b - a + 1)),
             eval_settings=protocol.eval_settings(),
             eval_seed=protocol.eval_seed,
             chunk_episodes=protocol.chunk_episodes,
@@ -328,7 +339,8 @@ def reproduce(
     checkpoint_minutes: float = 5.0,
     quiet: bool = False,
 ):
-    """Run (or continue) the protocol into ``out``, then write the report; returns the Report.
+    """Run (or continue) the protocol into ``out``, then write the report; returns the Report
+    (a Frontier for a protocol with held multipliers).
 
     ``overrides`` are Protocol fields (and TRAINING_OVERRIDES) to change in the preset;
     None means the preset's value. The other arguments say how to run, not what.
@@ -347,13 +359,24 @@ def reproduce(
     record = open_dir(out, preset, protocol, overrides, memory_gb, quiet)
 
     def run_stage(specs):
-        """The jobs of these (scenario, algo, mode, delta) together (one Ray batch), then each one's merge."""
+        """The jobs of these (scenario, stage, delta), then each stage's merge: on Ray all in one
+        batch; locally one stage after another, each merged (and so reported) when it is done."""
         jobs = {spec: stage_jobs(out, record, protocol, checkpoint_minutes * 60, *spec) for spec in specs}
-        run_jobs([j for js in jobs.values() for j in js], backend, ray_address, quiet)
-        return {spec[:3]: merge_evaluations(out / scenario_name(spec[0]) / stage_name(*spec[1:3]), js, protocol)
-                for spec, js in jobs.items()}
+        batches = [[spec] for spec in jobs] if backend == "local" else [list(jobs)]
+        merged = {}
+        for batch in batches:
+            run_jobs([j for spec in batch for j in jobs[spec]], backend, ray_address, quiet)
+            for spec in batch:
+                merged[spec[:2]] = merge_evaluations(out / scenario_name(spec[0]) / spec[1].name, jobs[spec], protocol)
+        return merged
 
-    maddpg = run_stage([(s, "maddpg", None) for s in protocol.scenarios])
-    deltas = {s: write_deltas(out / scenario_name(s), maddpg[(s, "maddpg", None)]) for s in protocol.scenarios}
-    run_stage([(s, "rc-maddpg", m, tuple(deltas[s])) for s in protocol.scenarios for m in protocol.modes])
-    return write_report(out)
+    maddpg, *rc = stages(protocol)
+    firsts = run_stage([(s, maddpg) for s in protocol.scenarios])
+    deltas = {s: write_deltas(out / scenario_name(s), firsts[(s, maddpg)]) for s in protocol.scenarios}
+    run_stage([(s, st, tuple(deltas[s])) for s in protocol.scenarios for st in rc])
+    return write_results(out)
+
+
+def write_results(out: Path):
+    """A reproduction's Table 1 report, or a frontier's (``Protocol.frontier``), from its files."""
+    return write_frontier(out) if read_protocol(out)[1].frontier else write_report(out)

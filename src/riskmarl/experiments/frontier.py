@@ -1,0 +1,202 @@
+"""The reward-risk frontier of a reproduction made with held multipliers (``riskmarl frontier``).
+
+A frontier is a reproduction (:mod:`riskmarl.experiments.reproduce`) whose RC-MADDPG stages
+hold the multiplier fixed, one stage per value (``Protocol.frontier``), for every agent
+alike. For each agent it answers how low a vor our policies reach and at what cost in
+return, so that a bound delta_i (half of MADDPG's vor) can be judged reachable or not: the
+supplement's Slater assumption, measured. Writes into ``DIR``::
+
+    frontier.md, frontier.csv, frontier.json   every (scenario, mode, lambda, agent) point
+    plots/frontier_<NvM>_<mode>.png              per agent: return against vor, 95% CIs over
+                                                 seeds, MADDPG's point and delta_i marked
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from riskmarl.experiments.files import write_text
+from riskmarl.experiments.protocol import DELTA_JSON, Protocol, Stage, scenario_name
+from riskmarl.experiments.report import PLOTS, ci_text, md_table, read_protocol, read_summary
+from riskmarl.experiments.stats import bootstrap_ci
+
+FRONTIER_MD = "frontier.md"
+FRONTIER_CSV = "frontier.csv"
+FRONTIER_JSON = "frontier.json"
+
+
+@dataclasses.dataclass
+class Frontier:
+    """What :func:`write_frontier` wrote: its points and, per agent, the verdict."""
+
+    out: Path
+    protocol: Protocol
+    points: list[dict]
+    verdicts: list[dict]
+    files: list[Path]
+
+
+def _agent_point(summary: dict, i: int) -> dict:
+    """vor and return (mean, lo, hi over seeds) of agent i, and the seeds' vor <= delta counts."""
+    ci = lambda metric: [float(v) for v in bootstrap_ci(np.asarray(summary["per_seed"][metric], np.float64)[:, i])]  # noqa: E731
+    point = {"vor": ci("vor"), "return": ci("return_mean"), "seeds": len(summary["seeds"])}
+    if "satisfied" in summary:
+        point["satisfied"] = int(np.asarray(summary["satisfied"], bool)[:, i].sum())
+        point["satisfied_95"] = int(np.asarray(summary["satisfied_95"], bool)[:, i].sum())
+    return point
+
+
+def collect_points(out: Path, protocol: Protocol) -> list[dict]:
+    """One dict per (scenario, mode, multiplier, agent); MADDPG's points have ``lambda`` None."""
+    points = []
+    for s in protocol.scenarios:
+        scn = out / scenario_name(s)
+        delta_path = scn / DELTA_JSON
+        delta = json.loads(delta_path.read_text())["delta"] if delta_path.exists() else None
+        for mode in protocol.modes:
+            for stage in [Stage("maddpg")] + [Stage("rc-maddpg", mode, lam) for lam in protocol.frontier]:
+                summary = read_summary(scn / stage.name)
+                if summary is None:
+                    continue
+                for i, agent in enumerate(summary["agents"]):
+                    points.append({"scenario": scenario_name(s), "mode": mode, "lambda": stage.held, "agent": agent,
+                                   "delta": None if delta is None else float(delta[i]), **_agent_point(summary, i)})
+    return points
+
+
+def verdicts(points: list[dict]) -> list[dict]:
+    """Per (scenario, mode, agent): the lowest mean vor of the held multipliers, its lambda and
+    return cost against MADDPG, and whether it reaches delta (mean vor <= delta)."""
+    out = []
+    keys = dict.fromkeys((p["scenario"], p["mode"], p["agent"]) for p in points)
+    for scenario, mode, agent in keys:
+        mine = [p for p in points if (p["scenario"], p["mode"], p["agent"]) == (scenario, mode, agent)]
+        base = next((p for p in mine if p["lambda"] is None), None)
+        held = [p for p in mine if p["lambda"] is not None]
+        if base is None or not held:
+            continue
+        best = min(held, key=lambda p: p["vor"][0])
+        delta = base["delta"]
+        out.append({"scenario": scenario, "mode": mode, "agent": agent, "delta": delta,
+                    "maddpg_vor": base["vor"][0], "maddpg_return": base["return"][0],
+                    "lowest_vor": best["vor"][0], "lowest_vor_ci": best["vor"][1:], "at_lambda": best["lambda"],
+                    "return_there": best["return"][0], "return_cost": base["return"][0] - best["return"][0],
+                    "reachable": None if delta is None else bool(best["vor"][0] <= delta)})
+    return out
+
+
+def frontier_markdown(protocol: Protocol, points: list[dict], found: list[dict]) -> str:
+    lines = [
+        "# The reward-risk frontier",
+        "",
+        f"RC-MADDPG with its multiplier held fixed at each lambda in {list(protocol.frontier)} for every agent; "
+        f"{protocol.seeds} seeds x {protocol.episodes} episodes per point, first seed {protocol.seed}; evaluation "
+        f"S={protocol.eval_start_states} start states x K={protocol.eval_rollouts} rollouts. Mean over seeds "
+        "[95% bootstrap CI]; returns are undiscounted episode returns; delta_i = half of MADDPG's mean vor_i; "
+        "'<= delta' counts the seeds under it (at 95% confidence in brackets).",
+        "",
+    ]
+    header = ["N,M", "mode", "agent", "lambda", "vor", "delta", "<= delta", "return"]
+    rows = [[p["scenario"], p["mode"], p["agent"], "MADDPG" if p["lambda"] is None else f"{p['lambda']:g}",
+             ci_text(p["vor"], 4), "n/a" if p["delta"] is None else f"{p['delta']:.4f}",
+             f"{p['satisfied']}/{p['seeds']} ({p['satisfied_95']}/{p['seeds']})" if "satisfied" in p else "",
+             ci_text(p["return"], 2)] for p in points]
+    lines += [md_table(header, rows, right_from=3), "", "Per agent, the lowest vor on the frontier:", ""]
+    for v in found:
+        reach = "n/a" if v["reachable"] is None else ("reachable" if v["reachable"] else "NOT reached")
+        lines.append(f"- {v['scenario']} {v['mode']} {v['agent']}: lowest vor {v['lowest_vor']:.4f} at lambda = "
+                     f"{v['at_lambda']:g} (MADDPG {v['maddpg_vor']:.4f}, delta {v['delta']:.4f}: {reach}), "
+                     f"return {v['return_there']:.2f} against MADDPG's {v['maddpg_return']:.2f}")
+    return "\n".join(lines) + "\n"
+
+
+def frontier_csv(points: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["scenario", "mode", "lambda", "agent", "vor", "vor_ci_lo", "vor_ci_hi", "return", "return_ci_lo",
+                "return_ci_hi", "delta", "seeds", "seeds_satisfied", "seeds_satisfied_95"])
+    for p in points:
+        w.writerow([p["scenario"], p["mode"], "" if p["lambda"] is None else p["lambda"], p["agent"], *p["vor"],
+                    *p["return"], "" if p["delta"] is None else p["delta"], p["seeds"], p.get("satisfied", ""),
+                    p.get("satisfied_95", "")])
+    return buf.getvalue()
+
+
+def plot_frontier(points: list[dict], scenario: str, mode: str, path: Path) -> Path:
+    """One panel per agent: return against vor with both 95% CIs, each held lambda labelled."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mine = [p for p in points if (p["scenario"], p["mode"]) == (scenario, mode)]
+    agents = list(dict.fromkeys(p["agent"] for p in mine))
+    fig, axes = plt.subplots(1, len(agents), figsize=(4.6 * len(agents), 4.2), squeeze=False, constrained_layout=True)
+    for ax, agent in zip(axes[0], agents):
+        pts = [p for p in mine if p["agent"] == agent]
+        for p in pts:
+            (v, vlo, vhi), (r, rlo, rhi) = p["vor"], p["return"]
+            base = p["lambda"] is None
+            ax.errorbar([v], [r], xerr=[[v - vlo], [vhi - v]], yerr=[[r - rlo], [rhi - r]], fmt="*" if base else "o",
+                        ms=12 if base else 6, color="tab:blue" if base else "tab:green", capsize=2,
+                        label="MADDPG" if base else None)
+            if not base:
+                ax.annotate(f"{p['lambda']:g}", (v, r), textcoords="offset points", xytext=(4, 4), fontsize=8)
+        held = sorted((p for p in pts if p["lambda"] is not None), key=lambda p: p["lambda"])
+        ax.plot([p["vor"][0] for p in held], [p["return"][0] for p in held], color="tab:green", lw=1,
+                label="held lambda (labelled)")
+        if pts[0]["delta"] is not None:
+            ax.axvline(pts[0]["delta"], color="black", ls="--", lw=1.2, label="delta")
+        ax.set_xscale("log")
+        ax.set_title(agent, fontsize=10)
+        ax.set_xlabel("vor (log scale)")
+        ax.set_ylabel("episode return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"Keep-Away {scenario}, {mode} mode: reward against risk (mean, 95% CI over seeds)", fontsize=11)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_frontier(out: Path) -> Frontier:
+    """Rebuild frontier.md, frontier.csv, frontier.json and the plots of ``out`` from its results."""
+    out = Path(out)
+    protocol = read_protocol(out)[1]
+    points = collect_points(out, protocol)
+    found = verdicts(points)
+    write_text(out / FRONTIER_MD, frontier_markdown(protocol, points, found))
+    write_text(out / FRONTIER_CSV, frontier_csv(points))
+    write_text(out / FRONTIER_JSON, json.dumps({"points": points, "verdicts": found}, indent=1))
+    files = [out / FRONTIER_MD, out / FRONTIER_CSV, out / FRONTIER_JSON]
+    for s in protocol.scenarios:
+        for mode in protocol.modes:
+            name = f"frontier_{scenario_name(s)}_{mode}.png"
+            files.append(plot_frontier(points, scenario_name(s), mode, out / PLOTS / name))
+    return Frontier(out, protocol, points, found, files)
+
+
+def print_frontier(frontier: Frontier, console=None) -> None:
+    """The verdict per agent on the terminal, then where the files are."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = console or Console()
+    table = Table(title="Reward-risk frontier: the lowest vor per agent (held multipliers)", title_justify="left")
+    for h in ("N,M", "mode", "agent", "MADDPG vor", "delta", "lowest vor", "at lambda", "return (MADDPG)", "delta reached"):
+        table.add_column(h, justify="left" if h in ("N,M", "mode", "agent") else "right")
+    for v in frontier.verdicts:
+        reach = "n/a" if v["reachable"] is None else ("reached" if v["reachable"] else "not reached")
+        table.add_row(v["scenario"], v["mode"], v["agent"], f"{v['maddpg_vor']:.4f}", f"{v['delta']:.4f}",
+                      f"{v['lowest_vor']:.4f}", f"{v['at_lambda']:g}",
+                      f"{v['return_there']:.2f} ({v['maddpg_return']:.2f})", reach)
+    console.print(table)
+    for f in frontier.files:
+        console.print(f"wrote {f}")
