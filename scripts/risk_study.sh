@@ -6,7 +6,7 @@
 # both with the demo preset's Monte Carlo Lambda_hat(s0) and normalised multiplier.
 # Usage: bash scripts/risk_study.sh [OUT_DIR] [SEEDS] [EPISODES]   (venv on PATH)
 # The step reproduction trains the same MADDPG runs again (bit for bit: MADDPG reads no risk
-# setting); the recorded run shared them by hard links instead.
+# setting); the recorded run shared them by hard links instead, and its control too.
 set -euo pipefail
 out=${1:-runs/study}
 seeds=${2:-10}
@@ -14,5 +14,5 @@ episodes=${3:-10000}
 common=(--preset demo --seeds "$seeds" --episodes "$episodes" --eval-start-states 10000 --eval-rollouts 32)
 riskmarl reproduce "${common[@]}" --scenarios 1,1 2,1 --variance-critic to-go --actor-variance state \
   --out "$out/to-go"
-riskmarl reproduce "${common[@]}" --scenarios 1,1 --variance-critic direct --actor-variance step --no-control \
-  --out "$out/step"
+riskmarl reproduce "${common[@]}" --scenarios 1,1 --variance-critic direct --actor-variance step \
+  --out "$out/step-control"
