@@ -9,3 +9,6 @@ riskmarl frontier "${common[@]}" --lambdas 0 10 30 --variance-critic to-go --act
   --out "$out/frontier/1v1"
 riskmarl frontier "${common[@]}" --lambdas 10 100 1000 --variance-critic direct --actor-variance step \
   --out "$out/frontier-step/1v1"
+# the grid's gap between 10 and 100, and below 10
+riskmarl frontier "${common[@]}" --lambdas 3 30 --variance-critic direct --actor-variance step \
+  --out "$out/frontier-step/1v1-more"
