@@ -220,10 +220,11 @@ def reproduce(
     Resumable: rerun the same command to continue or skip finished work. Every setting
     is recorded in OUT/protocol.json; another setting on the same OUT is refused.
     Presets: ``paper`` = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, constraint both,
-    evaluation 1000 episodes and S=200 x K=32, the paper's risk mechanism; ``demo`` = 1,1 x 3
+    evaluation 1000 episodes and S=24,000 x K=8, the paper's risk mechanism; ``demo`` = 1,1 x 3
     seeds x 10,000 episodes, constraint actor with the per-step action variance, the Monte
     Carlo estimate and the normalised multiplier (docs/algorithm.md), the same evaluation (a few
-    minutes on a 2-core CPU); ``tiny`` = seconds, for tests. Every preset bootstraps at the
+    minutes on a 2-core CPU); ``tiny`` = seconds, for tests. Every RC-MADDPG stage gets a
+    control with its multiplier held at 0 (``--no-control`` skips it). Every preset bootstraps at the
     time limit (the reference's choice) and keeps the time out of the critics' input.
 
     Args:

@@ -49,7 +49,7 @@ same noise, so their comparison is paired.
 ``eval.json`` schema (lists of agents are in world order; ``null`` stands for NaN):
 
     {
-      "settings": {"episodes": 1000, "start_states": 10000, "rollouts": 16,
+      "settings": {"episodes": 1000, "start_states": 24000, "rollouts": 8,
                    "continuing_steps": 200, "continuing_start_states": 200,
                    "actions": "sample", "max_batch": 4096,
                    "gamma": 0.95, "episode_steps": 25, "variance_ddof": 1,
@@ -116,11 +116,12 @@ class EvalSettings:
     """How much to simulate; defaults are those of docs/algorithm.md, "Metrics"."""
 
     episodes: int = 1000
-    start_states: int = 10_000
+    start_states: int = 24_000
     """Start states S of ``vor``: the per-state variance is heavy-tailed (docs/algorithm.md,
-    "Metrics"), and S = 10,000 keeps a trained agent's standard error under about 5%."""
-    rollouts: int = 16
-    """Rollouts K per start state: for a given cost S x K, 16 gave a smaller standard error than 32."""
+    "Metrics"); at this S a trained agent's standard error is about 5% or less."""
+    rollouts: int = 8
+    """Rollouts K per start state: at a given cost S x K, fewer rollouts from more start states
+    measure ``vor`` more precisely (docs/algorithm.md, "Metrics")."""
     continuing_steps: int = 200
     """Total length of a ``vor_continuing`` rollout (gamma^200 ~ 3e-5: the tail is negligible)."""
     continuing_start_states: int = 200

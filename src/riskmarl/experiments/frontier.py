@@ -23,7 +23,7 @@ import numpy as np
 
 from riskmarl.experiments.files import write_text
 from riskmarl.experiments.protocol import DELTA_JSON, Protocol, Stage, scenario_name
-from riskmarl.experiments.report import PLOTS, ci_text, md_table, read_protocol, read_summary
+from riskmarl.experiments.report import PLOTS, ci_text, md_table, pyplot, read_protocol, read_summary, save_figure
 from riskmarl.experiments.stats import bootstrap_ci
 
 FRONTIER_MD = "frontier.md"
@@ -130,10 +130,7 @@ def frontier_csv(points: list[dict]) -> str:
 
 def plot_frontier(points: list[dict], scenario: str, mode: str, path: Path) -> Path:
     """One panel per agent: return against vor with both 95% CIs, each held lambda labelled."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     mine = [p for p in points if (p["scenario"], p["mode"]) == (scenario, mode)]
     agents = list(dict.fromkeys(p["agent"] for p in mine))
@@ -160,10 +157,7 @@ def plot_frontier(points: list[dict], scenario: str, mode: str, path: Path) -> P
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(f"Keep-Away {scenario}, {mode} mode: reward against risk (mean, 95% CI over seeds)", fontsize=11)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def write_frontier(out: Path) -> Frontier:

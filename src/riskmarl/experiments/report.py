@@ -342,6 +342,24 @@ STAGE_STYLE = {"maddpg": ("MADDPG", "tab:blue"), "rc-maddpg-target": ("RC-MADDPG
                "rc-maddpg-actor-lambda0": ("control (lambda = 0), actor", "tab:gray")}
 
 
+def pyplot():
+    """matplotlib.pyplot on the file-only Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Write ``fig`` to ``path`` (creating its folder) and free it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    pyplot().close(fig)
+    return path
+
+
 def read_curves(stage_dir: Path) -> dict | None:
     """Every job's metrics.csv of one stage as arrays: episode (T,), agents, and
     return_mean / lambda / variance_s0 / delta of shape (seeds, T, agents), and how the
@@ -382,10 +400,7 @@ def _band(ax, x, per_seed, label, color):
 
 
 def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     n, m = scenario
     A = n + m
@@ -431,17 +446,11 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
                 ax.legend(fontsize=8)
     fig.suptitle(f"Keep-Away {n},{m}: training curves\nmean over {protocol.seeds} seeds, band: 95% bootstrap CI",
                  fontsize=11)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_scatter(out: Path, protocol: Protocol, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     k = len(protocol.scenarios)
     cols = min(k, 2)
@@ -477,10 +486,7 @@ def plot_scatter(out: Path, protocol: Protocol, path: Path) -> Path:
     for ax in axes.ravel()[k:]:
         ax.axis("off")
     fig.suptitle("Reward against vor, every seed (evaluation)", fontsize=11)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 # ---------------------------------------------------------------------- entry points
