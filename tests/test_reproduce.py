@@ -178,6 +178,16 @@ def test_control_and_first_seed():
         resolve("demo", {"seed": -1})
 
 
+def test_a_protocol_json_from_before_seed_control_and_frontier_keeps_its_meaning():
+    from riskmarl.experiments.protocol import Protocol
+
+    p = resolve("demo", {"control": False})
+    old = p.to_json()
+    for k in ("seed", "control", "frontier"):
+        del old[k]
+    assert Protocol.from_json(old) == p
+
+
 def test_job_split_follows_the_memory_budget():
     assert split_seeds(30, 14) == [[0, 9], [10, 19], [20, 29]]
     assert split_seeds(30, 30) == [[0, 29]]

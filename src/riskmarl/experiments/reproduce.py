@@ -228,7 +228,8 @@ def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory
         diffs = []
         if saved["preset"] != preset:
             diffs.append(f"preset: {out} was made with {saved['preset']!r}, this command gives {preset!r}")
-        diffs += _diff(saved["settings"], protocol.to_json())
+        # read through Protocol, so that a setting added since the file was written takes its old meaning
+        diffs += _diff(Protocol.from_json(saved["settings"]).to_json(), protocol.to_json())
         if diffs:
             raise UsageError(f"{out} holds a reproduction with other settings (use another --out):\n  "
                              + "\n  ".join(diffs))
