@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
-from riskmarl.envs.keepaway import ACTION_DIM, KeepAway
+from riskmarl.envs.keepaway import KeepAway
+from riskmarl.envs.physics import ACTION_DIM
 from riskmarl.envs.render import random_episode_gif, random_policy, render_frame, rollout_states, write_gif
 
 

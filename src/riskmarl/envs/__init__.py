@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from riskmarl.envs.base import Environment
-from riskmarl.envs.keepaway import EnvState, KeepAway
+from riskmarl.envs.keepaway import KeepAway
+from riskmarl.envs.task import EnvState
 from riskmarl.errors import ConfigError
 
 TASKS = {"keepaway": KeepAway}

@@ -16,7 +16,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from riskmarl.envs.base import float_dtype
-from riskmarl.envs.keepaway import ACTION_DIM, KeepAway
+from riskmarl.envs.keepaway import KeepAway
+from riskmarl.envs.physics import ACTION_DIM
 
 
 class KeepAwayParallelEnv(ParallelEnv):

@@ -19,7 +19,8 @@ from matplotlib.patches import Circle, Rectangle
 from PIL import Image
 
 from riskmarl.envs.base import float_dtype
-from riskmarl.envs.keepaway import ACTION_DIM, ADVERSARY_COLOR, ENTITY_SIZE, LANDMARK_COLORS, KeepAway
+from riskmarl.envs.keepaway import ADVERSARY_COLOR, ENTITY_SIZE, LANDMARK_COLORS, KeepAway
+from riskmarl.envs.physics import ACTION_DIM
 
 FRAME_PIXELS = 400
 _MIN_HALF_WIDTH = 1.2  # the reset box plus a margin; widened when agents wander further
