@@ -3,12 +3,15 @@ import pathlib
 
 import pytest
 
-FIXTURES_DEFAULT = pathlib.Path(__file__).resolve().parent / "data" / "keepaway"
+DATA = pathlib.Path(__file__).resolve().parent / "data"
 
 
-def fixture_dir() -> pathlib.Path:
-    """Reference trajectories: $RISKMARL_FIXTURES, else tests/data/keepaway (see its README)."""
-    return pathlib.Path(os.environ.get("RISKMARL_FIXTURES", FIXTURES_DEFAULT))
+def fixture_dir(task: str = "keepaway") -> pathlib.Path:
+    """A task's reference trajectories: $RISKMARL_FIXTURES for Keep-Away, $RISKMARL_FIXTURES_<TASK>
+    for another (e.g. RISKMARL_FIXTURES_PREDATOR_PREY), else tests/data/<task> (see its README)."""
+    folder = task.replace("-", "_")
+    variable = "RISKMARL_FIXTURES" + ("" if task == "keepaway" else "_" + folder.upper())
+    return pathlib.Path(os.environ.get(variable, DATA / folder))
 
 
 @pytest.fixture

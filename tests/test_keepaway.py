@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from conftest import fixture_dir
+from reference import check_replay, env_for, numpy_replay, replay
 from riskmarl.envs.keepaway import KeepAway
 
 FIXTURE_FILES = sorted(fixture_dir().glob("*.npz"))
@@ -17,103 +18,11 @@ def test_fixtures_exist():
     assert FIXTURE_FILES, f"no reference trajectories found in {fixture_dir()}"
 
 
-def _env_for(data) -> KeepAway:
-    mode = str(data["mode"])
-    return KeepAway(
-        int(data["n_adversaries"]),
-        int(data["n_good"]),
-        dynamics=str(data["variant"]),
-        action_form="discrete" if mode == "discrete" else "vector",
-    )
-
-
-def _replay(env: KeepAway, data):
-    """Free-running replay of every episode from the recorded start state and actions."""
-    n = env.n_adversaries
-
-    def episode(pos0, vel0, landmarks, goal, actions):
-        state = env.make_state(pos0, landmarks, goal, vel0)
-        obs0 = env.observations(state)
-
-        def body(s, a):
-            s = env.physics_step(s, a)
-            o = env.observations(s)
-            return s, (s.agent_pos, s.agent_vel, env.rewards(s), jnp.stack(o[:n]), jnp.stack(o[n:]))
-
-        traj = jax.lax.scan(body, state, actions)[1]
-        return traj + (jnp.stack(obs0[:n]), jnp.stack(obs0[n:]))
-
-    out = jax.jit(jax.vmap(episode))(
-        data["agent_pos0"], data["agent_vel0"], data["landmark_pos"], data["goal"], data["actions"]
-    )
-    names = ["agent_pos", "agent_vel", "rewards", "obs_adversary", "obs_good",
-             "obs_adversary_reset", "obs_good_reset"]
-    return dict(zip(names, (np.asarray(o) for o in out)))
-
-
-def _numpy_replay(data, dtype):
-    """The reference formulas (tests/data/keepaway/README.md, "Dynamics"), step by step in numpy
-    at ``dtype``: in float64 they reproduce the recordings exactly; in float32 they show how far
-    float32 arithmetic itself drifts on each trajectory (the contact force is stiff)."""
-    f = lambda x: np.asarray(x, dtype)  # noqa: E731
-    variant, mode, n = str(data["variant"]), str(data["mode"]), int(data["n_adversaries"])
-    pos, vel, landmarks = f(data["agent_pos0"]), f(data["agent_vel0"]), f(data["landmark_pos"])
-    goal = landmarks[np.arange(len(pos)), data["goal"]]
-    discrete = f([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]])
-    out = {"agent_pos": [], "agent_vel": [], "rewards": []}
-    for a in np.moveaxis(data["actions"], 1, 0):
-        if mode == "discrete":
-            u = discrete[a]
-        elif variant == "classic":
-            a = f(a)
-            u = np.stack([a[..., 1] - a[..., 2], a[..., 3] - a[..., 4]], -1)
-        else:  # the differences in the action's float32, as mpe2 takes them
-            u = np.stack([a[..., 2] - a[..., 1], a[..., 4] - a[..., 3]], -1).astype(dtype)
-        force = f(5.0) * u
-        for i in range(pos.shape[1]):
-            for j in range(i + 1, pos.shape[1]):
-                delta = pos[:, i] - pos[:, j]
-                dist = np.sqrt(delta[:, 0] ** 2 + delta[:, 1] ** 2)
-                pen = f(1e-3) * np.logaddexp(f(0.0), -(dist - f(0.1)) / f(1e-3))
-                push = f(100.0) * delta / dist[:, None] * pen[:, None]
-                force[:, i] += push
-                force[:, j] -= push
-        if variant == "classic":
-            vel = vel * f(0.75) + force * f(0.1)
-            pos = pos + vel * f(0.1)
-        else:
-            pos = pos + vel * f(0.1)
-            vel = vel * f(0.75) + force * f(0.1)
-        d_goal = np.sqrt(((goal[:, None] - pos) ** 2).sum(-1))
-        out["agent_pos"].append(pos)
-        out["agent_vel"].append(vel)
-        out["rewards"].append(np.concatenate([d_goal[:, n:].min(-1, keepdims=True) - d_goal[:, :n], -d_goal[:, n:]], -1))
-    return {k: np.stack(v, 1) for k, v in out.items()}
-
-
-FLOAT32_ROUNDING = 1e-6  # a few float32 roundings of the O(1) quantities (and of mpe2's float32 observations)
-
-
-def _float32_tolerances(data) -> dict[str, float]:
-    """Per quantity: twice the drift of the reference formulas themselves in float32 on this
-    file, plus a few roundings. Observations are differences of positions and velocities."""
-    reference = _numpy_replay(data, np.float32)
-    drift = {k: float(np.max(np.abs(v - data[k]))) for k, v in reference.items()}
-    drift["obs_adversary"] = drift["obs_good"] = max(drift["agent_pos"], drift["agent_vel"])
-    drift["obs_adversary_reset"] = drift["obs_good_reset"] = 0.0
-    return {k: 2.0 * v + FLOAT32_ROUNDING for k, v in drift.items()}
-
-
-def _float64_tolerance(variant: str, name: str) -> float:
-    # mpe2 observations are float32 casts of its float64 state
-    return 1e-5 if (variant == "mpe2" and name.startswith("obs")) else 1e-9
-
-
 @pytest.mark.parametrize("path", FIXTURE_FILES[:4], ids=[p.stem for p in FIXTURE_FILES[:4]])
 def test_the_numpy_reference_is_the_recording(path):
     """The float32 bounds come from a numpy copy of the formulas: in float64 it must be exact."""
     data = np.load(path)
-    for name, value in _numpy_replay(data, np.float64).items():
+    for name, value in numpy_replay(data, np.float64).items():
         np.testing.assert_allclose(value, data[name], rtol=0, atol=1e-12, err_msg=name)
 
 
@@ -123,28 +32,19 @@ def test_replays_reference_trajectory(path, precision, request):
     if precision == "float64":
         request.getfixturevalue("x64")
     data = np.load(path)
-    env = _env_for(data)
-    got = _replay(env, data)
-    float32_tol = _float32_tolerances(data) if precision == "float32" else None
-    for name, value in got.items():
-        want = data[name]
-        assert value.shape == want.shape, name
-        assert value.dtype == (np.float64 if precision == "float64" else np.float32), name
-        err = np.max(np.abs(value - want))
-        tol = _float64_tolerance(env.dynamics, name) if float32_tol is None else float32_tol[name]
-        assert err <= tol, f"{path.name} {name}: max error {err:.2e} > {tol:.1e}"
+    check_replay(env_for(data), data, precision, path.name)
 
 
 @pytest.mark.parametrize("path", FIXTURE_FILES[:1])
 def test_replay_detects_wrong_dynamics(path, x64):
     """The replay test has teeth: the other integration order misses by far."""
     data = np.load(path)
-    env = _env_for(data)
+    env = env_for(data)
     other = KeepAway(env.n_adversaries, env.n_good, "mpe2" if env.dynamics == "classic" else "classic")
     acts = data["actions"]
     if env.action_form == "discrete":
         acts = np.eye(5)[acts]
-    got = _replay(other, {**dict(data), "actions": acts})
+    got = replay(other, {**dict(data), "actions": acts})
     assert np.max(np.abs(got["agent_pos"] - data["agent_pos"])) > 0.1
 
 

@@ -4,7 +4,7 @@ document the code cites is in it."""
 import pathlib
 import re
 
-from conftest import FIXTURES_DEFAULT
+from conftest import fixture_dir
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SOURCES = [p for d in ("src", "tests", "benchmarks", "scripts") for p in (ROOT / d).rglob("*.py")]
@@ -12,8 +12,10 @@ TEXTS = SOURCES + [ROOT / "README.md", ROOT / "Makefile", ROOT / ".ci" / "run", 
 
 
 def test_the_reference_trajectories_are_in_the_repository():
-    assert ROOT in FIXTURES_DEFAULT.parents
-    assert len(list(FIXTURES_DEFAULT.glob("*.npz"))) == 12 and (FIXTURES_DEFAULT / "README.md").exists()
+    for task, files in (("keepaway", 12), ("physical-deception", 6), ("predator-prey", 9)):
+        folder = fixture_dir(task)
+        assert ROOT in folder.parents
+        assert len(list(folder.glob("*.npz"))) == files and (folder / "README.md").exists()
 
 
 def test_nothing_reads_from_beside_the_repository():
