@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-from riskmarl.envs.pettingzoo import KeepAwayParallelEnv
+from riskmarl.envs import PhysicalDeception, PredatorPrey
+from riskmarl.envs.pettingzoo import KeepAwayParallelEnv, ParticleParallelEnv
 
 CONFIGS = [
     dict(n_adversaries=1, n_good=1),
@@ -24,12 +25,34 @@ def _ids(cfg):
 
 @pytest.mark.parametrize("cfg", CONFIGS, ids=_ids)
 def test_pettingzoo_api_and_seed(cfg):
+    _api_and_seed_tests(lambda: KeepAwayParallelEnv(**cfg))
+
+
+def _api_and_seed_tests(make):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        parallel_api_test(KeepAwayParallelEnv(**cfg), num_cycles=30)
-        parallel_seed_test(lambda: KeepAwayParallelEnv(**cfg))
+        parallel_api_test(make(), num_cycles=30)
+        parallel_seed_test(make)
     complaints = [str(w.message) for w in caught if "pettingzoo" in w.filename]
     assert not complaints
+
+
+@pytest.mark.parametrize("env", [PhysicalDeception(1, 3, "mpe2", "discrete"), PredatorPrey(2, 2, n_obstacles=1)],
+                         ids=lambda e: e.name)
+def test_other_tasks(env):
+    """pettingzoo's API and seed tests, the task's names, spaces and episode length, and frames."""
+    _api_and_seed_tests(lambda: ParticleParallelEnv(env))
+    pz = ParticleParallelEnv(env, render_mode="rgb_array")
+    assert pz.metadata["name"] == f"{env.name}_v0" and pz.possible_agents == list(env.agent_names)
+    obs, _ = pz.reset(seed=2)
+    first = pz.render()
+    for t in range(env.max_steps):
+        for a, o in obs.items():
+            assert o.shape == (env.obs_dims[env.agent_names.index(a)],) and pz.observation_space(a).contains(o)
+        obs, rew, term, trunc, _ = pz.step({a: pz.action_space(a).sample() for a in pz.agents})
+        assert all(type(r) is float for r in rew.values()) and not any(term.values())
+        assert all(trunc.values()) == (t == env.max_steps - 1)
+    assert pz.agents == [] and first.shape == (400, 400, 3) and not np.array_equal(first, pz.render())
 
 
 @pytest.mark.parametrize("cfg", [CONFIGS[3], CONFIGS[4]], ids=_ids)

@@ -1,10 +1,11 @@
-"""Frames and GIFs of Keep-Away episodes."""
+"""Frames and GIFs of the tasks' episodes."""
 
 import jax
 import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
+from riskmarl.envs import PhysicalDeception, PredatorPrey
 from riskmarl.envs.keepaway import KeepAway
 from riskmarl.envs.physics import ACTION_DIM
 from riskmarl.envs.render import random_episode_gif, random_policy, render_frame, rollout_states, write_gif
@@ -19,6 +20,25 @@ def test_render_frame():
     # an agent far outside the reset box widens the view instead of vanishing
     far = env.make_state([[3.0, 0.0], [0.0, 0.0], [0.5, 0.5]], state.landmark_pos, state.goal)
     assert not np.array_equal(render_frame(env, far), render_frame(env, far, extent=1.2))
+
+
+@pytest.mark.parametrize("env", [PhysicalDeception(1, 3, "mpe2"), PredatorPrey(2, 2, n_obstacles=3)], ids=lambda e: e.name)
+def test_render_frame_of_each_task(env):
+    """Every entity in its own colour, drawn to its own size (a prey's disc is smaller than an
+    adversary's, an obstacle's larger)."""
+    goal = (1,) if isinstance(env, PhysicalDeception) else ()
+    state = env.make_state([[-0.8 + 0.5 * i, 0.6] for i in range(env.n_agents)],
+                           [[-0.6 + 0.6 * k, -0.5] for k in range(env.n_landmarks)], *goal)
+    frame = render_frame(env, state)
+    colours, counts = np.unique(frame.reshape(-1, 3), axis=0, return_counts=True)
+    area = {tuple(c): n for c, n in zip(colours, counts)}
+    agents, landmarks = env.palette(state)
+    pixels = lambda c: area.get(tuple(np.round(np.asarray(c) * 255).astype(np.uint8)), 0)  # noqa: E731
+    for c in [*agents, *landmarks]:
+        assert pixels(c) > 50, c
+    if isinstance(env, PredatorPrey):  # 2 adversaries of radius 0.075, 2 prey of 0.05, 3 obstacles of 0.2
+        ratio = pixels(agents[0]) / pixels(agents[-1])
+        assert 1.5 < ratio < 3.0 and pixels(landmarks[0]) / pixels(agents[0]) > 10
 
 
 @pytest.mark.parametrize("dynamics,action_form", [("classic", "vector"), ("mpe2", "vector"), ("mpe2", "discrete")])
@@ -44,7 +64,7 @@ def test_rollout_states():
 
 
 def test_gif(tmp_path):
-    path = random_episode_gif(2, 2, "classic", "vector", tmp_path / "episode.gif", seed=0)
+    path = random_episode_gif(KeepAway(2, 2), tmp_path / "episode.gif", seed=0)
     assert str(path).endswith("episode.gif")
     assert list(tmp_path.iterdir()) == [tmp_path / "episode.gif"]  # no temp file left behind
     with Image.open(path) as im:

@@ -1,9 +1,13 @@
-"""PettingZoo ``ParallelEnv`` front end of the JAX Keep-Away environment.
+"""PettingZoo ``ParallelEnv`` front end of the JAX MPE tasks (Keep-Away, Physical Deception,
+Predator-Prey).
 
 For use with tools that expect the PettingZoo API (one episode at a time, numpy
-in and out, agent names as dict keys); training uses :class:`KeepAway` directly.
+in and out, agent names as dict keys); training uses the environments directly.
 Seeding follows gymnasium / mpe2: ``reset(seed=s)`` restarts the random stream,
-``reset()`` continues it (an environment never seeded starts from fresh entropy).
+``reset()`` continues it (an environment never seeded starts from fresh entropy)::
+
+    env = ParticleParallelEnv(PredatorPrey(3, 1, "mpe2", "discrete"))
+    env = KeepAwayParallelEnv(2, 1)  # Keep-Away by its counts
 """
 
 from __future__ import annotations
@@ -18,36 +22,30 @@ from pettingzoo import ParallelEnv
 from riskmarl.envs.base import float_dtype
 from riskmarl.envs.keepaway import KeepAway
 from riskmarl.envs.physics import ACTION_DIM
+from riskmarl.envs.task import ParticleTask
 
 
-class KeepAwayParallelEnv(ParallelEnv):
-    """Keep-Away (MPE ``simple_push``) with N adversaries and M good agents.
+class ParticleParallelEnv(ParallelEnv):
+    """One of the MPE tasks (``riskmarl.envs.TASKS``) as a PettingZoo ``ParallelEnv``.
 
     Args:
-        n_adversaries, n_good, dynamics, action_form: as for :class:`KeepAway`.
+        env: the environment, e.g. ``PhysicalDeception(1, 3, "mpe2", "discrete")``; its
+            ``max_steps`` are the steps until every agent is truncated (no termination ever).
             Actions per agent: ``classic`` ``vector`` a 5-vector (soft one-hot, any
             floats); ``mpe2`` ``vector`` a 5-vector clipped to [0,1] and taken as
             float32, as mpe2's clip wrapper and Box space do; ``mpe2``
             ``discrete`` an integer 0..4.
-        max_cycles: steps until every agent is truncated (no termination ever).
         render_mode: ``None`` or ``"rgb_array"``.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "name": "keepaway_v0", "is_parallelizable": True, "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "name": "mpe_v0", "is_parallelizable": True, "render_fps": 10}
 
-    def __init__(
-        self,
-        n_adversaries: int = 1,
-        n_good: int = 1,
-        dynamics: str = "classic",
-        action_form: str = "vector",
-        max_cycles: int = 25,
-        render_mode: str | None = None,
-    ):
+    def __init__(self, env: ParticleTask, render_mode: str | None = None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.env = KeepAway(n_adversaries, n_good, dynamics=dynamics, action_form=action_form, max_steps=max_cycles)
-        self.max_cycles = max_cycles  # read at every step: pettingzoo's api test overwrites it
+        self.metadata = {**self.metadata, "name": f"{env.name}_v0"}
+        self.env = env
+        self.max_cycles = env.max_steps  # read at every step: pettingzoo's api test overwrites it
         self.render_mode = render_mode
         self.possible_agents = list(self.env.agent_names)
         self.agents: list[str] = []
@@ -70,7 +68,7 @@ class KeepAwayParallelEnv(ParallelEnv):
         return self.action_spaces[agent]
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        del options  # Keep-Away has no reset options
+        del options  # the tasks have no reset options
         if seed is not None:
             self._key = jax.random.PRNGKey(seed)
         elif self._key is None:
@@ -146,8 +144,18 @@ class KeepAwayParallelEnv(ParallelEnv):
         pass
 
 
+class KeepAwayParallelEnv(ParticleParallelEnv):
+    """Keep-Away (MPE ``simple_push``) with N adversaries and M good agents: ``n_adversaries``,
+    ``n_good``, ``dynamics``, ``action_form`` as for :class:`KeepAway`, ``max_cycles`` its
+    ``max_steps``."""
+
+    def __init__(self, n_adversaries: int = 1, n_good: int = 1, dynamics: str = "classic",
+                 action_form: str = "vector", max_cycles: int = 25, render_mode: str | None = None):
+        super().__init__(KeepAway(n_adversaries, n_good, dynamics, action_form, max_cycles), render_mode)
+
+
 @functools.lru_cache(maxsize=None)
-def _compiled(env: KeepAway):
+def _compiled(env: ParticleTask):
     """Jitted reset and step, shared by all instances with the same configuration."""
 
     def readout(state):

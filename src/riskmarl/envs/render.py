@@ -1,8 +1,9 @@
-"""Pictures of Keep-Away states: single RGB frames and animated GIFs of episodes.
+"""Pictures of the MPE tasks' states: single RGB frames and animated GIFs of episodes.
 
 Drawn with matplotlib's Agg canvas (no display, no pyplot global state); GIFs are
 written with Pillow. Everything is drawn to scale: the reset box [-1,1]^2 is the
-dashed square, and landmarks and agents are discs of radius 0.05 (MPE's size).
+dashed square, and landmarks (or obstacles) and agents are discs of their MPE sizes in
+their MPE colours (the task's ``agent_size``, ``landmark_size`` and ``palette``).
 """
 
 from __future__ import annotations
@@ -19,20 +20,22 @@ from matplotlib.patches import Circle, Rectangle
 from PIL import Image
 
 from riskmarl.envs.base import float_dtype
-from riskmarl.envs.keepaway import ADVERSARY_COLOR, ENTITY_SIZE, LANDMARK_COLORS, KeepAway
 from riskmarl.envs.physics import ACTION_DIM
+from riskmarl.envs.task import ParticleTask
 
 FRAME_PIXELS = 400
 _MIN_HALF_WIDTH = 1.2  # the reset box plus a margin; widened when agents wander further
+_LABEL_GAP = 0.06  # between a disc and its label, in world units
+_CAPTION_ENTRIES = 4  # rewards per caption line, so that the line fits the frame
 
 
-def _extent(agent_pos: np.ndarray, landmark_pos: np.ndarray) -> float:
+def _extent(env: ParticleTask, agent_pos: np.ndarray, landmark_pos: np.ndarray) -> float:
     reach = max(np.abs(agent_pos).max(initial=0.0), np.abs(landmark_pos).max(initial=0.0))
-    return max(_MIN_HALF_WIDTH, float(reach) + 3 * ENTITY_SIZE)
+    return max(_MIN_HALF_WIDTH, float(reach) + 3 * max(env.agent_size + env.landmark_size))
 
 
 def render_frame(
-    env: KeepAway,
+    env: ParticleTask,
     state,
     step: int | None = None,
     rewards=None,
@@ -46,9 +49,10 @@ def render_frame(
     """
     pos = np.asarray(state.agent_pos, np.float64)
     landmarks = np.asarray(state.landmark_pos, np.float64)
-    goal = int(state.goal)
-    half = _extent(pos, landmarks) if extent is None else extent
+    goal = int(state.goal) if hasattr(state, "goal") else None  # Predator-Prey's obstacles have none
+    half = _extent(env, pos, landmarks) if extent is None else extent
     n = env.n_adversaries
+    agent_colors, landmark_colors = env.palette(state)
 
     fig = Figure(figsize=(FRAME_PIXELS / 100, FRAME_PIXELS / 100), dpi=100)
     canvas = FigureCanvasAgg(fig)
@@ -60,35 +64,33 @@ def render_frame(
     ax.set_yticks([])
     ax.add_patch(Rectangle((-1, -1), 2, 2, fill=False, ls="--", lw=0.8, ec="0.6"))
 
-    label_dy = 2.2 * ENTITY_SIZE
-    for k, (p, color) in enumerate(zip(landmarks, LANDMARK_COLORS)):
-        ax.add_patch(Circle(p, ENTITY_SIZE, fc=color, ec="black", lw=0.8))
+    for k, (p, color, size) in enumerate(zip(landmarks, landmark_colors, env.landmark_size)):
+        ax.add_patch(Circle(p, size, fc=color, ec="black", lw=0.8))
         if k == goal:
-            ax.add_patch(Circle(p, 2.2 * ENTITY_SIZE, fill=False, ec=color, lw=1.5, ls="--"))
+            ax.add_patch(Circle(p, 2.2 * size, fill=False, ec=color, lw=1.5, ls="--"))
             ax.plot(*p, marker="*", ms=7, color="white", mec="black", mew=0.5)
         text = f"L{k} goal" if k == goal else f"L{k}"
-        ax.text(p[0], p[1] - label_dy, text, ha="center", va="top", fontsize=8,
+        ax.text(p[0], p[1] - size - _LABEL_GAP, text, ha="center", va="top", fontsize=8,
                 fontweight="bold" if k == goal else "normal", color=color * 0.7)
 
-    good_color = np.asarray(env.good_color(goal), np.float64)
     names = [f"adv {i}" for i in range(n)] + [f"good {j}" for j in range(env.n_good)]
-    for i, (p, name) in enumerate(zip(pos, names)):
-        color = ADVERSARY_COLOR if i < n else good_color
-        ax.add_patch(Circle(p, ENTITY_SIZE, fc=color, ec="black", lw=0.8, zorder=3))
-        ax.text(p[0], p[1] + label_dy, name, ha="center", va="bottom", fontsize=8, zorder=4)
+    for p, name, color, size in zip(pos, names, agent_colors, env.agent_size):
+        ax.add_patch(Circle(p, size, fc=color, ec="black", lw=0.8, zorder=3))
+        ax.text(p[0], p[1] + size + _LABEL_GAP, name, ha="center", va="bottom", fontsize=8, zorder=4)
 
     if title is not None:
         fig.text(0.5, 0.975, title, ha="center", va="top", fontsize=9)
     caption = [] if step is None else [f"step {int(step)}/{env.max_steps}"]
     if rewards is not None:
-        caption.append("  ".join(f"{name}: {r:+.2f}" for name, r in zip(names, np.asarray(rewards))))
+        entries = [f"{name}: {r:+.2f}" for name, r in zip(names, np.asarray(rewards))]
+        caption += ["  ".join(entries[i : i + _CAPTION_ENTRIES]) for i in range(0, len(entries), _CAPTION_ENTRIES)]
     fig.text(0.5, 0.06, "\n".join(caption), ha="center", va="center", fontsize=8, linespacing=1.4)
 
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
-def random_policy(env: KeepAway):
+def random_policy(env: ParticleTask):
     """A policy ``(key, obs) -> actions`` drawing random valid actions for ``env``'s action form.
 
     classic: softmax of Gumbel noise (a soft one-hot, like MADDPG's behaviour
@@ -103,7 +105,7 @@ def random_policy(env: KeepAway):
     return lambda key, obs: jax.nn.softmax(jax.random.gumbel(key, shape, float_dtype()), axis=-1)
 
 
-def rollout_states(env: KeepAway, policy_fn, key: jax.Array, n_steps: int = 25):
+def rollout_states(env: ParticleTask, policy_fn, key: jax.Array, n_steps: int = 25):
     """One episode from a fresh start state, without auto-reset.
 
     Returns ``(states, rewards)``: ``states`` stacks n_steps + 1 states (the start
@@ -126,7 +128,7 @@ def rollout_states(env: KeepAway, policy_fn, key: jax.Array, n_steps: int = 25):
     return run(key)
 
 
-def write_gif(env: KeepAway, states, rewards, path, fps: int = 10, title: str | None = None) -> str:
+def write_gif(env: ParticleTask, states, rewards, path, fps: int = 10, title: str | None = None) -> str:
     """Write the stacked ``states`` as an animated GIF (looping forever) at ``path``, atomically.
 
     ``rewards`` has one row per state, or one fewer (as :func:`rollout_states`
@@ -138,7 +140,7 @@ def write_gif(env: KeepAway, states, rewards, path, fps: int = 10, title: str | 
     offset = n_frames - rewards.shape[0]
     if offset not in (0, 1):
         raise ValueError(f"{n_frames} states need {n_frames} or {n_frames - 1} reward rows, got {rewards.shape[0]}")
-    extent = _extent(states.agent_pos, states.landmark_pos)
+    extent = _extent(env, states.agent_pos, states.landmark_pos)
     frames = []
     for i in range(n_frames):
         state = jax.tree_util.tree_map(lambda a: a[i], states)
@@ -160,9 +162,9 @@ def write_gif(env: KeepAway, states, rewards, path, fps: int = 10, title: str | 
     return path
 
 
-def random_episode_gif(n_adversaries: int, n_good: int, dynamics: str, action_form: str, path, seed: int = 0) -> str:
-    """GIF of one 25-step episode under random actions; returns ``path``."""
-    env = KeepAway(n_adversaries, n_good, dynamics=dynamics, action_form=action_form)
+def random_episode_gif(env: ParticleTask, path, seed: int = 0) -> str:
+    """GIF of one episode of ``env`` under random actions; returns ``path``."""
     states, rewards = rollout_states(env, random_policy(env), jax.random.PRNGKey(seed), env.max_steps)
-    title = f"Keep-Away {n_adversaries} adv vs {n_good} good, {dynamics}/{action_form}, random actions"
+    title = (f"{env.title} {env.n_adversaries} adv vs {env.n_good} good, {env.dynamics}/{env.action_form}, "
+             f"random actions")
     return write_gif(env, states, rewards, path, title=title)
