@@ -661,6 +661,8 @@ def test_trainer_pid_multiplier():
         (dict(schedule="Constant"), "unknown --schedule 'Constant'"),
         (dict(algo="rc-maddpg", delta=(1.0,), constraint="Actor"), "unknown --constraint 'Actor'"),
         (dict(task="simple_push"), "unknown --task"),
+        (dict(task="predator-prey", obstacles=-1), "--obstacles must be an integer >= 0"),
+        (dict(task="predator-prey", obstacles=1.5), "--obstacles must be of type int"),
         (dict(seeds=2.0), "--seeds must be of type int"),
         (dict(bootstrap_at_time_limit="yes"), "--bootstrap-at-time-limit must be of type bool"),
         (dict(gamma="0.9"), "--gamma must be of type float"),

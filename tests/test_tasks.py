@@ -12,6 +12,7 @@ from mpe2 import simple_adversary_v3, simple_tag_v4
 from conftest import fixture_dir
 from reference import as_one_hot, check_replay, env_for, numpy_replay, replay
 from riskmarl import envs
+from riskmarl.algos import Config, Trainer
 from riskmarl.envs import PhysicalDeception, PredatorPrey
 from riskmarl.errors import ConfigError
 
@@ -105,8 +106,9 @@ def test_spaces_and_names_are_mpe2s(env):
 
 
 def test_bad_counts_are_config_errors():
-    with pytest.raises(ConfigError, match="physical-deception has exactly 1 adversary"):
-        PhysicalDeception(2, 2)
+    for make in (lambda: PhysicalDeception(2, 2), lambda: Trainer(Config(task="physical-deception", adversaries=2))):
+        with pytest.raises(ConfigError, match="physical-deception has exactly 1 adversary"):
+            make()
     with pytest.raises(ConfigError, match="n_obstacles must be an integer >= 0"):
         PredatorPrey(n_obstacles=-1)
     with pytest.raises(ConfigError, match="obstacles are only set in predator-prey"):

@@ -118,6 +118,8 @@ def trained_run(tmp_path_factory):
         (["--algo", "rc-maddpg"], "--delta needs 1 value or 2"),
         (["--algo", "rc-maddpg", "--delta", "0.1", "--lambda-max", "0"], "--lambda-max must be > 0"),
         (["--episodes", "7"], "must be a multiple of --train-every"),
+        (["--task", "physical-deception", "--adversaries", "2"], "physical-deception has exactly 1 adversary"),
+        (["--obstacles", "3"], "--obstacles is only used with --task predator-prey"),
     ],
 )
 def test_bad_values_exit_2_with_a_message(tmp_path, capsys, extra, message):

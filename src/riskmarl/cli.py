@@ -14,6 +14,7 @@ from typing import Annotated, Literal, Optional, TypeVar
 import tyro
 
 from riskmarl.algos import Config
+from riskmarl.algos.config import Task
 from riskmarl.errors import CheckpointError, TrainingDiverged, UsageError
 
 EXIT_USAGE = 2
@@ -28,7 +29,7 @@ def train(
     checkpoint_minutes: float = 5.0,
     quiet: bool = False,
 ) -> None:
-    """Train MADDPG or RC-MADDPG on Keep-Away, all seeds in one program.
+    """Train MADDPG or RC-MADDPG on an MPE task (Keep-Away by default), all seeds in one program.
 
     Args:
         config: the algorithm and environment (every field is a flag).
@@ -126,8 +127,10 @@ def render(
     run_dir: tyro.conf.Positional[Optional[Path]] = None,
     out: Optional[Path] = None,
     run_index: int = 0,
+    task: Task = "keepaway",
     adversaries: int = 1,
     good: int = 1,
+    obstacles: Optional[int] = None,
     dynamics: Literal["classic", "mpe2"] = "classic",
     action_form: Literal["vector", "discrete"] = "vector",
     seed: int = 0,
@@ -137,10 +140,12 @@ def render(
 
     Args:
         run_dir: a trained run; without it the episode uses random actions.
-        out: GIF to write (default RUN_DIR/episode.gif, or keepaway_random.gif).
+        out: GIF to write (default RUN_DIR/episode.gif, or TASK_random.gif).
         run_index: which of the run's seeds to show (0-based).
+        task: the environment, without RUN_DIR.
         adversaries: N, without RUN_DIR.
         good: M, without RUN_DIR.
+        obstacles: predator-prey's obstacles (default 2), without RUN_DIR.
         dynamics: environment physics, without RUN_DIR.
         action_form: random action form, without RUN_DIR.
         seed: seed of the episode.
@@ -148,14 +153,14 @@ def render(
     """
     import jax
 
-    from riskmarl.envs import KeepAway
+    from riskmarl import envs
     from riskmarl.envs import render as rd
 
     key = jax.random.PRNGKey(seed)
     if run_dir is None:
-        env = KeepAway(adversaries, good, dynamics, action_form)
-        policy, title = rd.random_policy(env), f"random actions, {dynamics}"
-        out = out or Path("keepaway_random.gif")
+        env = envs.make(task, adversaries, good, dynamics, obstacles, action_form)
+        policy, title = rd.random_policy(env), f"{env.title}, random actions, {dynamics}"
+        out = out or Path(f"{task}_random.gif")
     else:
         from riskmarl.experiments.run import load_run
 
@@ -186,6 +191,8 @@ def reproduce(
     preset: Literal["paper", "demo", "tiny"],
     out: Path,
     scenarios: Override[tuple[str, ...]] = None,
+    task: Override[Task] = None,
+    obstacles: Override[int] = None,
     seeds: Override[int] = None,
     episodes: Override[int] = None,
     constraint: Override[Literal["target", "actor", "both"]] = None,
@@ -227,6 +234,8 @@ def reproduce(
         preset: the protocol's base settings, which the other options override.
         out: the reproduction's directory (created, or continued).
         scenarios: N,M pairs (adversaries,good agents), e.g. --scenarios 1,1 2,2.
+        task: the environment (every preset's: keepaway; the paper's numbers are shown for Keep-Away only).
+        obstacles: predator-prey's obstacles (default 2).
         seeds: training seeds per scenario and algorithm.
         episodes: training episodes per seed (both algorithms).
         constraint: RC-MADDPG's constraint mode; ``both`` trains one of each.

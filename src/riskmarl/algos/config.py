@@ -14,6 +14,9 @@ import numpy as np
 
 from riskmarl.errors import ConfigError
 
+Task = Literal["keepaway", "physical-deception", "predator-prey"]
+"""The environments (``riskmarl.envs.TASKS``)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class Config:
@@ -21,12 +24,15 @@ class Config:
 
     algo: Literal["maddpg", "rc-maddpg"] = "maddpg"
     """``maddpg`` (risk-neutral) or ``rc-maddpg`` (variance-of-return constrained, the paper)."""
-    task: Literal["keepaway"] = "keepaway"
-    """The environment (``riskmarl.envs.TASKS``): ``keepaway``, MPE's simple_push."""
+    task: Task = "keepaway"
+    """The environment (``riskmarl.envs.TASKS``): ``keepaway`` (MPE's simple_push),
+    ``physical-deception`` (simple_adversary) or ``predator-prey`` (simple_tag)."""
     adversaries: int = 1
-    """N, the number of adversaries (>= 1)."""
+    """N, the number of adversaries (>= 1; physical-deception has exactly 1)."""
     good: int = 1
-    """M, the number of good agents (>= 1)."""
+    """M, the number of good agents (>= 1; in physical-deception also the number of landmarks)."""
+    obstacles: int | None = None
+    """L, predator-prey's obstacles (>= 0; default mpe2's 2); only with --task predator-prey."""
     dynamics: Literal["classic", "mpe2"] = "classic"
     """Environment physics: ``classic`` (openai MPE, the paper's) or ``mpe2`` (Farama)."""
     action_head: Literal["gumbel", "gaussian"] = "gumbel"
@@ -169,6 +175,10 @@ class Config:
                      "decay_updates", "rollout_states", "rollout_samples"):
             need(getattr(self, name) >= 1, f"{_flag(name)} must be an integer >= 1, got {getattr(self, name)!r}")
         need(self.seed >= 0, f"--seed must be >= 0, got {self.seed}")
+        need(self.obstacles is None or self.task == "predator-prey",
+             "--obstacles is only used with --task predator-prey")
+        need(self.obstacles is None or self.obstacles >= 0,
+             f"--obstacles must be an integer >= 0, got {self.obstacles}")
         need(self.rollout_samples >= 2, f"--rollout-samples must be >= 2 (a variance needs two rollouts), got {self.rollout_samples}")
         need(self.actor_variance == "action" or self.variance_samples >= 2,
              f"--actor-variance {self.actor_variance} needs --variance-samples >= 2, got {self.variance_samples}")
@@ -225,8 +235,10 @@ def _check_type(name: str, value, hint) -> None:
         ok = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
     elif hint is float:
         ok = isinstance(value, number) and not isinstance(value, (bool, np.bool_))
-    elif args and type(None) in args:  # float | None
-        ok = value is None or (isinstance(value, number) and not isinstance(value, bool))
+    elif args and type(None) in args:  # int | None, float | None
+        if value is not None:
+            _check_type(name, value, next(a for a in args if a is not type(None)))
+        return
     else:  # tuple[float, ...]
         ok = isinstance(value, tuple) and all(isinstance(v, number) and not isinstance(v, bool) for v in value)
     if not ok:

@@ -103,7 +103,7 @@ class Trainer:
     def __init__(self, config: Config, env: Environment | None = None):
         """``env``: the environment to train in; default ``envs.make`` of the config's task."""
         c = self.cfg = config.validate()
-        self.env = env if env is not None else envs.make(c.task, c.adversaries, c.good, c.dynamics)
+        self.env = env if env is not None else envs.make(c.task, c.adversaries, c.good, c.dynamics, c.obstacles)
         if (self.env.n_adversaries, self.env.n_agents) != (c.adversaries, c.n_agents):
             raise ConfigError(f"the environment has {self.env.n_adversaries} adversaries of {self.env.n_agents} "
                               f"agents, the configuration {c.adversaries} of {c.n_agents}")

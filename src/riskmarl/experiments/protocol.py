@@ -53,6 +53,11 @@ class Protocol:
     """Episodes per metrics row (the resolution of the learning curves)."""
 
     @property
+    def task(self) -> str:
+        """The environment (Config.task, a training setting; Keep-Away unless overridden)."""
+        return self.training.get("task", "keepaway")
+
+    @property
     def modes(self) -> tuple[str, ...]:
         return CONSTRAINT_MODES if self.constraint == "both" else (self.constraint,)
 
@@ -128,8 +133,8 @@ PRESETS: dict[str, Protocol] = {
 }
 
 # Overrides that go into Protocol.training rather than a Protocol field of their own.
-TRAINING_OVERRIDES = ("buffer_size", "warmup", "batch_size", "hidden", "train_every", "variance_critic",
-                      "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema")
+TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden", "train_every",
+                      "variance_critic", "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema")
 
 
 def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:

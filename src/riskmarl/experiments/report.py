@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from riskmarl.envs import TASKS
 from riskmarl.errors import UsageError
 from riskmarl.experiments.evaluate import evaluated, read_eval
 from riskmarl.experiments.files import write_text
@@ -140,6 +141,15 @@ PER_AGENT_HEADER = ["N,M", "mode", "agent", "MADDPG vor", "delta", "RC-MADDPG vo
                     "MADDPG return", "RC-MADDPG return"]
 
 
+def _title(protocol: Protocol) -> str:
+    return TASKS[protocol.task].title
+
+
+def _paper(protocol: Protocol, scenario) -> dict | None:
+    """The paper's Table 1 row of a scenario: Keep-Away's only (the paper has no other table)."""
+    return PAPER_TABLE1.get(tuple(scenario)) if protocol.task == "keepaway" else None
+
+
 def _read_summary(stage_dir: Path) -> dict | None:
     return read_eval(stage_dir)[0] if evaluated(stage_dir) else None
 
@@ -169,7 +179,7 @@ def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
             row["satisfied"] = _satisfied(con)
             row["con_vor_critic_good"] = figure(con, "vor_critic", "sum")
             row["vor_critic_compare_with"] = con.get("vor_critic_compare_with") if con else None
-            row["paper"] = PAPER_TABLE1.get(tuple(s))
+            row["paper"] = _paper(protocol, s)
             row["agents"] = per_agent(uncon, con, delta, protocol.seeds)
             rows.append(row)
     return record["preset"], protocol, rows
@@ -242,7 +252,7 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
     sees = ", critics see t/25" if protocol.critic_sees_time else ""
     extra = ", ".join(f"{k_}={v}" for k_, v in protocol.training.items())
     return "\n".join([
-        f"# Table 1: MADDPG and RC-MADDPG on Keep-Away (preset `{preset}`)",
+        f"# Table 1: MADDPG and RC-MADDPG on {_title(protocol)} (preset `{preset}`)",
         "",
         f"{protocol.seeds} seeds x {protocol.episodes} training episodes per scenario and algorithm; "
         f"{boot}{sees}" + (f"; other training settings: {extra}" if extra else "") + ". "
@@ -406,7 +416,8 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
             ax.grid(alpha=0.3)
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(fontsize=8)
-    fig.suptitle(f"Keep-Away {n},{m}: training curves\nmean over {protocol.seeds} seeds, band: 95% bootstrap CI",
+    fig.suptitle(f"{_title(protocol)} {n},{m}: training curves\n"
+                 f"mean over {protocol.seeds} seeds, band: 95% bootstrap CI",
                  fontsize=11)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -439,13 +450,13 @@ def plot_scatter(out: Path, protocol: Protocol, path: Path) -> Path:
         if delta_path.exists():
             delta = np.asarray(json.loads(delta_path.read_text())["delta"])[s[0]:].sum()
             ax.axvline(delta, color="black", ls="--", lw=1.2, label="delta (good agents)")
-        paper = PAPER_TABLE1.get(tuple(s))
+        paper = _paper(protocol, s)
         if paper:
             ax.scatter([paper["uncon_vor"]], [paper["uncon_reward"]], marker="*", s=160, color="tab:blue",
                        edgecolor="black", label="paper, unconstrained")
             ax.scatter([paper["con_vor"]], [paper["con_reward"]], marker="*", s=160, color="tab:orange",
                        edgecolor="black", label="paper, constrained")
-        ax.set_title(f"Keep-Away {s[0]},{s[1]}")
+        ax.set_title(f"{_title(protocol)} {s[0]},{s[1]}")
         ax.set_xscale("log")  # ours and the paper's differ by orders of magnitude
         ax.set_xlabel("vor of the good agents (summed; log scale)")
         ax.set_ylabel("good team's episode return")
