@@ -23,7 +23,9 @@ import numpy as np
 
 from riskmarl.experiments.files import write_text
 from riskmarl.experiments.protocol import DELTA_JSON, Protocol, Stage, scenario_name
-from riskmarl.experiments.report import PLOTS, ci_text, md_table, pyplot, read_protocol, read_summary, save_figure
+from riskmarl.experiments.report import (
+    PLOTS, ci_text, md_table, pyplot, read_protocol, read_summary, save_figure, task_title,
+)
 from riskmarl.experiments.stats import bootstrap_ci
 
 FRONTIER_MD = "frontier.md"
@@ -128,7 +130,7 @@ def frontier_csv(points: list[dict]) -> str:
     return buf.getvalue()
 
 
-def plot_frontier(points: list[dict], scenario: str, mode: str, path: Path) -> Path:
+def plot_frontier(points: list[dict], title: str, scenario: str, mode: str, path: Path) -> Path:
     """One panel per agent: return against vor with both 95% CIs, each held lambda labelled."""
     plt = pyplot()
 
@@ -156,7 +158,7 @@ def plot_frontier(points: list[dict], scenario: str, mode: str, path: Path) -> P
         ax.set_ylabel("episode return")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"Keep-Away {scenario}, {mode} mode: reward against risk (mean, 95% CI over seeds)", fontsize=11)
+    fig.suptitle(f"{title} {scenario}, {mode} mode: reward against risk (mean, 95% CI over seeds)", fontsize=11)
     return save_figure(fig, path)
 
 
@@ -173,7 +175,7 @@ def write_frontier(out: Path) -> Frontier:
     for s in protocol.scenarios:
         for mode in protocol.modes:
             name = f"frontier_{scenario_name(s)}_{mode}.png"
-            files.append(plot_frontier(points, scenario_name(s), mode, out / PLOTS / name))
+            files.append(plot_frontier(points, task_title(protocol), scenario_name(s), mode, out / PLOTS / name))
     return Frontier(out, protocol, points, found, files)
 
 

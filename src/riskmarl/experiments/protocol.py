@@ -62,6 +62,11 @@ class Protocol:
     held fixed for every agent, instead of the learned multiplier and its control."""
 
     @property
+    def task(self) -> str:
+        """The environment (Config.task, a training setting; Keep-Away unless overridden)."""
+        return self.training.get("task", "keepaway")
+
+    @property
     def modes(self) -> tuple[str, ...]:
         return CONSTRAINT_MODES if self.constraint == "both" else (self.constraint,)
 
@@ -148,8 +153,8 @@ PRESETS: dict[str, Protocol] = {
 }
 
 # Overrides that go into Protocol.training rather than a Protocol field of their own.
-TRAINING_OVERRIDES = ("buffer_size", "warmup", "batch_size", "hidden", "train_every", "variance_critic",
-                      "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema")
+TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden", "train_every",
+                      "variance_critic", "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema")
 
 
 def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
