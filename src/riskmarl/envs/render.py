@@ -8,7 +8,6 @@ dashed square, and landmarks and agents are discs of radius 0.05 (MPE's size).
 from __future__ import annotations
 
 import os
-import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -20,6 +19,7 @@ from PIL import Image
 
 from riskmarl.envs.base import float_dtype
 from riskmarl.envs.keepaway import ACTION_DIM, ADVERSARY_COLOR, ENTITY_SIZE, LANDMARK_COLORS, KeepAway
+from riskmarl.experiments.files import atomic_write
 
 FRAME_PIXELS = 400
 _MIN_HALF_WIDTH = 1.2  # the reset box plus a margin; widened when agents wander further
@@ -144,19 +144,9 @@ def write_gif(env: KeepAway, states, rewards, path, fps: int = 10, title: str | 
         r = rewards[i - offset] if i >= offset else None
         frames.append(Image.fromarray(render_frame(env, state, step=state.t, rewards=r, title=title, extent=extent)))
 
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".gif")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            frames[0].save(f, format="GIF", save_all=True, append_images=frames[1:],
-                           duration=round(1000 / fps), loop=0)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-    return path
+    atomic_write(path, lambda f: frames[0].save(f, format="GIF", save_all=True, append_images=frames[1:],
+                                                duration=round(1000 / fps), loop=0))
+    return os.fspath(path)
 
 
 def random_episode_gif(n_adversaries: int, n_good: int, dynamics: str, action_form: str, path, seed: int = 0) -> str:

@@ -1,4 +1,5 @@
-"""Atomic files: pytrees as plain ``.npz`` (no pickle), JSON and CSV via temp file + rename."""
+"""Atomic files: pytrees as plain ``.npz`` (no pickle), JSON and CSV via temp file + rename;
+and the checks that an output path the user gave can be written, made before any work."""
 
 from __future__ import annotations
 
@@ -12,14 +13,28 @@ from typing import Any
 import jax
 import numpy as np
 
-from riskmarl.errors import CheckpointError
+from riskmarl.errors import CheckpointError, UsageError
 
 
-def _atomic(path: Path, write) -> None:
+def _umask() -> int:
+    mask = os.umask(0o022)  # the only way to read it is to set it
+    os.umask(mask)
+    return mask
+
+
+# mkstemp makes its file 0600; the file it becomes gets the mode a plain open() would give
+FILE_MODE = 0o666 & ~_umask()
+TEMP_GLOB = ".*.tmp"  # what atomic_write leaves behind when the process is killed mid-write
+
+
+def atomic_write(path: Path, write) -> None:
+    """Write ``path`` through ``write(binary file)`` into a temp file beside it, then rename:
+    a reader sees the old file or the new one, never half of one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, FILE_MODE)
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
@@ -31,16 +46,22 @@ def _atomic(path: Path, write) -> None:
         raise
 
 
+def remove_temp_files(folder: Path) -> None:
+    """Delete the temp files that a killed :func:`atomic_write` left in ``folder``."""
+    for tmp in Path(folder).glob(TEMP_GLOB):
+        tmp.unlink(missing_ok=True)
+
+
 def write_json(path: Path, obj: Any) -> None:
-    _atomic(path, lambda f: f.write((json.dumps(obj, indent=2, sort_keys=False) + "\n").encode()))
+    atomic_write(path, lambda f: f.write((json.dumps(obj, indent=2, sort_keys=False) + "\n").encode()))
 
 
 def write_text(path: Path, text: str) -> None:
-    _atomic(path, lambda f: f.write(text.encode()))
+    atomic_write(path, lambda f: f.write(text.encode()))
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    _atomic(path, lambda f: np.savez(f, **arrays))
+    atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
 def save_pytree(path: Path, tree: Any, meta: dict) -> None:
@@ -89,3 +110,36 @@ def load_pytree(path: Path, template: Any) -> tuple[Any, dict]:
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError, json.JSONDecodeError) as e:
         raise CheckpointError(f"checkpoint {path} is unreadable or corrupt ({type(e).__name__}: {e})") from None
     return jax.tree_util.tree_unflatten(treedef, leaves), meta
+
+
+# ---------------------------------------------------------------------- output paths
+def check_output_file(path: Path, option: str = "--out") -> None:
+    """Before the work: ``path``, a file to create, is new, and its folder exists and is writable."""
+    path = Path(path)
+    if path.exists() or path.is_symlink():
+        raise UsageError(f"{path} exists; choose another {option}")
+    folder = _nearest_existing(path.parent)
+    if folder.is_dir() and folder != path.parent:
+        raise UsageError(f"{option} {path}: the folder {path.parent} does not exist")
+    _probe(folder, path, option)
+
+
+def check_output_dir(path: Path, option: str = "--out") -> None:
+    """Before the work: the folder ``path`` is writable, or can be made (with its missing parents)."""
+    _probe(_nearest_existing(Path(path)), path, option)
+
+
+def _nearest_existing(path: Path) -> Path:
+    return next(p for p in (path, *path.parents) if p.exists())
+
+
+def _probe(folder: Path, path: Path, option: str) -> None:
+    """Raise UsageError unless a file can be created in the existing ``folder``."""
+    if not folder.is_dir():
+        raise UsageError(f"{option} {path}: {folder} is not a folder")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".riskmarl-probe.", suffix=".tmp")
+    except OSError as e:
+        raise UsageError(f"{option} {path}: cannot write in {folder} ({e.strerror})") from None
+    os.close(fd)
+    os.unlink(tmp)
