@@ -174,6 +174,8 @@ class Config:
              f"--actor-variance {self.actor_variance} needs --variance-samples >= 2, got {self.variance_samples}")
         need(self.warmup >= 0, f"--warmup must be >= 0, got {self.warmup}")
         need(self.warmup <= self.buffer_size, f"--warmup ({self.warmup}) cannot exceed --buffer-size ({self.buffer_size})")
+        need(self.train_every <= self.buffer_size, f"--buffer-size ({self.buffer_size}) must hold at least one round "
+             f"of --train-every ({self.train_every}) frames: a round stores all its frames at once")
         need(0.0 <= self.gamma < 1.0, f"--gamma must be in [0, 1), got {self.gamma}")
         need(0.0 < self.tau <= 1.0, f"--tau must be in (0, 1], got {self.tau}")
         for name in ("lr_critic", "lr_lambda"):
