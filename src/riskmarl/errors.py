@@ -1,6 +1,6 @@
 """The errors a user can cause, which the command line reports in one line with exit code 2
-(``cli.EXIT_USAGE``), and a diverged run (exit code 3). Any other exception is a bug and
-keeps its traceback."""
+(``cli.EXIT_USAGE``), a diverged run (exit code 3) and a stop by a signal (128 + its number).
+Any other exception is a bug and keeps its traceback."""
 
 
 class UsageError(ValueError):
@@ -17,3 +17,11 @@ class CheckpointError(RuntimeError):
 
 class TrainingDiverged(RuntimeError):
     """A loss became NaN or inf; the message names the seed and step."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped the work; the message says what was saved. Exit code 128 + signal."""
+
+    def __init__(self, signum: int, message: str):
+        super().__init__(message)
+        self.signum = signum

@@ -85,6 +85,7 @@ trainer's float dtype (float32; float64 under ``jax_enable_x64``).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
@@ -99,6 +100,7 @@ from riskmarl.algos import RunState, Trainer
 from riskmarl.algos.risk import VARIANCE_DDOF, monte_carlo_vor
 from riskmarl.errors import ConfigError
 from riskmarl.experiments.files import write_npz, write_text
+from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.stats import bootstrap_ci, json_float
 
 EVAL_JSON = "eval.json"
@@ -249,13 +251,21 @@ def _n_seeds(runs: RunState, n_agents: int) -> int:
     return shape[0]
 
 
-def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettings) -> dict[str, np.ndarray]:
-    """Every return (and critic estimate) the metrics need, as ``eval_returns.npz`` holds them."""
+def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettings,
+                     progress: Progress | None = None) -> dict[str, np.ndarray]:
+    """Every return (and critic estimate) the metrics need, as ``eval_returns.npz`` holds them;
+    each simulation is a phase of ``progress``."""
     c = trainer.cfg
     S, E, S0, K = _n_seeds(runs, c.n_agents), settings.episodes, settings.start_states, settings.rollouts
+    n_phases = 4 if trainer.cfg.risk else 3
+
+    def phase(i: int, text: str):
+        return contextlib.nullcontext() if progress is None else progress.phase(f"{text} ({i}/{n_phases})")
+
     seeds = c.seed + np.arange(S)
     seed_keys = jax.vmap(lambda s: jax.random.fold_in(key, s))(jnp.asarray(seeds))
-    states, noise, k_critic = _draws(trainer, E, S0, K, seed_keys)
+    with phase(1, f"drawing {E + S0:,} start states per seed"):
+        states, noise, k_critic = jax.block_until_ready(_draws(trainer, E, S0, K, seed_keys))
     cut = lambda a, b: jax.tree_util.tree_map(lambda x: x[:, a:b], states)  # noqa: E731
     ep_states, vor_states = cut(0, E), cut(E, E + S0)
     ep_keys = noise[:, :E].reshape((S, E, 1) + noise.shape[2:])
@@ -263,10 +273,13 @@ def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettin
     chunk = lambda n, k: min(n, max(1, settings.max_batch // (S * k)))  # noqa: E731
     mode = settings.actions
 
-    ep_disc, ep_undisc, _ = _rollouts(trainer, runs.actors, ep_states, ep_keys, trainer.T, mode, chunk(E, 1))
-    vor_disc, _, cont_disc = _rollouts(
-        trainer, runs.actors, vor_states, vor_keys, settings.continuing_steps, mode, chunk(S0, K)
-    )
+    with phase(2, f"{E:,} episodes per seed"):
+        ep_disc, ep_undisc, _ = jax.block_until_ready(
+            _rollouts(trainer, runs.actors, ep_states, ep_keys, trainer.T, mode, chunk(E, 1)))
+    with phase(3, f"vor: {S0:,} start states x {K} rollouts per seed"):
+        vor_disc, _, cont_disc = jax.block_until_ready(_rollouts(
+            trainer, runs.actors, vor_states, vor_keys, settings.continuing_steps, mode, chunk(S0, K)
+        ))
     raw = {
         "returns_discounted": ep_disc[:, :, 0],
         "returns_undiscounted": ep_undisc[:, :, 0],
@@ -274,7 +287,9 @@ def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettin
         "vor_continuing_returns": cont_disc,
     }
     if trainer.cfg.risk:
-        raw["vor_critic_states"] = _critic_states(trainer, runs.critics, runs.actors, vor_states, k_critic)
+        with phase(4, "the critics' variance at the vor start states"):
+            raw["vor_critic_states"] = jax.block_until_ready(
+                _critic_states(trainer, runs.critics, runs.actors, vor_states, k_critic))
     raw = {k: np.asarray(v) for k, v in raw.items()}
     raw["seeds"] = seeds
     return raw
@@ -356,14 +371,15 @@ def summarise_returns(trainer: Trainer, raw: dict[str, np.ndarray], settings: Ev
     return summary
 
 
-def evaluate_runs(trainer: Trainer, runs: RunState, key, **settings) -> tuple[dict, dict[str, np.ndarray]]:
+def evaluate_runs(trainer: Trainer, runs: RunState, key, progress: Progress | None = None,
+                  **settings) -> tuple[dict, dict[str, np.ndarray]]:
     """Evaluate S stacked runs: ``(summary, raw)`` as described in the module docstring.
 
     ``settings`` are the fields of :class:`EvalSettings` (episodes, start_states,
-    rollouts, continuing_steps, actions, max_batch).
+    rollouts, continuing_steps, actions, max_batch); ``progress`` shows the simulations.
     """
     s = EvalSettings(**settings).validate(trainer.T)
-    raw = simulate_returns(trainer, runs, key, s)
+    raw = simulate_returns(trainer, runs, key, s, progress)
     return summarise_returns(trainer, raw, s, key), raw
 
 

@@ -1,67 +1,137 @@
-"""Progress display for long jobs: episodes, frames/s, ETA and recent returns.
+"""Progress of a long job on one line: the phase it is in ("compiling ...") and for how long,
+or the episodes done of the total with an ETA, the rate and the recent returns.
 
-A live bar on a terminal; one plain line per update elsewhere (logs, CI), at most
-every ``line_seconds``, so a job is never silent and never floods its log.
+On a terminal a live line as wide as the terminal; elsewhere (logs, CI) a plain line of at
+most 80 columns when a phase begins and at most every ``line_seconds`` while counting, so
+a job is never silent and never floods its log. A line too long for its width drops its
+least important fields first. The rate, and so the ETA, is measured on the work alone:
+the time spent in phases (compiling) is left out of it.
 """
 
 from __future__ import annotations
 
-import sys
+import contextlib
+import math
 import time
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.live import Live
+from rich.text import Text
+
+PLAIN_WIDTH = 80
+BAR = None  # the bar's place among a line's fields: it fills the width the others leave
+BAR_MIN = 10
 
 
-class ProgressReporter:
-    def __init__(self, total_episodes: int, seeds: int, episode_steps: int, quiet: bool = False, start_episode: int = 0,
-                 line_seconds: float = 10.0, label: str = "train"):
-        self.total, self.seeds, self.quiet = total_episodes, seeds, quiet
-        self.episode_steps = episode_steps
-        self.start_episode = self.episode = start_episode
-        self.line_seconds, self.label = line_seconds, label
+def fit(fields: list[tuple[int, str | None]], width: int, done: float = 0.0) -> str:
+    """Join ``(rank, text)`` fields with two spaces into at most ``width`` columns, dropping
+    the highest rank (the least important) first, the last of equal ranks first. A field
+    whose text is ``BAR`` is a progress bar (``done`` in [0, 1]) over the width left."""
+    fields = list(fields)
+
+    def length(fs):
+        return sum(BAR_MIN if t is BAR else len(t) for _, t in fs) + 2 * (len(fs) - 1)
+
+    while len(fields) > 1 and length(fields) > width:
+        worst = max(range(len(fields)), key=lambda i: (fields[i][0], i))
+        del fields[worst]
+    spare = width - length(fields)
+    parts = []
+    for _, text in fields:
+        if text is BAR:
+            w = BAR_MIN + spare
+            k = round(w * min(max(done, 0.0), 1.0))
+            text = "━" * k + "─" * (w - k)
+        parts.append(text)
+    return "  ".join(parts)[:width]
+
+
+def hms(seconds: float) -> str:
+    """``m:ss``, or ``h:mm:ss`` from an hour; ``-:--`` when unknown."""
+    if not math.isfinite(seconds):
+        return "-:--"
+    m, s = divmod(int(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+class Progress:
+    """``with Progress(...) as p:`` then ``with p.phase("compiling ..."):`` around work that
+    counts nothing, and ``p.update(episode, returns)`` after each chunk of episodes."""
+
+    def __init__(self, label: str, total: int = 0, start: int = 0, seeds: int = 1, episode_steps: int = 1,
+                 quiet: bool = False, line_seconds: float = 10.0):
+        self.label, self.total, self.done = label, total, start
+        self.seeds, self.episode_steps = seeds, episode_steps
+        self.quiet, self.line_seconds = quiet, line_seconds
+        self.returns: dict[str, float] = {}
         self.console = Console(stderr=True)
-        self.live = self.console.is_terminal and not quiet
-        self._t0 = self._last_line = None
-        self._bar = None
+        self._live = None
+        self._phase: tuple[str, float] | None = None  # (text, start) while in a phase
+        self._work_seconds, self._work_done = 0.0, 0
+        self._mark = (time.monotonic(), start)  # the last (time, episode) the work is measured from
+        self._t0 = time.monotonic()
+        self._last_line = -math.inf
 
     def __enter__(self):
         self._t0 = time.monotonic()
-        self._last_line = -1e9
-        if self.live:
-            self._bar = Progress(
-                TextColumn(f"[bold]{self.label}[/] episodes"), BarColumn(), MofNCompleteColumn(),
-                TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                TextColumn("{task.fields[returns]}"), console=self.console, transient=False,
-            )
-            self._bar.__enter__()
-            self._task = self._bar.add_task("", total=self.total, completed=self.episode, rate="", returns="")
+        self._mark = (self._t0, self.done)
+        if self.console.is_terminal and not self.quiet:
+            self._live = Live(console=self.console, get_renderable=lambda: Text(self.line(self.console.width)),
+                              refresh_per_second=4)
+            self._live.__enter__()
         return self
 
     def __exit__(self, *exc):
-        if self._bar is not None:
-            self._bar.__exit__(*exc)
+        if self._live is not None:
+            self._live.__exit__(*exc)
+            self._live = None
 
-    def update(self, episode: int, returns: dict[str, float]) -> None:
-        self.episode = episode
-        elapsed = max(time.monotonic() - self._t0, 1e-9)
-        fps = (episode - self.start_episode) * self.episode_steps / elapsed  # frames/s of one seed
-        remaining = (self.total - episode) * self.episode_steps / fps if fps > 0 else float("nan")
-        ret = "  ".join(f"{k} {v:+.2f}" for k, v in returns.items())
-        rate = f"{fps:,.0f} frames/s/seed ({fps * self.seeds:,.0f} total)"
-        if self._bar is not None:
-            self._bar.update(self._task, completed=episode, rate=rate, returns=f"return {ret}")
-        elif not self.quiet and (time.monotonic() - self._last_line >= self.line_seconds or episode >= self.total):
-            self._last_line = time.monotonic()
-            print(
-                f"[{self.label}] episode {episode}/{self.total}  {rate}  ETA {_hms(remaining)}  return {ret}",
-                file=sys.stderr, flush=True,
-            )
+    @contextlib.contextmanager
+    def phase(self, text: str):
+        """Show ``text ...`` and the time it has taken while the block runs."""
+        self._phase = (text, time.monotonic())
+        self._plain(self.line(PLAIN_WIDTH))
+        try:
+            yield
+        finally:
+            self._phase = None
+            self._mark = (time.monotonic(), self.done)
 
+    def update(self, done: int, returns: dict[str, float] | None = None) -> None:
+        """``done`` episodes (per seed) of ``total`` are finished; ``returns`` to show beside them."""
+        now = time.monotonic()
+        t, d = self._mark
+        self._work_seconds += now - t
+        self._work_done += done - d
+        self._mark = (now, done)
+        self.done, self.returns = done, returns or {}
+        if now - self._last_line >= self.line_seconds or done >= self.total:
+            self._last_line = now
+            self._plain(self.line(PLAIN_WIDTH))
 
-def _hms(seconds: float) -> str:
-    if seconds != seconds:  # nan
-        return "--:--"
-    m, s = divmod(int(seconds), 60)
-    h, m = divmod(m, 60)
-    return f"{h}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"
+    def line(self, width: int) -> str:
+        """The line as it stands, at most ``width`` columns (the bar only on a live line)."""
+        now = time.monotonic()
+        label = f"[{self.label}]"
+        if self._phase is not None:
+            text, since = self._phase
+            return fit([(0, label), (0, f"{text} ..."), (1, hms(now - since))], width)
+        rate = self._work_done / self._work_seconds if self._work_seconds > 0 else math.nan  # episodes/s per seed
+        eta = (self.total - self.done) / rate if rate > 0 else math.nan
+        # rank: the episode count matters most, then the ETA, the label, the returns, ...
+        fields = [(2, label), (0, f"episode {self.done:,}/{self.total:,}")]
+        if self._live is not None:
+            fields.append((4, BAR))
+        fields.append((1, f"ETA {hms(eta)}"))
+        if self.returns:
+            fields.append((3, "return " + " ".join(f"{k} {v:+.2f}" for k, v in self.returns.items())))
+        if rate > 0:
+            per_seed = f"{rate * self.episode_steps:,.0f} frames/s"
+            fields.append((5, per_seed + (f" x {self.seeds} seeds" if self.seeds > 1 else "")))
+        fields.append((6, f"{hms(now - self._t0)} elapsed"))
+        return fit(fields, width, self.done / self.total if self.total else 0.0)
+
+    def _plain(self, text: str) -> None:
+        if self._live is None and not self.quiet:
+            self.console.print(text, markup=False, highlight=False, soft_wrap=True)

@@ -31,7 +31,7 @@ from riskmarl.errors import UsageError
 from riskmarl.experiments.evaluate import evaluated, read_eval
 from riskmarl.experiments.files import write_text
 from riskmarl.experiments.protocol import DELTA_JSON, PROTOCOL_JSON, Protocol, scenario_name, stage_name
-from riskmarl.experiments.run import read_run_config
+from riskmarl.experiments.run import METRICS, read_run_config
 from riskmarl.experiments.stats import bootstrap_ci
 
 TABLE_MD = "table1.md"
@@ -320,19 +320,22 @@ STAGE_STYLE = {"maddpg": ("MADDPG", "tab:blue"), "rc-maddpg-target": ("RC-MADDPG
 
 
 def read_curves(stage_dir: Path) -> dict | None:
-    """Every job's metrics.csv of one stage as arrays: episode (T,), agents, and
-    return_mean / lambda / variance_s0 / delta of shape (seeds, T, agents), and how the
-    multiplier's estimate was made (``estimate``);
-    variance_s0 is NaN until the first update (metrics.csv holds 0 there)."""
-    jobs = sorted((p for p in stage_dir.glob("seeds_*") if (p / "metrics.csv").exists()),
+    """The learning curves of one stage (its jobs' metrics.csv), None before any job has them."""
+    jobs = sorted((p for p in stage_dir.glob("seeds_*") if (p / METRICS).exists()),
                   key=lambda p: int(p.name.split("_")[1].split("-")[0]))
-    if not jobs:
-        return None
+    return run_curves(jobs) if jobs else None
+
+
+def run_curves(run_dirs: list[Path]) -> dict:
+    """The metrics.csv of training runs (the seeds of one configuration) as arrays: episode
+    (T,), agents, and return_mean / lambda / variance_s0 / delta of shape (seeds, T, agents),
+    and how the multiplier's estimate was made (``estimate``); NaN where a cell is empty, and
+    variance_s0 NaN until the first update (the metrics.csv of riskmarl 0.2.0 hold 0 there)."""
     rows = []
-    for job in jobs:
+    for job in run_dirs:
         cfg = read_run_config(job)[0]
         warmup = cfg.warmup
-        with (job / "metrics.csv").open() as f:
+        with (job / METRICS).open() as f:
             rows += [r | ({"variance_s0": "nan"} if int(r["frame"]) <= warmup else {}) for r in csv.DictReader(f)]
     episodes = sorted({int(r["episode"]) for r in rows})
     agents = list(dict.fromkeys(r["agent"] for r in rows))
@@ -359,33 +362,56 @@ def _band(ax, x, per_seed, label, color):
 
 
 def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
+    """plots/learning_<NvM>.png: every stage of one scenario of a reproduction."""
+    scn = out / scenario_name(scenario)
+    names = [stage_name("maddpg")] + [stage_name("rc-maddpg", mode) for mode in protocol.modes]
+    stages = [(name, curves) for name in names if (curves := read_curves(scn / name)) is not None]
+    n, m = scenario
+    title = f"Keep-Away {n},{m}: training curves\nmean over {protocol.seeds} seeds, band: 95% bootstrap CI"
+    return _plot_curves(stages, n, m, protocol.episodes, title, path, risk_rows=True)
+
+
+def plot_run(run_dir: Path) -> Path:
+    """RUN_DIR/plots/learning.png: the learning curves of one training run."""
+    run_dir = Path(run_dir)
+    cfg = read_run_config(run_dir)[0]
+    if not (run_dir / METRICS).exists():
+        raise UsageError(f"{run_dir} has no {METRICS} yet: it has not finished its first chunk")
+    name = stage_name(cfg.algo, cfg.constraint)
+    title = (f"{run_dir}: {STAGE_STYLE[name][0]}, Keep-Away {cfg.adversaries},{cfg.good}, training curves\n"
+             f"mean over {cfg.seeds} seeds, band: 95% bootstrap CI")
+    return _plot_curves([(name, run_curves([run_dir]))], cfg.adversaries, cfg.good, cfg.episodes, title,
+                        run_dir / PLOTS / "learning.png", risk_rows=cfg.risk)
+
+
+def _plot_curves(stages: list[tuple[str, dict]], n: int, m: int, episodes: int, title: str, path: Path,
+                 risk_rows: bool) -> Path:
+    """Team returns of every stage; with ``risk_rows``, Lambda_hat(s0) against delta and lambda
+    of each agent under every RC-MADDPG stage."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n, m = scenario
     A = n + m
     cols = max(2, A)
-    fig, axes = plt.subplots(3, cols, figsize=(3.6 * cols, 9.0), squeeze=False, constrained_layout=True)
-    scn = out / scenario_name(scenario)
-    stage_dirs = [stage_name("maddpg")] + [stage_name("rc-maddpg", mode) for mode in protocol.modes]
-    for name in stage_dirs:
-        curves = read_curves(scn / name)
-        if curves is None:
-            continue
+    n_rows = 3 if risk_rows else 1
+    fig, axes = plt.subplots(n_rows, cols, figsize=(3.6 * cols, 3.0 * n_rows), squeeze=False,
+                             constrained_layout=True)
+    first_rc = next((name for name, _ in stages if name != "maddpg"), None)
+    for name, curves in stages:
         label, color = STAGE_STYLE[name]
         x, ret = curves["episode"], curves["return_mean"]
         for j, (team, members) in enumerate((("good team", slice(n, A)), ("adversary team", slice(0, n)))):
             _band(axes[0, j], x, ret[:, :, members].sum(axis=2), label, color)
             axes[0, j].set_title(f"{team}: summed episode return", fontsize=10)
-        if name == "maddpg":
+        if name == "maddpg" or not risk_rows:
             continue
         for i, agent in enumerate(curves["agents"]):
             _band(axes[1, i], x, curves["variance_s0"][:, :, i], label, color)
             _band(axes[2, i], x, curves["lambda"][:, :, i], label, color)
             delta = np.nanmean(curves["delta"][:, :, i])
-            axes[1, i].axhline(delta, color="black", ls="--", lw=1.2, label="delta" if name == stage_dirs[1] else None)
+            axes[1, i].axhline(delta, color="black", ls="--", lw=1.2, label="delta" if name == first_rc else None)
             axes[1, i].set_title(f"{agent}: Lambda_hat(s0)\n(the multiplier's estimate; {curves['estimate']})",
                                  fontsize=10)
             v = curves["variance_s0"][:, :, i]
@@ -396,18 +422,17 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
             axes[2, i].set_title(f"{agent}: lambda (multiplier)", fontsize=10)
     for j in range(2, cols):
         axes[0, j].axis("off")
-    for i in range(A, cols):
+    for i in range(A, cols if risk_rows else A):
         axes[1, i].axis("off")
         axes[2, i].axis("off")
     for ax in axes.ravel():
         if ax.axison:
-            ax.set_xlim(0, protocol.episodes)
+            ax.set_xlim(0, episodes)
             ax.set_xlabel("training episode")
             ax.grid(alpha=0.3)
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(fontsize=8)
-    fig.suptitle(f"Keep-Away {n},{m}: training curves\nmean over {protocol.seeds} seeds, band: 95% bootstrap CI",
-                 fontsize=11)
+    fig.suptitle(title, fontsize=11)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -10,7 +10,7 @@ then write Table 1 and the plots (:mod:`riskmarl.report`). Layout of ``DIR``::
 
     protocol.json                      the preset, the overrides, every resolved setting and the
                                        job split; written once, checked on every rerun
-    1v1/maddpg/seeds_0-14/             one job: a train run dir (config.json, checkpoint.npz,
+    1v1/maddpg/seeds_0-14/             one job: a train run dir (config.json, params.npz,
                                        metrics.csv) and its evaluation (eval.json, eval_returns.npz)
     1v1/maddpg/eval.json               the evaluation of all seeds (the jobs' raw returns merged)
     1v1/delta.json                     the deltas and the MADDPG vor they come from
@@ -18,10 +18,13 @@ then write Table 1 and the plots (:mod:`riskmarl.report`). Layout of ``DIR``::
     table1.md, table1.csv, plots/      riskmarl.report
     .jax_cache/                        compiled programs (JAX's persistent cache; safe to delete)
 
-Resumability: a job's training is finished when its checkpoint is at the final frame,
+Resumability: a job's training is finished when its params.npz is at the final frame,
 its evaluation when its eval.json exists; finished work is skipped, unfinished training
-continues from its last checkpoint (``training.train(resume=True)``). Rerunning with
-another setting on the same ``DIR`` raises :class:`UsageError` naming the setting.
+continues from its last checkpoint (``run.train(resume=True)``; a job stopped before
+its first checkpoint starts again). With the ``local`` backend SIGINT or SIGTERM stops
+the jobs at the next safe point: after the current training chunk and its checkpoint,
+or after the current evaluation. Rerunning with another setting on the same ``DIR``
+raises :class:`UsageError` naming the setting.
 
 Scale: the seeds of one (scenario, algorithm) are vmapped in one program, split into
 jobs of contiguous seeds as the memory budget needs (:func:`seed_bytes`). The split is
@@ -53,12 +56,14 @@ from riskmarl.errors import UsageError
 from riskmarl.experiments.evaluate import (
     EVAL_JSON, EvalSettings, evaluate_runs, evaluated, read_eval, summarise_returns, write_eval,
 )
-from riskmarl.experiments.files import read_meta, write_json
+from riskmarl.experiments import stop
+from riskmarl.experiments.files import write_json
+from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.protocol import (
     DELTA_JSON, PROTOCOL_JSON, Protocol, resolve, scenario_name, stage_name, stages, group_name,
 )
 from riskmarl.experiments.report import write_report
-from riskmarl.experiments.run import config_from_dict, config_to_dict, load_run, run_template, train
+from riskmarl.experiments.run import config_from_dict, config_to_dict, load_run, run_template, train, trained_frame
 
 CACHE_DIR = ".jax_cache"
 
@@ -119,19 +124,11 @@ class Job:
     memory_bytes: int  # what the job declares to Ray's scheduler
     cache_dir: str  # JAX's persistent compilation cache, shared by all jobs
     checkpoint_seconds: float
-    final_frame: int  # the checkpoint's frame when training is done
+    final_frame: int  # the frame of params.npz when training is done
 
     @property
     def label(self) -> str:
         return "/".join(Path(self.run_dir).parts[-3:])
-
-
-def _checkpoint_frame(run_dir: Path) -> int | None:
-    """The frame of a run dir's checkpoint (its metadata only), None without one."""
-    path = run_dir / "checkpoint.npz"
-    if not path.exists():
-        return None
-    return int(read_meta(path)["frame"])
 
 
 def use_compilation_cache(path) -> None:
@@ -146,20 +143,18 @@ def run_job(job: Job, quiet: bool = False) -> str:
     use_compilation_cache(job.cache_dir)
     cfg = config_from_dict(job.config)
     run_dir = Path(job.run_dir)
-    frame = _checkpoint_frame(run_dir)
-    if frame != job.final_frame:
-        if frame is None and run_dir.exists():  # killed before its first checkpoint: start again
-            for name in ("config.json", "metrics.csv"):
-                (run_dir / name).unlink(missing_ok=True)
-            run_dir.rmdir()
-        _say(quiet, f"[{job.label}] {'continuing from frame ' + str(frame) if frame else 'training'}"
-                    f" ({cfg.seeds} seeds x {cfg.episodes} episodes)")
-        train(cfg, run_dir, resume=frame is not None, chunk_episodes=job.chunk_episodes,
+    if trained_frame(run_dir) != job.final_frame:
+        stop.check(f"training {job.label}")
+        _say(quiet, f"[{job.label}] training ({cfg.seeds} seeds x {cfg.episodes} episodes)")
+        train(cfg, run_dir, resume=run_dir.exists(), chunk_episodes=job.chunk_episodes,
               checkpoint_seconds=job.checkpoint_seconds, quiet=quiet)
     if not evaluated(run_dir):
+        stop.check(f"evaluating {job.label}")
         _say(quiet, f"[{job.label}] evaluating")
         trainer, runs, frame = load_run(run_dir)
-        summary, raw = evaluate_runs(trainer, runs, jax.random.PRNGKey(job.eval_seed), **job.eval_settings)
+        with Progress("evaluate", quiet=quiet) as progress:
+            summary, raw = evaluate_runs(trainer, runs, jax.random.PRNGKey(job.eval_seed), progress=progress,
+                                         **job.eval_settings)
         summary["trained_frames"] = frame
         write_eval(run_dir, summary, raw)
     return job.run_dir
@@ -188,8 +183,9 @@ def run_jobs(jobs: list[Job], backend: str, ray_address: str | None, quiet: bool
     if not todo:
         return
     if backend == "local":
-        for j in todo:
-            run_job(j, quiet)
+        with stop.armed():  # a signal stops the jobs at their next safe point (see run_job)
+            for j in todo:
+                run_job(j, quiet)
         return
     ray = _import_ray()
     if not ray.is_initialized():
@@ -202,7 +198,7 @@ def run_jobs(jobs: list[Job], backend: str, ray_address: str | None, quiet: bool
 
 
 def _job_done(job: Job) -> bool:
-    return evaluated(job.run_dir) and _checkpoint_frame(Path(job.run_dir)) == job.final_frame
+    return evaluated(job.run_dir) and trained_frame(job.run_dir) == job.final_frame
 
 
 # ---------------------------------------------------------------------- the protocol

@@ -1,24 +1,34 @@
-"""A training run on disk: chunked, checkpointed, resumable, watched for NaN.
+"""A training run on disk: chunked, checkpointed, resumable, watched for NaN, stopped cleanly by a signal.
 
 Layout of a run directory::
 
     config.json      the Config and run settings (chunk size), written once
-    checkpoint.npz   everything needed to continue (parameters, optimiser states, replay
-                     buffer, RNG keys, counters) for all seeds; replaced atomically
-    metrics.csv      one row per chunk, seed and agent (see METRIC_COLUMNS)
+    checkpoint.npz   everything needed to continue for all seeds (parameters, optimiser states,
+                     the filled part of the replay buffer, RNG keys, counters); written after the
+                     first chunk, then at most every ``checkpoint_seconds``, replaced atomically;
+                     deleted when the run finishes unless ``keep_checkpoint``
+    params.npz       written when the run finishes: its state without the replay buffer, which is
+                     what evaluation and rendering read
+    metrics.csv      one row per chunk, seed and agent (see METRIC_COLUMNS); a cell is empty where
+                     its figure does not exist (losses before the first update, risk columns of maddpg)
 
 Chunks always cover the same rounds ([0, c), [c, 2c), ...), so a run that is killed
 and resumed executes exactly the programs an uninterrupted run executes, and ends with
-bitwise the same parameters.
+bitwise the same parameters. SIGINT or SIGTERM stops a run after its current chunk and a
+checkpoint (:mod:`riskmarl.experiments.stop`); a directory that holds no checkpoint yet
+starts again.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import fnmatch
 import io
 import json
 import math
+import signal
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -30,11 +40,18 @@ import numpy as np
 from riskmarl import __version__
 from riskmarl.algos import Config, RunState, Trainer
 from riskmarl.algos.maddpg import CRITICS
-from riskmarl.errors import CheckpointError, ConfigError, TrainingDiverged, UsageError
-from riskmarl.experiments.files import load_pytree, save_pytree, write_json, write_text
-from riskmarl.experiments.progress import ProgressReporter
+from riskmarl.errors import CheckpointError, ConfigError, Interrupted, TrainingDiverged, UsageError
+from riskmarl.experiments import stop
+from riskmarl.experiments.files import (
+    TEMP_GLOB, check_output_dir, load_pytree, read_meta, remove_temp_files, save_pytree, write_json, write_text,
+)
+from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.xla_options import training_compiler_options
 
+CONFIG = "config.json"
+CHECKPOINT = "checkpoint.npz"
+PARAMS = "params.npz"
+METRICS = "metrics.csv"
 METRIC_COLUMNS = [
     "frame", "episode", "seed", "agent", "return_mean", "q_loss", "moment_loss", "penalised_loss",
     "actor_loss", "q_mean", "lambda", "variance_s0", "delta",
@@ -66,9 +83,9 @@ def config_diff(a: Config, b: Config) -> list[str]:
 
 
 def read_run_config(out: Path) -> tuple[Config, dict]:
-    path = Path(out) / "config.json"
+    path = Path(out) / CONFIG
     if not path.exists():
-        raise CheckpointError(f"{out} is not a riskmarl run directory (no config.json)")
+        raise CheckpointError(f"{out} is not a riskmarl run directory (no {CONFIG})")
     try:
         saved = json.loads(path.read_text())
         return config_from_dict(saved["config"]), saved["run"]
@@ -82,13 +99,63 @@ def run_template(trainer: Trainer) -> tuple[RunState, Any]:
     return jax.eval_shape(lambda: (jax.vmap(trainer.init)(seeds), jnp.int32(0)))
 
 
+def _replay_prefix(runs: RunState, n: int) -> RunState:
+    """``runs`` with only the first ``n`` slots of every seed's replay buffer: the filled part,
+    as a buffer fills from slot 0 and every seed has stored the same number of frames."""
+    cut = lambda x: x[:, :n]  # noqa: E731
+    replay = runs.replay
+    return dataclasses.replace(runs, replay=dataclasses.replace(
+        replay, states=jax.tree_util.tree_map(cut, replay.states), actions=cut(replay.actions)))
+
+
+def _save_checkpoint(out: Path, runs: RunState, frame: int) -> None:
+    host = jax.tree_util.tree_map(np.asarray, runs)
+    n = int(host.replay.size.max())
+    save_pytree(out / CHECKPOINT, (_replay_prefix(host, n), np.int32(frame)), {"frame": frame, "replay_size": n})
+
+
+def load_checkpoint(out: Path, trainer: Trainer) -> tuple[RunState, int]:
+    """(runs, frame) from ``out``'s checkpoint, the replay buffers back at their full capacity."""
+    path = Path(out) / CHECKPOINT
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint at {path}")
+    n = int(read_meta(path).get("replay_size", trainer.cfg.buffer_size))
+    template = jax.eval_shape(lambda t: (_replay_prefix(t[0], n), t[1]), run_template(trainer))
+    (runs, frame), _ = load_pytree(path, template)
+    empty = trainer.cfg.buffer_size - n  # never-written slots are zeros, as replay_init makes them
+    grow = lambda x: np.concatenate([x, np.zeros((x.shape[0], empty) + x.shape[2:], x.dtype)], axis=1)  # noqa: E731
+    replay = dataclasses.replace(runs.replay, states=jax.tree_util.tree_map(grow, runs.replay.states),
+                                 actions=grow(runs.replay.actions))
+    return jax.tree_util.tree_map(jnp.asarray, dataclasses.replace(runs, replay=replay)), int(frame)
+
+
+def _without_replay(tree):
+    runs, frame = tree
+    return dataclasses.replace(runs, replay=None), frame
+
+
+def trained_frame(out: Path) -> int | None:
+    """The frame a finished run ended at (its params.npz), None while it is not finished."""
+    path = Path(out) / PARAMS
+    return int(read_meta(path)["frame"]) if path.exists() else None
+
+
 def load_run(out: Path, trainer: Trainer | None = None):
-    """(trainer, runs, frame) from a run directory's checkpoint."""
+    """(trainer, runs, frame) of a run directory, for evaluation and rendering: a finished run's
+    params.npz, else its latest checkpoint; ``runs.replay`` is None."""
     out = Path(out)
     cfg, _ = read_run_config(out)
     trainer = trainer or Trainer(cfg)
-    (runs, frame), meta = load_pytree(out / "checkpoint.npz", run_template(trainer))
-    return trainer, jax.tree_util.tree_map(jnp.asarray, runs), int(frame)
+    if (out / PARAMS).exists():
+        (runs, frame), _ = load_pytree(out / PARAMS, jax.eval_shape(_without_replay, run_template(trainer)))
+        return trainer, jax.tree_util.tree_map(jnp.asarray, runs), int(frame)
+    runs, frame = load_checkpoint(out, trainer)
+    return trainer, dataclasses.replace(runs, replay=None), frame
+
+
+def _cell(x):
+    """A metrics.csv value: empty where the figure does not exist (NaN here; a real NaN stops training)."""
+    return None if x is None or math.isnan(x) else x
 
 
 def _chunk_rows(cfg: Config, trainer: Trainer, out: dict, frame_end: int) -> list[list]:
@@ -104,15 +171,15 @@ def _chunk_rows(cfg: Config, trainer: Trainer, out: dict, frame_end: int) -> lis
     rows = []
     names = trainer.env.agent_names
     lam_last = np.asarray(out["lambda"])[-1]
-    var_last = np.asarray(out["variance_s0"])[-1]
+    var_last = np.asarray(out["variance_s0"])[-1]  # estimated in an update only
     for s in range(cfg.seeds):
         for i, name in enumerate(names):
             rows.append([
                 frame_end, frame_end // trainer.T, cfg.seed + s, name, ret[s, i],
-                *(math.nan if loss is None else loss[s, i] for loss in losses),
-                over_updates("actor_loss")[s, i], over_updates("q_mean")[s, i],
-                lam_last[s, i] if cfg.risk else math.nan, var_last[s, i] if cfg.risk else math.nan,
-                float(trainer.delta[i]) if cfg.risk else math.nan,
+                *(_cell(None if loss is None else loss[s, i]) for loss in losses),
+                _cell(over_updates("actor_loss")[s, i]), _cell(over_updates("q_mean")[s, i]),
+                lam_last[s, i] if cfg.risk else None, var_last[s, i] if cfg.risk and updated[-1] else None,
+                float(trainer.delta[i]) if cfg.risk else None,
             ])
     return rows
 
@@ -147,76 +214,143 @@ def _write_metrics(path: Path, rows: list[list]) -> None:
     write_text(path, buf.getvalue())
 
 
+def _note(text: str) -> None:
+    """What the run does with its directory: always said, --quiet or not."""
+    print(f"riskmarl: {text}", file=sys.stderr, flush=True)
+
+
+def _open_dir(out: Path, cfg: Config, resume: bool) -> str:
+    """What ``train`` does with ``out``: ``new`` (make it), ``restart`` (it holds no checkpoint
+    yet: a run stopped before its first, or an empty folder), ``resume`` or ``finished``.
+    Raises UsageError where it must not touch ``out``."""
+    if resume and not out.exists():
+        raise UsageError(f"--resume: {out} does not exist (nothing to resume)")
+    check_output_dir(out)
+    if not out.exists():
+        return "new"
+    finished = (out / PARAMS).exists()
+    started = finished or (out / CHECKPOINT).exists()
+    if started and not resume:
+        raise UsageError(f"{out} already exists and holds a finished run; choose another --out" if finished else
+                         f"{out} already exists; pass --resume to continue it, or choose another --out")
+    foreign = sorted(p.name for p in out.iterdir() if p.name not in (CONFIG, METRICS, CHECKPOINT, PARAMS)
+                     and not fnmatch.fnmatch(p.name, TEMP_GLOB))
+    if foreign and not started:  # a run directory gets more files (eval.json, ...) only once it has a checkpoint
+        raise UsageError(f"{out} exists and is not a riskmarl run directory (it holds {foreign[0]}); "
+                         "choose another --out")
+    if started or (out / CONFIG).exists():
+        diff = config_diff(read_run_config(out)[0], cfg)
+        if diff:
+            raise UsageError(f"{out} was trained with a different configuration:\n  " + "\n  ".join(diff))
+    return "finished" if finished else "resume" if started else "restart"
+
+
 def train(
     cfg: Config,
     out: Path,
     resume: bool = False,
     chunk_episodes: int = 400,
     checkpoint_seconds: float = 300.0,
+    keep_checkpoint: bool = False,
     quiet: bool = False,
 ) -> Path:
-    """Train ``cfg`` into ``out`` (or continue it with ``resume``); returns ``out``."""
+    """Train ``cfg`` into ``out`` (or continue it with ``resume``); returns ``out``.
+
+    A directory without a checkpoint yet starts again, ``resume`` or not. SIGINT or SIGTERM
+    stops training after the current chunk with a checkpoint and raises Interrupted; a second
+    one stops it at once. ``quiet``: no progress display (what happens to ``out`` is still said).
+    """
     out = Path(out)
     try:
         trainer = Trainer(cfg)
     except ConfigError as e:
         raise UsageError(str(e)) from None
     T = trainer.T
-    if resume:
-        if not out.exists():
-            raise UsageError(f"--resume: {out} does not exist (nothing to resume)")
-        saved, run_settings = read_run_config(out)
-        diff = config_diff(saved, cfg)
-        if diff:
-            raise UsageError(f"--resume: {out} was trained with a different configuration:\n  " + "\n  ".join(diff))
-        chunk_episodes = int(run_settings["chunk_episodes"])
-        trainer, runs, frame = load_run(out, trainer)
+    total_frames = cfg.episodes * T
+    how = _open_dir(out, cfg, resume)
+    if how == "finished":
+        _note(f"{out} has finished training already; nothing to do")
+        return out
+    if how == "resume":
+        chunk_episodes = int(read_run_config(out)[1]["chunk_episodes"])
+        runs, frame = load_checkpoint(out, trainer)
+        remove_temp_files(out)
+        _note(f"resuming from episode {frame // T:,} of {cfg.episodes:,}")
     else:
-        if out.exists():
-            raise UsageError(f"{out} already exists; pass --resume to continue it, or choose another --out")
         _check_chunk(chunk_episodes, T, cfg.train_every)
+        if how == "restart":
+            _note(f"{out} holds no checkpoint yet (stopped before its first one): starting it afresh")
+            for name in (CONFIG, METRICS):
+                (out / name).unlink(missing_ok=True)
+            remove_temp_files(out)
         runs = jax.jit(jax.vmap(trainer.init))(jnp.arange(cfg.seeds) + cfg.seed)
         frame = 0
-        out.mkdir(parents=True)
-        write_json(out / "config.json", {
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / CONFIG, {
             "config": config_to_dict(cfg), "run": {"chunk_episodes": chunk_episodes},
             "riskmarl_version": __version__,
         })
     chunk_rounds = chunk_episodes * T // cfg.train_every
-    total_frames = cfg.episodes * T
-    metrics_path = out / "metrics.csv"
+    metrics_path = out / METRICS
     rows = _read_metrics(metrics_path, frame)
     step = jax.jit(trainer.train_chunk, static_argnums=2, donate_argnums=0,
                    compiler_options=training_compiler_options())
+    programs = {}  # chunk length -> compiled program: the last chunk may be shorter
     frame_j = jnp.int32(frame)
+    start_frame, ckpt_frame, ckpt_time = frame, (frame if how == "resume" else None), None
 
-    progress = ProgressReporter(total_frames // T, cfg.seeds, T, quiet=quiet, start_episode=frame // T)
-    last_ckpt = time.monotonic()
-    ckpt_frame = frame
-    with progress:
-        while frame < total_frames:
-            n = min(chunk_rounds, (total_frames - frame) // cfg.train_every)
-            runs, frame_j, chunk_out = step(runs, frame_j, n)
-            chunk_out = jax.device_get(chunk_out)
-            bad = _first_non_finite(chunk_out)
-            if bad is not None:
-                r, s = bad
-                at = int(chunk_out["frame"][r])
-                raise TrainingDiverged(
-                    f"NaN/inf in training: seed {cfg.seed + s} at frame {at} (episode {at // T}); "
-                    f"training stopped, the last good checkpoint (frame {ckpt_frame}) is kept in {out}"
-                )
-            frame = int(frame_j)
-            new_rows = _chunk_rows(cfg, trainer, chunk_out, frame)
-            rows.extend(new_rows)
-            progress.update(frame // T, _team_returns(cfg, new_rows))
-            _write_metrics(metrics_path, rows)
-            if frame >= total_frames or time.monotonic() - last_ckpt >= checkpoint_seconds:
-                save_pytree(out / "checkpoint.npz", (runs, frame_j), {"frame": frame})
-                last_ckpt, ckpt_frame = time.monotonic(), frame
-    if not (out / "checkpoint.npz").exists():  # a resumed run that was already complete
-        save_pytree(out / "checkpoint.npz", (runs, frame_j), {"frame": frame})
+    def saved() -> str:
+        if ckpt_frame is None:
+            return f"{out} holds no checkpoint yet"
+        return f"the checkpoint in {out} is at episode {ckpt_frame // T:,} of {cfg.episodes:,}"
+
+    stopped = None
+    with stop.armed(), Progress("train", cfg.episodes, frame // T, cfg.seeds, T, quiet=quiet) as progress:
+        try:
+            while frame < total_frames:
+                n = min(chunk_rounds, (total_frames - frame) // cfg.train_every)
+                if n not in programs:
+                    with progress.phase("compiling the training program"):
+                        programs[n] = step.lower(runs, frame_j, n).compile()
+                runs, frame_j, chunk_out = programs[n](runs, frame_j)
+                chunk_out = jax.device_get(chunk_out)
+                bad = _first_non_finite(chunk_out)
+                if bad is not None:
+                    r, s = bad
+                    at = int(chunk_out["frame"][r])
+                    kept = "no checkpoint is" if ckpt_frame is None else f"the last good checkpoint (frame {ckpt_frame}) is"
+                    raise TrainingDiverged(
+                        f"NaN/inf in training: seed {cfg.seed + s} at frame {at} (episode {at // T}); "
+                        f"training stopped, {kept} kept in {out}"
+                    )
+                frame = int(frame_j)
+                new_rows = _chunk_rows(cfg, trainer, chunk_out, frame)
+                rows.extend(new_rows)
+                progress.update(frame // T, _team_returns(cfg, new_rows))
+                _write_metrics(metrics_path, rows)
+                due = ckpt_time is None or time.monotonic() - ckpt_time >= checkpoint_seconds  # the first soon
+                if frame < total_frames and (due or stop.requested()):
+                    _save_checkpoint(out, runs, frame)
+                    ckpt_time, ckpt_frame = time.monotonic(), frame
+                if stop.requested() and frame < total_frames:
+                    stopped = stop.requested()
+                    break
+            else:
+                _finish(out, runs, frame, keep_checkpoint or start_frame == total_frames)
+        except Interrupted as e:  # a second signal: at once
+            raise Interrupted(e.signum, f"{e}; {saved()}") from None
+    if stopped is not None:
+        raise Interrupted(stopped, f"{signal.Signals(stopped).name}: training stopped; {saved()}")
     return out
+
+
+def _finish(out: Path, runs: RunState, frame: int, keep_checkpoint: bool) -> None:
+    """params.npz, then the checkpoint goes unless kept (params.npz marks the run finished)."""
+    if keep_checkpoint:
+        _save_checkpoint(out, runs, frame)
+    save_pytree(out / PARAMS, _without_replay((runs, np.int32(frame))), {"frame": frame})
+    if not keep_checkpoint:
+        (out / CHECKPOINT).unlink(missing_ok=True)
 
 
 def _check_chunk(chunk_episodes: int, episode_steps: int, train_every: int) -> None:
@@ -232,4 +366,4 @@ def _team_returns(cfg: Config, rows: list[list]) -> dict[str, float]:
     for r in rows:
         s = r[2] - cfg.seed
         (adv if str(r[3]).startswith("adversary") else good)[s] += r[4]
-    return {"adversaries": float(adv.mean()), "good": float(good.mean())}
+    return {"adv": float(adv.mean()), "good": float(good.mean())}
