@@ -47,6 +47,17 @@ def test_eta_comes_from_the_work_after_compiling(clock):
         assert "ETA 1:25" in p.line(80)  # 850 episodes at 150 / 15 s
 
 
+def test_eta_leaves_a_faster_warm_up_out(clock):
+    p = Progress("train", total=1000, quiet=True)
+    with p:
+        clock.t += 1
+        p.update(200, steady=False)  # warm-up: collecting only
+        assert "ETA 0:04" in p.line(80)  # all it knows
+        clock.t += 10
+        p.update(300)  # updating: 100 episodes in 10 s
+        assert "ETA 1:10" in p.line(80)  # 700 episodes at 10/s
+
+
 def test_plain_lines_for_logs(clock, capsys):
     """Not a terminal: a line when a phase begins and at most every line_seconds while counting."""
     with Progress("evaluate") as p:

@@ -5,7 +5,8 @@ On a terminal a live line as wide as the terminal; elsewhere (logs, CI) a plain 
 most 80 columns when a phase begins and at most every ``line_seconds`` while counting, so
 a job is never silent and never floods its log. A line too long for its width drops its
 least important fields first. The rate, and so the ETA, is measured on the work alone:
-the time spent in phases (compiling) is left out of it.
+the time spent in phases (compiling) is left out of it, and so is a faster start (a
+training's warm-up) once the work runs at its lasting rate.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ class Progress:
         self.console = Console(stderr=True)
         self._live = None
         self._phase: tuple[str, float] | None = None  # (text, start) while in a phase
-        self._work_seconds, self._work_done = 0.0, 0
+        self._work_seconds, self._work_done, self._steady = 0.0, 0, False
         self._mark = (time.monotonic(), start)  # the last (time, episode) the work is measured from
         self._t0 = time.monotonic()
         self._last_line = -math.inf
@@ -98,12 +99,17 @@ class Progress:
             self._phase = None
             self._mark = (time.monotonic(), self.done)
 
-    def update(self, done: int, returns: dict[str, float] | None = None) -> None:
-        """``done`` episodes (per seed) of ``total`` are finished; ``returns`` to show beside them."""
+    def update(self, done: int, returns: dict[str, float] | None = None, steady: bool = True) -> None:
+        """``done`` episodes (per seed) of ``total`` are finished; ``returns`` to show beside them.
+        ``steady``: the work since the last update ran at the job's lasting rate (training: it
+        updated the networks); once some has, the rate is measured on that alone."""
         now = time.monotonic()
         t, d = self._mark
-        self._work_seconds += now - t
-        self._work_done += done - d
+        if steady and not self._steady:  # the faster warm-up says nothing about what is left
+            self._work_seconds, self._work_done, self._steady = 0.0, 0, True
+        if steady or not self._steady:
+            self._work_seconds += now - t
+            self._work_done += done - d
         self._mark = (now, done)
         self.done, self.returns = done, returns or {}
         if now - self._last_line >= self.line_seconds or done >= self.total:

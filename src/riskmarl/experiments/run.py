@@ -326,7 +326,7 @@ def train(
                 frame = int(frame_j)
                 new_rows = _chunk_rows(cfg, trainer, chunk_out, frame)
                 rows.extend(new_rows)
-                progress.update(frame // T, _team_returns(cfg, new_rows))
+                progress.update(frame // T, _team_returns(cfg, new_rows), steady=bool(chunk_out["updated"].all()))
                 _write_metrics(metrics_path, rows)
                 due = ckpt_time is None or time.monotonic() - ckpt_time >= checkpoint_seconds  # the first soon
                 if frame < total_frames and (due or stop.requested()):

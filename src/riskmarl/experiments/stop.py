@@ -33,8 +33,8 @@ def _handler(signum, frame) -> None:
     if _received is not None:
         raise Interrupted(signum, f"stopped at once by a second {name}")
     _received = signum
-    print(f"riskmarl: {name}: stopping after the current step with a checkpoint (send it again to stop at once)",
-          file=sys.stderr, flush=True)
+    print(f"riskmarl: {name}: stopping at the end of this training chunk, with a checkpoint, or of this "
+          f"evaluation; {name} again stops at once", file=sys.stderr, flush=True)
 
 
 @contextlib.contextmanager
