@@ -239,3 +239,25 @@ def test_bootstrap_ci():
     s = summarise([1.0, float("nan")])
     assert s["mean"] is None and s["ci95"] == [None, None] and s["per_seed"] == [1.0, None]
     json.dumps(summarise(few), allow_nan=False)
+
+
+def test_printed_table_names_the_bounds_the_seeds_within_them_and_few_seeds(capsys):
+    """riskmarl evaluate of an rc-maddpg run: each agent's delta and the seeds whose vor is within
+    it; with fewer than 5 seeds a note that the bracket is about their range."""
+    import re
+
+    from riskmarl.cli import _print_eval
+
+    e = {"mean": 0.5, "ci95": [0.4, 0.6]}
+    summary = {"seeds": [3, 4, 5], "agents": ["adversary_0", "agent_0"], "teams": ["adversaries", "good"],
+               "mean_ci": {"vor": {"agents": [e, e], "teams": [e, e]}},
+               "delta": [0.03, 0.005], "satisfied": [[True, False], [False, False], [True, False]]}
+    _print_eval(summary)
+    out = capsys.readouterr().out
+    assert "evaluation: mean over 3 seeds" in out
+    assert "3 seed(s): with fewer than 5 a bracket is about the range of the seeds' values, not a 95% CI" in out
+    assert re.search(r"adversary_0\s*│\s*0\.03\s*│\s*2/3: 3, 5", out)
+    assert re.search(r"agent_0\s*│\s*0\.005\s*│\s*0/3", out)
+    _print_eval({**summary, "seeds": list(range(5)), "satisfied": [[True, True]] * 5})
+    out = capsys.readouterr().out
+    assert "fewer than 5" not in out and "5/5: 0, 1, 2, 3, 4" in out

@@ -10,6 +10,7 @@ one persistent compilation cache, so equal programs compile once.
 import hashlib
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -20,6 +21,7 @@ import pytest
 
 from riskmarl.cli import main
 from riskmarl.experiments.evaluate import read_eval
+from riskmarl.experiments.files import read_meta
 from riskmarl.experiments.reproduce import plan_jobs, resolve, seed_bytes, split_seeds
 from riskmarl.errors import UsageError
 
@@ -66,7 +68,8 @@ def test_writes_table_plots_and_protocol(local_run):
     assert protocol["jobs"] == {"1v1/maddpg": [[0, 0], [1, 1]], "1v1/rc-maddpg-target": [[0, 0], [1, 1]]}
     for stage in ("maddpg", "rc-maddpg-target"):
         for job in ("seeds_0-0", "seeds_1-1"):
-            assert (out / "1v1" / stage / job / "checkpoint.npz").is_file()
+            assert (out / "1v1" / stage / job / "params.npz").is_file()
+            assert not (out / "1v1" / stage / job / "checkpoint.npz").exists()  # the replay buffer goes
     table = (out / "table1.md").read_text()
     assert "| 1,1 | target |" in table and "0.653" in table  # ours beside the paper's
     for agent in ("adversary_0", "agent_0"):  # every agent's vor against its delta, adversaries too
@@ -120,6 +123,43 @@ def test_report_rebuilds_identical_tables(local_run):
     assert main(["report", str(out)]) == 0
     assert {name: (out / name).read_bytes() for name in saved} == saved
     assert sorted(p.name for p in (out / "plots").glob("*.png")) == ["learning_1v1.png", "reward_vs_vor.png"]
+
+
+@pytest.mark.slow
+def test_sigkill_before_a_checkpoint_then_sigterm(jax_env, tmp_path):
+    """Real processes, real signals: a job SIGKILLed before its first checkpoint, with temp files
+    of writes cut short in its folder, is trained afresh by the rerun; SIGTERM then stops the rerun
+    after its chunk in flight, with a checkpoint, and says how to go on."""
+    out = tmp_path / "repro"
+    job = out / "1v1" / "maddpg" / "seeds_0-0"
+    cmd = [sys.executable, "-m", "riskmarl.cli", *TINY, "--episodes", "2000", "--quiet", "--out", str(out)]
+    env = {**os.environ, **jax_env}  # tracing the training program, seconds long, follows config.json
+
+    def wait_for(proc, path):
+        deadline = time.monotonic() + 300
+        while not path.exists():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            time.sleep(0.005)
+
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_for(proc, job / "config.json")
+    proc.kill()
+    proc.communicate()
+    assert not (job / "checkpoint.npz").exists()
+    (job / ".metrics.csv.k1ll3d.tmp").write_text("frame,epi")
+    (job / ".checkpoint.npz.k1ll3d.tmp").write_bytes(b"PK\x03\x04")
+
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_for(proc, job / "checkpoint.npz")
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=300)[1]
+    assert proc.returncode == 143, err
+    assert f"{job} holds no checkpoint yet (stopped before its first one): starting it afresh" in err
+    frame = read_meta(job / "checkpoint.npz")["frame"]
+    assert 0 < frame < 2000 * 25
+    assert (f"riskmarl: SIGTERM: training stopped; the checkpoint in {job} is at episode {frame // 25:,} of 2,000; "
+            "rerun the same command to continue") in err
+    assert not list(job.glob(".*.tmp"))
 
 
 def test_other_settings_on_the_same_dir_are_refused(local_run, capsys):
@@ -188,7 +228,7 @@ def test_ray_backend_equals_local_bit_for_bit(local_run, jax_env, tmp_path, monk
     for stage in ("maddpg", "rc-maddpg-target"):
         for job in ("seeds_0-0", "seeds_1-1"):
             a, b = out / "1v1" / stage / job, ray_out / "1v1" / stage / job
-            for x, y in zip(_leaves(a / "checkpoint.npz"), _leaves(b / "checkpoint.npz"), strict=True):
+            for x, y in zip(_leaves(a / "params.npz"), _leaves(b / "params.npz"), strict=True):
                 np.testing.assert_array_equal(x, y)
             assert read_eval(a)[0]["per_seed"] == read_eval(b)[0]["per_seed"]
         assert read_eval(out / "1v1" / stage)[0]["mean_ci"] == read_eval(ray_out / "1v1" / stage)[0]["mean_ci"]

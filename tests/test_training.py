@@ -1,8 +1,14 @@
-"""The trainer: it learns, it is deterministic, it survives SIGKILL, it refuses bad input."""
+"""The trainer: it learns, it is deterministic, it stops cleanly on signals and survives SIGKILL, it refuses bad input."""
 
+import contextlib
+import dataclasses
 import hashlib
+import io
 import os
+import re
+import shutil
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -13,9 +19,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from riskmarl.experiments.files import read_meta
+from riskmarl.experiments.files import read_meta, write_json
+from riskmarl.experiments.run import config_to_dict
 from riskmarl.cli import main
 from riskmarl.algos import Config, Trainer
+from riskmarl.options import TrainConfig
 
 TINY = dict(episodes=80, buffer_size=4000, warmup=500, batch_size=64, hidden=16)
 
@@ -56,9 +64,12 @@ def _cli(*args):
     return [sys.executable, "-m", "riskmarl.cli", *map(str, args)]
 
 
-KILL_ARGS = ["train", "--episodes", "1600", "--buffer-size", "6000", "--warmup", "1000", "--batch-size", "512",
-             "--hidden", "32", "--seeds", "2", "--algo", "rc-maddpg", "--delta", "0.2", "--chunk-episodes", "80",
-             "--checkpoint-minutes", "0", "--quiet"]
+# 20 chunks of 1000 frames; the first is all warm-up (its losses are empty in metrics.csv); the
+# buffer fills after 6 chunks, so a checkpoint holds part of it or all of it
+SIGNAL_ARGS = ["train", "--episodes", "800", "--buffer-size", "6000", "--warmup", "2000", "--batch-size", "256",
+               "--hidden", "32", "--seeds", "2", "--algo", "rc-maddpg", "--delta", "0.2", "--chunk-episodes", "40",
+               "--checkpoint-minutes", "0", "--keep-checkpoint"]
+TOTAL_FRAMES = 800 * 25
 
 
 def _leaves(path: Path) -> list[np.ndarray]:
@@ -66,33 +77,89 @@ def _leaves(path: Path) -> list[np.ndarray]:
         return [d[k] for k in sorted(d.files) if k.startswith("leaf_")]
 
 
-@pytest.mark.slow
-def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    full = tmp_path / "full"
-    subprocess.run(_cli(*KILL_ARGS, "--out", full), check=True, env=env, capture_output=True)
+def _checkpoint_frame(run: Path) -> int:
+    path = run / "checkpoint.npz"
+    return read_meta(path)["frame"] if path.exists() else -1
 
-    cut = tmp_path / "cut"
-    proc = subprocess.Popen(_cli(*KILL_ARGS, "--out", cut), env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+def _start(out: Path, env: dict, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(_cli(*SIGNAL_ARGS, "--out", out, *extra), env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _wait(proc: subprocess.Popen, ready, what: str) -> None:
     deadline = time.monotonic() + 300
-    while time.monotonic() < deadline and proc.poll() is None:
-        metrics = cut / "metrics.csv"
-        if (cut / "checkpoint.npz").exists() and metrics.exists() and len(metrics.read_text().splitlines()) > 1 + 2 * 2 * 3:
-            break
+    while not ready():
+        assert proc.poll() is None, f"training ended before {what}; make the run longer:\n{proc.stderr.read()}"
+        assert time.monotonic() < deadline, f"no {what} in 300 s"
         time.sleep(0.005)
-    assert proc.poll() is None, "training finished before it could be killed; make the run longer"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    killed_at = read_meta(cut / "checkpoint.npz")["frame"]
-    assert 0 < killed_at < 1600 * 25
 
-    subprocess.run(_cli(*KILL_ARGS, "--out", cut, "--resume"), check=True, env=env, capture_output=True)
-    a, b = _leaves(full / "checkpoint.npz"), _leaves(cut / "checkpoint.npz")
-    assert len(a) == len(b)
-    for x, y in zip(a, b):
-        np.testing.assert_array_equal(x, y)
+
+def _signal(proc: subprocess.Popen, signum: int) -> str:
+    proc.send_signal(signum)
+    return proc.communicate(timeout=300)[1]
+
+
+@pytest.mark.slow
+def test_signals_and_sigkill_then_resume_equal_uninterrupted(tmp_path):
+    """Real processes, real signals. A run SIGKILLed before its first checkpoint (a temp file of
+    a write cut short beside it) starts afresh under the same command. Another is stopped by
+    SIGINT, which lets the chunk in flight finish and checkpoints it, resumed, SIGKILLed after a
+    checkpoint with a checkpoint temp file left, and resumed to the end: each resume says where
+    it starts, and the run ends bitwise equal to the first. (SIGTERM: test_reproduce.py.)"""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_DISABLE_MOST_OPTIMIZATIONS": "1",
+           "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax_cache"), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    full, cut = tmp_path / "full", tmp_path / "cut"
+
+    proc = _start(full, env)
+    _wait(proc, lambda: (full / "config.json").exists(), "config.json")
+    proc.kill()
+    proc.communicate()
+    assert not (full / "checkpoint.npz").exists()
+    (full / ".metrics.csv.k1ll3d.tmp").write_text("frame,epi")
+    r = subprocess.run(_cli(*SIGNAL_ARGS, "--out", full), env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert f"{full} holds no checkpoint yet (stopped before its first one): starting it afresh" in r.stderr
+    progress = [line for line in r.stderr.splitlines() if line.startswith("[train]")]
+    assert progress[0].startswith("[train]  compiling the training program ...")
+    assert "ETA" in progress[-1] and all(len(line) <= 80 for line in progress)
+    assert not list(full.glob(".*.tmp"))
+
+    proc = _start(cut, env, "--quiet")
+    _wait(proc, lambda: (cut / "checkpoint.npz").exists(), "the first checkpoint")
+    err = _signal(proc, signal.SIGINT)
+    stopped_at = _checkpoint_frame(cut)
+    assert proc.returncode == 130, err
+    assert (f"riskmarl: SIGINT: training stopped; the checkpoint in {cut} is at episode {stopped_at // 25:,} of 800; "
+            "continue with the same command plus --resume") in err
+    with (cut / "metrics.csv").open() as f:
+        assert int(f.readlines()[-1].split(",")[0]) == stopped_at  # the chunk in flight finished and was saved
+    assert read_meta(cut / "checkpoint.npz")["replay_size"] == min(stopped_at, 6000)  # the filled part alone
+    assert max(x.shape[1] for x in _leaves(cut / "checkpoint.npz") if x.ndim > 1) == min(stopped_at, 6000)
+    assert 0 < stopped_at < TOTAL_FRAMES and not (cut / "params.npz").exists()
+
+    proc = _start(cut, env, "--quiet", "--resume")
+    _wait(proc, lambda: _checkpoint_frame(cut) > stopped_at, "a checkpoint after resuming")
+    proc.kill()
+    err = proc.communicate()[1]
+    assert f"resuming from episode {stopped_at // 25:,} of 800" in err
+    killed_at = _checkpoint_frame(cut)
+    assert killed_at < TOTAL_FRAMES
+    (cut / ".checkpoint.npz.k1ll3d.tmp").write_bytes(b"PK\x03\x04 half a checkpoint")
+    r = subprocess.run(_cli(*SIGNAL_ARGS, "--out", cut, "--quiet", "--resume"), env=env, capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    assert f"resuming from episode {killed_at // 25:,} of 800" in r.stderr
+    assert not list(cut.glob(".*.tmp"))
+    for name in ("checkpoint.npz", "params.npz"):
+        a, b = _leaves(full / name), _leaves(cut / name)
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
     assert (full / "metrics.csv").read_text() == (cut / "metrics.csv").read_text()
+    warmup, warm = [line.split(",") for line in (cut / "metrics.csv").read_text().splitlines()[1:6:4]]
+    assert warmup[0] == "1000" and warmup[5:10] == ["", "", "", "", ""] and warmup[11] == ""  # no update yet
+    assert warm[0] == "2000" and all(warm[5:12])  # each critic's loss under its own name
 
 
 def _snapshot(folder: Path) -> dict:
@@ -100,12 +167,26 @@ def _snapshot(folder: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def trained_run(tmp_path_factory):
+def restarted_run(tmp_path_factory):
+    """A finished maddpg run (1 seed, 40 episodes), its command's arguments and what it said.
+    It is made the way a run stopped before its first checkpoint goes on: --resume on a folder
+    that holds only its config.json and the temp file of a write cut short starts it afresh."""
     out = tmp_path_factory.mktemp("run") / "r"
     args = ["train", "--episodes", "40", "--buffer-size", "2000", "--warmup", "400", "--batch-size", "32",
             "--hidden", "16", "--chunk-episodes", "20", "--quiet", "--out", str(out)]
-    assert main(args) == 0
-    return out, args
+    out.mkdir()
+    cfg = Config(episodes=40, buffer_size=2000, warmup=400, batch_size=32, hidden=16)
+    write_json(out / "config.json", {"config": config_to_dict(cfg), "run": {"chunk_episodes": 20}})
+    (out / ".config.json.a1b2.tmp").write_text("{")
+    said = io.StringIO()
+    with contextlib.redirect_stderr(said):
+        assert main(args + ["--resume"]) == 0
+    return out, args, said.getvalue()
+
+
+@pytest.fixture(scope="module")
+def trained_run(restarted_run):
+    return restarted_run[:2]
 
 
 @pytest.mark.parametrize(
@@ -118,6 +199,7 @@ def trained_run(tmp_path_factory):
         (["--algo", "rc-maddpg"], "--delta needs 1 value or 2"),
         (["--algo", "rc-maddpg", "--delta", "0.1", "--lambda-max", "0"], "--lambda-max must be > 0"),
         (["--episodes", "7"], "must be a multiple of --train-every"),
+        (["--buffer-size", "50", "--warmup", "0"], "--buffer-size (50) must hold at least one round of --train-every"),
     ],
 )
 def test_bad_values_exit_2_with_a_message(tmp_path, capsys, extra, message):
@@ -128,6 +210,58 @@ def test_bad_values_exit_2_with_a_message(tmp_path, capsys, extra, message):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    "command,message",
+    [
+        (["render", "{run}", "--out", "/proc/x.gif"], "--out /proc/x.gif: cannot write in /proc"),
+        (["render", "{run}", "--out", "{run}/config.json/episode.gif"], "{run}/config.json is not a folder"),
+        (["render", "{run}", "--out", "{tmp}/missing/episode.gif"], "the folder {tmp}/missing does not exist"),
+        (["render", "{run}", "--out", "{run}/metrics.csv"], "{run}/metrics.csv exists; choose another --out"),
+        (["train", "--out", "{run}/config.json/run"], "{run}/config.json is not a folder"),
+        (["train", "--out", "/proc/riskmarl/run"], "cannot write in /proc"),
+        (["reproduce", "--preset", "tiny", "--out", "{run}/metrics.csv/repro"], "{run}/metrics.csv is not a folder"),
+        (["demo", "--out", "/proc/demo"], "cannot write in /proc"),
+        (["report", "{tmp}"], "is neither a reproduction (no protocol.json) nor a training run (no config.json)"),
+    ],
+)
+def test_unwritable_outputs_exit_2_before_the_work(trained_run, tmp_path, capsys, command, message):
+    """Every output path a user gives is checked before the work starts: one line, exit 2,
+    nothing made or changed."""
+    out, _ = trained_run
+    before = _snapshot(out), sorted(tmp_path.iterdir())
+    fill = lambda text: text.format(run=out, tmp=tmp_path)  # noqa: E731
+    assert main([fill(c) for c in command]) == 2
+    err = capsys.readouterr().err
+    assert fill(message) in err and len(err.strip().splitlines()) == 1
+    assert (_snapshot(out), sorted(tmp_path.iterdir())) == before
+
+
+def test_a_finished_run_keeps_small_files_with_the_users_mode(trained_run):
+    """A finished run holds its configuration, metrics and params.npz (no replay buffer), each
+    written with the mode the umask gives; metrics.csv leaves what maddpg has not empty."""
+    out, _ = trained_run
+    assert {p.name for p in out.iterdir()} - {"eval.json", "eval_returns.npz"} == {"config.json", "metrics.csv",
+                                                                                 "params.npz"}
+    umask = os.umask(0o022)
+    os.umask(umask)
+    for name in ("config.json", "metrics.csv", "params.npz"):
+        assert stat.S_IMODE((out / name).stat().st_mode) == 0o666 & ~umask, name
+    header, *rows = [line.split(",") for line in (out / "metrics.csv").read_text().splitlines()]
+    empty = [header.index(c) for c in ("moment_loss", "penalised_loss", "lambda", "variance_s0", "delta")]
+    assert rows and all(row[i] == "" for row in rows for i in empty)
+    assert all(row[header.index("q_loss")] not in ("", "nan") for row in rows)
+
+
+def test_report_of_a_training_run_draws_its_curves(trained_run, tmp_path, capsys):
+    out, _ = trained_run
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy)
+    assert main(["report", str(copy)]) == 0
+    png = copy / "plots" / "learning.png"
+    assert f"wrote {png}" in capsys.readouterr().out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
 def test_a_config_json_read_back_is_validated(tmp_path, trained_run, capsys):
     """A config.json edited by hand (a typo in a choice field) is refused on --resume and by
     evaluate with one message, exit 2, nothing changed."""
@@ -136,7 +270,7 @@ def test_a_config_json_read_back_is_validated(tmp_path, trained_run, capsys):
     out, args = trained_run
     edited = tmp_path / "edited"
     edited.mkdir()
-    for name in ("config.json", "metrics.csv", "checkpoint.npz"):
+    for name in ("config.json", "metrics.csv", "params.npz"):
         (edited / name).write_bytes((out / name).read_bytes())
     saved = json.loads((edited / "config.json").read_text())
     saved["config"]["clip_mode"] = "per_variable"
@@ -167,6 +301,30 @@ def test_unknown_option_exits_2(tmp_path):
     r = subprocess.run(_cli("train", "--out", tmp_path / "x", "--bogus", "1"), capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr and "--bogus" in (r.stderr + r.stdout)
     assert not (tmp_path / "x").exists()
+
+
+def test_a_parse_error_points_to_the_commands_help(tmp_path, capsys):
+    for argv in (["--seeds", "x"], ["--bogus", "1"], ["--algo", "dqn"]):
+        with pytest.raises(SystemExit) as e:
+            main(["train", *argv, "--out", str(tmp_path / "x")])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and "riskmarl train --help" in err and "Traceback" not in err, argv
+    assert not (tmp_path / "x").exists()
+
+
+def test_train_help_groups_every_config_field_in_plain_text(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--help"])
+    assert e.value.code == 0
+    text = " ".join(re.sub(r"[│╭╮╰╯─]", " ", capsys.readouterr().out).split())  # the words, without the boxes
+    assert "Examples: riskmarl train --algo maddpg" in text
+    for group in ("environment options", "MADDPG options", "risk options", "multiplier options"):
+        assert group in text
+    assert "``" not in text and "{None}" not in text and "(default: )" not in text
+    assert "--delta [FLOAT [FLOAT ...]] Variance bound delta_i" in text and "(rc-maddpg needs it)" in text
+    for field in dataclasses.fields(Config):
+        assert re.search(f"--{field.name.replace('_', '-')}[ ,]", text), field.name
+    assert TrainConfig().config() == Config()
 
 
 def test_existing_out_without_resume_is_refused(trained_run, capsys):
@@ -202,14 +360,27 @@ def test_resume_missing_or_corrupt_checkpoint(tmp_path, trained_run, capsys):
     broken.mkdir()
     for name in ("config.json", "metrics.csv"):
         (broken / name).write_bytes((out / name).read_bytes())
-    assert main(args[:-1] + [str(broken), "--resume"]) == 2
-    assert "no checkpoint" in capsys.readouterr().err
-
-    (broken / "checkpoint.npz").write_bytes((out / "checkpoint.npz").read_bytes()[:5000])
+    (broken / "checkpoint.npz").write_bytes((out / "params.npz").read_bytes()[:5000])
     before = _snapshot(broken)
     assert main(args[:-1] + [str(broken), "--resume"]) == 2
     assert "corrupt" in capsys.readouterr().err
     assert _snapshot(broken) == before
+
+    (broken / "notes.txt").write_text("mine")  # a folder that holds more than a run is never touched
+    (broken / "checkpoint.npz").unlink()
+    before = _snapshot(broken)
+    assert main(args[:-1] + [str(broken), "--resume"]) == 2
+    assert "is not a riskmarl run directory (it holds notes.txt)" in capsys.readouterr().err
+    assert _snapshot(broken) == before
+
+
+def test_resume_without_a_checkpoint_starts_afresh(restarted_run):
+    """A run stopped before its first checkpoint (config.json and a cut-short temp file only):
+    --resume starts it afresh, says so, and leaves no temp file."""
+    out, _, said = restarted_run
+    assert f"riskmarl: {out} holds no checkpoint yet (stopped before its first one): starting it afresh" in said
+    assert {"config.json", "metrics.csv", "params.npz"} <= {p.name for p in out.iterdir()}
+    assert not list(out.glob(".*.tmp"))
 
 
 def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path, capsys):
@@ -238,9 +409,16 @@ def test_evaluate_and_render_a_trained_run(trained_run, tmp_path, capsys):
 
     with Image.open(gif) as im:
         assert im.n_frames == 26
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert stat.S_IMODE(gif.stat().st_mode) == 0o666 & ~umask
     assert main(["render", str(out), "--out", str(gif)]) == 2  # never overwrites
+    capsys.readouterr()
     assert main(["evaluate", str(out), "--episodes", "20", "--start-states", "4", "--rollouts", "4",
                  "--continuing-steps", "30"]) == 0
+    err = capsys.readouterr()
+    assert "[evaluate]  vor: 4 start states x 4 rollouts per seed (3/3) ..." in err.err  # progress of each phase
+    assert "1 seed(s): with fewer than 5 a bracket is about the range of the seeds' values" in err.out
     import json
 
     summary = json.loads((out / "eval.json").read_text())

@@ -1,4 +1,4 @@
-"""The ``riskmarl`` command line: train, evaluate, render, reproduce, report, demo.
+"""The riskmarl command line: train, evaluate, render, reproduce, report, demo.
 
 Every option of the training configuration is a flag (``riskmarl train --help``). Bad
 input never produces a traceback: one message on stderr and exit code 2; a diverged
@@ -7,41 +7,52 @@ run (NaN/inf) exits with 3 and keeps its last good checkpoint.
 
 from __future__ import annotations
 
+import inspect
 import sys
 from pathlib import Path
-from typing import Annotated, Literal, Optional, TypeVar
+from typing import Annotated, Any, Literal, Optional, TypeVar, Union
 
 import tyro
 
-from riskmarl.algos import Config
-from riskmarl.errors import CheckpointError, TrainingDiverged, UsageError
+from riskmarl.errors import CheckpointError, Interrupted, TrainingDiverged, UsageError
+from riskmarl.options import TrainConfig
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3
 
 
 def train(
-    config: Annotated[Config, tyro.conf.arg(name="")],
     out: Path,
+    config: Annotated[TrainConfig, tyro.conf.arg(name="")],
     resume: bool = False,
     chunk_episodes: int = 400,
     checkpoint_minutes: float = 5.0,
+    keep_checkpoint: bool = False,
     quiet: bool = False,
 ) -> None:
     """Train MADDPG or RC-MADDPG on Keep-Away, all seeds in one program.
 
+    Examples:
+      riskmarl train --algo maddpg --episodes 2000 --seeds 2 --out runs/maddpg
+      riskmarl train --algo rc-maddpg --delta 0.05 --episodes 2000 --seeds 2 --out runs/rc
+      riskmarl train --algo rc-maddpg --delta 0.05 --episodes 2000 --seeds 2 --out runs/rc --resume
+
+    Ctrl-C (SIGINT) or SIGTERM stops a run after its current chunk with a checkpoint, which
+    the same command plus --resume continues.
+
     Args:
-        config: the algorithm and environment (every field is a flag).
-        out: run directory to create (config.json, checkpoint.npz, metrics.csv).
+        out: run directory to create (config.json, metrics.csv, checkpoint.npz; params.npz when finished).
+        config: the algorithm and environment (every field of riskmarl.algos.Config is an option).
         resume: continue the run in --out from its checkpoint (same options as before).
-        chunk_episodes: episodes per seed between two progress/metrics updates.
-        checkpoint_minutes: minimum time between two checkpoints (one is always written at the end).
+        chunk_episodes: episodes per seed between two progress and metrics updates.
+        checkpoint_minutes: time between two checkpoints; the first follows the first chunk.
+        keep_checkpoint: keep checkpoint.npz (and with it the replay buffer) when the run finishes.
         quiet: no progress display.
     """
     from riskmarl.experiments.run import train as run_training
 
-    run_training(config, out, resume=resume, chunk_episodes=chunk_episodes,
-                 checkpoint_seconds=checkpoint_minutes * 60, quiet=quiet)
+    run_training(config.config(), out, resume=resume, chunk_episodes=chunk_episodes,
+                 checkpoint_seconds=checkpoint_minutes * 60, keep_checkpoint=keep_checkpoint, quiet=quiet)
     print(f"trained: {out}  (next: riskmarl evaluate {out})")
 
 
@@ -60,18 +71,20 @@ def evaluate(
     Writes RUN_DIR/eval.json (summary) and RUN_DIR/eval_returns.npz (raw per-episode returns).
 
     Args:
-        run_dir: a directory written by ``riskmarl train``.
+        run_dir: a directory written by riskmarl train.
         episodes: independent episodes for return_mean and return_var_total.
         start_states: start states S for vor (each with --rollouts rollouts).
         rollouts: rollouts K per start state, each with independent policy noise.
         continuing_steps: length of the rollouts of vor_continuing (no reset after step 25).
-        actions: ``sample`` the stochastic policy (reference) or take its ``argmax``.
+        actions: sample the stochastic policy (reference) or take its argmax.
         seed: seed of the evaluation's randomness.
         force: overwrite an existing eval.json.
     """
     import jax
 
     from riskmarl.experiments.evaluate import evaluate_runs, write_eval
+    from riskmarl.experiments.files import check_output_dir
+    from riskmarl.experiments.progress import Progress
     from riskmarl.experiments.run import load_run
 
     for name, v in (("episodes", episodes), ("start-states", start_states), ("rollouts", rollouts),
@@ -83,9 +96,11 @@ def evaluate(
     if (run_dir / "eval.json").exists() and not force:
         raise UsageError(f"{run_dir / 'eval.json'} exists; pass --force to overwrite it")
     trainer, runs, frame = load_run(run_dir)
-    summary, raw = evaluate_runs(trainer, runs, jax.random.PRNGKey(seed), episodes=episodes,
-                                 start_states=start_states, rollouts=rollouts,
-                                 continuing_steps=continuing_steps, actions=actions)
+    check_output_dir(run_dir, "RUN_DIR")
+    with Progress("evaluate") as progress:
+        summary, raw = evaluate_runs(trainer, runs, jax.random.PRNGKey(seed), progress=progress, episodes=episodes,
+                                     start_states=start_states, rollouts=rollouts,
+                                     continuing_steps=continuing_steps, actions=actions)
     summary["trained_frames"] = frame
     write_eval(run_dir, summary, raw)
     _print_eval(summary)
@@ -96,7 +111,8 @@ def _print_eval(summary: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title="evaluation (mean over seeds, 95% bootstrap CI)")
+    seeds = summary["seeds"]
+    table = Table(title=f"evaluation: mean over {len(seeds)} seeds [95% bootstrap CI across seeds]")
     table.add_column("agent")
     metrics = [m for m in ("return_mean", "return_var_total", "vor", "vor_continuing", "vor_critic")
                if m in summary["mean_ci"]]
@@ -120,6 +136,18 @@ def _print_eval(summary: dict) -> None:
     if not console.is_terminal:  # logs: wide enough that the CIs are not folded
         console = Console(width=180)
     console.print(table)
+    if len(seeds) < 5:  # a percentile bootstrap of a few values spans about their range
+        console.print(f"{len(seeds)} seed(s): with fewer than 5 a bracket is about the range of the seeds' values, "
+                      "not a 95% CI (each seed's values: per_seed in eval.json)")
+    if "delta" in summary:
+        bound = Table(title="rc-maddpg: each agent's bound delta on its vor, and the seeds within it")
+        for column in ("agent", "delta", "seeds with vor <= delta"):
+            bound.add_column(column, justify="left" if column == "agent" else "right")
+        for i, agent in enumerate(summary["agents"]):
+            under = [str(seed) for seed, ok in zip(seeds, summary["satisfied"]) if ok[i]]
+            bound.add_row(agent, f"{summary['delta'][i]:.4g}",
+                          f"{len(under)}/{len(seeds)}" + (f": {', '.join(under)}" if under else ""))
+        console.print(bound)
 
 
 def render(
@@ -150,6 +178,7 @@ def render(
 
     from riskmarl.envs import KeepAway
     from riskmarl.envs import render as rd
+    from riskmarl.experiments.files import check_output_file
 
     key = jax.random.PRNGKey(seed)
     if run_dir is None:
@@ -170,8 +199,7 @@ def render(
 
         title = f"{trainer.cfg.algo}, seed {trainer.cfg.seed + run_index}"
         out = out or Path(run_dir) / "episode.gif"
-    if out.exists():
-        raise UsageError(f"{out} exists; choose another --out")
+    check_output_file(out)
     states, rewards = rd.rollout_states(env, policy, key, env.max_steps)
     rd.write_gif(env, states, rewards, out, fps=fps, title=title)
     print(f"wrote {out}")
@@ -216,11 +244,11 @@ def reproduce(
 
     Resumable: rerun the same command to continue or skip finished work. Every setting
     is recorded in OUT/protocol.json; another setting on the same OUT is refused.
-    Presets: ``paper`` = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, constraint both,
-    evaluation 1000 episodes and S=200 x K=32, the paper's risk mechanism; ``demo`` = 1,1 x 3
+    Presets: paper = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, constraint both,
+    evaluation 1000 episodes and S=200 x K=32, the paper's risk mechanism; demo = 1,1 x 3
     seeds x 10,000 episodes, constraint actor with the per-step action variance, the Monte
     Carlo estimate and the normalised multiplier (docs/algorithm.md), the same evaluation (a few
-    minutes on a 2-core CPU); ``tiny`` = seconds, for tests. Every preset bootstraps at the
+    minutes on a 2-core CPU); tiny = seconds, for tests. Every preset bootstraps at the
     time limit (the reference's choice) and keeps the time out of the critics' input.
 
     Args:
@@ -229,15 +257,15 @@ def reproduce(
         scenarios: N,M pairs (adversaries,good agents), e.g. --scenarios 1,1 2,2.
         seeds: training seeds per scenario and algorithm.
         episodes: training episodes per seed (both algorithms).
-        constraint: RC-MADDPG's constraint mode; ``both`` trains one of each.
+        constraint: RC-MADDPG's constraint mode; both trains one of each.
         bootstrap_at_time_limit: bootstrap through the 25-step time limit (both algorithms).
         critic_sees_time: the critics see t/25 (both algorithms).
-        variance_critic: RC-MADDPG's variance critic: ``second-moment`` (W - Q^2, the paper's)
-            or ``direct`` (Sherstan et al. 2018); every preset uses the paper's.
+        variance_critic: RC-MADDPG's variance critic: second-moment (W - Q^2, the paper's)
+            or direct (Sherstan et al. 2018); every preset uses the paper's.
         actor_variance: the actor-mode variance term (see train --help and docs/algorithm.md):
-            ``action`` (the paper's, the paper preset), ``state`` or ``step`` (demo).
-        variance_estimate: the multiplier's Lambda_hat(s0): ``critic`` (paper) or ``rollout`` (demo).
-        multiplier: ``gradient`` (paper), ``normalised`` (demo) or ``pid``.
+            action (the paper's, the paper preset), state or step (demo).
+        variance_estimate: the multiplier's Lambda_hat(s0): critic (paper) or rollout (demo).
+        multiplier: gradient (paper), normalised (demo) or pid.
         lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1).
         variance_ema: EMA rate of Lambda_hat(s0) before the multiplier (paper 1 = none, demo 0.05).
         buffer_size: replay capacity.
@@ -249,7 +277,7 @@ def reproduce(
         eval_start_states: start states S of vor.
         eval_rollouts: rollouts K per start state of vor.
         eval_continuing_steps: length of the vor_continuing rollouts.
-        backend: ``local`` (jobs one after another in this process) or ``ray`` (one Ray task per job).
+        backend: local (jobs one after another in this process) or ray (one Ray task per job).
         ray_address: the Ray cluster for --backend ray (default: start a local Ray).
         memory_gb: memory budget of one job, which decides how the seeds are split into jobs
             when OUT is created (default: 60% of this machine's RAM).
@@ -259,8 +287,11 @@ def reproduce(
     # every protocol setting given on the command line (None = the preset's); first, so locals() = the arguments
     overrides = {k: v for k, v in locals().items()
                  if k not in ("preset", "out", "backend", "ray_address", "memory_gb", "checkpoint_minutes", "quiet")}
+    from riskmarl.experiments.files import check_output_dir
     from riskmarl.experiments.report import print_report
     from riskmarl.experiments.reproduce import reproduce as run_protocol
+
+    check_output_dir(out)
 
     report = run_protocol(out, preset, overrides, backend=backend, ray_address=ray_address,
                           memory_gb=memory_gb, checkpoint_minutes=checkpoint_minutes, quiet=quiet)
@@ -268,18 +299,28 @@ def reproduce(
 
 
 def report(out: tyro.conf.Positional[Path]) -> None:
-    """Rebuild OUT's Table 1 (table1.md, table1.csv) and plots from its saved results alone.
+    """Rebuild a reproduction's Table 1 (table1.md, table1.csv) and plots from its saved results
+    alone, or draw a training run's learning curves (OUT/plots/learning.png).
 
     Args:
-        out: a directory written by ``riskmarl reproduce``.
+        out: a directory written by riskmarl reproduce, or by riskmarl train.
     """
-    from riskmarl.experiments.report import print_report, write_report
+    from riskmarl.experiments.files import check_output_dir
+    from riskmarl.experiments.protocol import PROTOCOL_JSON
+    from riskmarl.experiments.report import plot_run, print_report, write_report
+    from riskmarl.experiments.run import CONFIG
 
-    print_report(write_report(out))
+    if not (out / PROTOCOL_JSON).exists() and not (out / CONFIG).exists():
+        raise UsageError(f"{out} is neither a reproduction (no {PROTOCOL_JSON}) nor a training run (no {CONFIG})")
+    check_output_dir(out, "OUT")
+    if (out / PROTOCOL_JSON).exists():
+        print_report(write_report(out))
+    else:
+        print(f"wrote {plot_run(out)}")
 
 
 def demo(out: Path = Path("runs/demo")) -> None:
-    """The protocol on 1v1 in minutes (``reproduce --preset demo``): Table 1 and its plots.
+    """The protocol on 1v1 in minutes (reproduce --preset demo): Table 1 and its plots.
 
     Resumable: run it again to continue or just show the results.
 
@@ -293,19 +334,38 @@ COMMANDS = {"train": train, "evaluate": evaluate, "render": render, "reproduce":
             "report": report, "demo": demo}
 
 
+# how to go on after a stop by a signal (the message before it says what was saved)
+RERUN = {"train": "continue with the same command plus --resume"}
+
+
+def _description(command) -> str:
+    """A command's help text above its options: its docstring up to the arguments, as written."""
+    return inspect.getdoc(command).split("\n\nArgs:")[0]
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    name = argv[0] if argv else None
     try:
-        tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="riskmarl", args=argv,
-                                             description=__doc__.split("\n\n")[0])
+        if name in COMMANDS:  # one command's parser: its errors point to its own --help
+            command = COMMANDS[name]
+            tyro.cli(command, prog=f"riskmarl {name}", args=argv[1:], description=_description(command))
+        else:  # --help, or no or an unknown command: the list of commands
+            listed = Union[tuple(  # each with the first paragraph of its help
+                Annotated[Any, tyro.conf.subcommand(n, constructor=c, description=_description(c).split("\n\n")[0])]
+                for n, c in COMMANDS.items())]
+            tyro.cli(listed, prog="riskmarl", args=argv, description=__doc__.split("\n\n")[0])
+    except Interrupted as e:
+        print(f"riskmarl: {e}; {RERUN.get(name, 'rerun the same command to continue')}", file=sys.stderr)
+        return 128 + e.signum
     except (UsageError, CheckpointError) as e:  # ConfigError is a UsageError; a bug keeps its traceback
         print(f"riskmarl: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except TrainingDiverged as e:
         print(f"riskmarl: {e}", file=sys.stderr)
         return EXIT_DIVERGED
-    except KeyboardInterrupt:
-        print("riskmarl: interrupted; rerun the same command (train: plus --resume) to continue",
-              file=sys.stderr)
+    except KeyboardInterrupt:  # outside training: nothing half-written is kept
+        print("riskmarl: interrupted; rerun the same command to start again", file=sys.stderr)
         return 130
     return 0
 
