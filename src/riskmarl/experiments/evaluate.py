@@ -257,7 +257,7 @@ def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettin
     each simulation is a phase of ``progress``."""
     c = trainer.cfg
     S, E, S0, K = _n_seeds(runs, c.n_agents), settings.episodes, settings.start_states, settings.rollouts
-    n_phases = 4 if trainer.cfg.risk else 3
+    n_phases = 4 if c.risk else 3
 
     def phase(i: int, text: str):
         return contextlib.nullcontext() if progress is None else progress.phase(f"{text} ({i}/{n_phases})")

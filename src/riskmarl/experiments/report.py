@@ -1,4 +1,5 @@
-"""Table 1 and the plots of a reproduction, from its saved results alone.
+"""Table 1 and the plots of a reproduction, from its saved results alone; and the learning
+curves of one training run (:func:`plot_run`: RUN_DIR/plots/learning.png).
 
 Reads what :mod:`riskmarl.reproduce` saved in ``DIR`` (protocol.json, every stage's
 eval.json, delta.json, the jobs' metrics.csv) and writes::

@@ -53,10 +53,10 @@ import numpy as np
 from riskmarl import __version__
 from riskmarl.algos import Config, Trainer
 from riskmarl.errors import UsageError
+from riskmarl.experiments import stop
 from riskmarl.experiments.evaluate import (
     EVAL_JSON, EvalSettings, evaluate_runs, evaluated, read_eval, summarise_returns, write_eval,
 )
-from riskmarl.experiments import stop
 from riskmarl.experiments.files import write_json
 from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.protocol import (
