@@ -9,7 +9,6 @@ their MPE colours (the task's ``agent_size``, ``landmark_size`` and ``palette``)
 from __future__ import annotations
 
 import os
-import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -22,6 +21,7 @@ from PIL import Image
 from riskmarl.envs.base import float_dtype
 from riskmarl.envs.physics import ACTION_DIM
 from riskmarl.envs.task import ParticleTask
+from riskmarl.atomic import atomic_write
 
 FRAME_PIXELS = 400
 _MIN_HALF_WIDTH = 1.2  # the reset box plus a margin; widened when agents wander further
@@ -147,19 +147,9 @@ def write_gif(env: ParticleTask, states, rewards, path, fps: int = 10, title: st
         r = rewards[i - offset] if i >= offset else None
         frames.append(Image.fromarray(render_frame(env, state, step=state.t, rewards=r, title=title, extent=extent)))
 
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".gif")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            frames[0].save(f, format="GIF", save_all=True, append_images=frames[1:],
-                           duration=round(1000 / fps), loop=0)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-    return path
+    atomic_write(path, lambda f: frames[0].save(f, format="GIF", save_all=True, append_images=frames[1:],
+                                                duration=round(1000 / fps), loop=0))
+    return os.fspath(path)
 
 
 def random_episode_gif(env: ParticleTask, path, seed: int = 0) -> str:

@@ -1,4 +1,5 @@
-"""Atomic files: pytrees as plain ``.npz`` (no pickle), JSON and CSV via temp file + rename."""
+"""Atomic files: pytrees as plain ``.npz`` (no pickle), JSON and CSV via temp file + rename;
+and the checks that an output path the user gave can be written, made before any work."""
 
 from __future__ import annotations
 
@@ -12,35 +13,20 @@ from typing import Any
 import jax
 import numpy as np
 
-from riskmarl.errors import CheckpointError
-
-
-def _atomic(path: Path, write) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+from riskmarl.atomic import atomic_write
+from riskmarl.errors import CheckpointError, UsageError
 
 
 def write_json(path: Path, obj: Any) -> None:
-    _atomic(path, lambda f: f.write((json.dumps(obj, indent=2, sort_keys=False) + "\n").encode()))
+    atomic_write(path, lambda f: f.write((json.dumps(obj, indent=2, sort_keys=False) + "\n").encode()))
 
 
 def write_text(path: Path, text: str) -> None:
-    _atomic(path, lambda f: f.write(text.encode()))
+    atomic_write(path, lambda f: f.write(text.encode()))
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    _atomic(path, lambda f: np.savez(f, **arrays))
+    atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
 def save_pytree(path: Path, tree: Any, meta: dict) -> None:
@@ -89,3 +75,36 @@ def load_pytree(path: Path, template: Any) -> tuple[Any, dict]:
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError, json.JSONDecodeError) as e:
         raise CheckpointError(f"checkpoint {path} is unreadable or corrupt ({type(e).__name__}: {e})") from None
     return jax.tree_util.tree_unflatten(treedef, leaves), meta
+
+
+# ---------------------------------------------------------------------- output paths
+def check_output_file(path: Path, option: str = "--out") -> None:
+    """Before the work: ``path``, a file to create, is new, and its folder exists and is writable."""
+    path = Path(path)
+    if path.exists() or path.is_symlink():
+        raise UsageError(f"{path} exists; choose another {option}")
+    folder = _nearest_existing(path.parent)
+    if folder.is_dir() and folder != path.parent:
+        raise UsageError(f"{option} {path}: the folder {path.parent} does not exist")
+    _probe(folder, path, option)
+
+
+def check_output_dir(path: Path, option: str = "--out") -> None:
+    """Before the work: the folder ``path`` is writable, or can be made (with its missing parents)."""
+    _probe(_nearest_existing(Path(path)), path, option)
+
+
+def _nearest_existing(path: Path) -> Path:
+    return next(p for p in (path, *path.parents) if p.exists())
+
+
+def _probe(folder: Path, path: Path, option: str) -> None:
+    """Raise UsageError unless a file can be created in the existing ``folder``."""
+    if not folder.is_dir():
+        raise UsageError(f"{option} {path}: {folder} is not a folder")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".riskmarl-probe.", suffix=".tmp")
+    except OSError as e:
+        raise UsageError(f"{option} {path}: cannot write in {folder} ({e.strerror})") from None
+    os.close(fd)
+    os.unlink(tmp)
