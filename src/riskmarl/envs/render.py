@@ -17,9 +17,9 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 from PIL import Image
 
+from riskmarl.atomic import atomic_write
 from riskmarl.envs.base import float_dtype
 from riskmarl.envs.keepaway import ACTION_DIM, ADVERSARY_COLOR, ENTITY_SIZE, LANDMARK_COLORS, KeepAway
-from riskmarl.experiments.files import atomic_write
 
 FRAME_PIXELS = 400
 _MIN_HALF_WIDTH = 1.2  # the reset box plus a margin; widened when agents wander further

@@ -40,11 +40,10 @@ import numpy as np
 from riskmarl import __version__
 from riskmarl.algos import Config, RunState, Trainer
 from riskmarl.algos.maddpg import CRITICS
+from riskmarl.atomic import TEMP_GLOB, remove_temp_files
 from riskmarl.errors import CheckpointError, ConfigError, Interrupted, TrainingDiverged, UsageError
 from riskmarl.experiments import stop
-from riskmarl.experiments.files import (
-    TEMP_GLOB, check_output_dir, load_pytree, read_meta, remove_temp_files, save_pytree, write_json, write_text,
-)
+from riskmarl.experiments.files import check_output_dir, load_pytree, read_meta, save_pytree, write_json, write_text
 from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.xla_options import training_compiler_options
 
