@@ -1,5 +1,6 @@
-"""Atomic files: pytrees as plain ``.npz`` (no pickle), JSON and CSV via temp file + rename;
-and the checks that an output path the user gave can be written, made before any work."""
+"""Atomic files: pytrees as plain ``.npz`` (no pickle), JSON and CSV via temp file + rename
+(:mod:`riskmarl.atomic`); and the checks that an output path the user gave can be written,
+made before any work."""
 
 from __future__ import annotations
 
