@@ -13,6 +13,8 @@ from riskmarl.experiments import evaluate as ev
 from riskmarl.algos import Config, Trainer
 from riskmarl.experiments.stats import bootstrap_ci, summarise
 
+pytestmark = pytest.mark.xdist_group("evaluate")  # one worker: the module's tests share one evaluation
+
 # max_batch=64: several chunks of start states, the last one padded
 SETTINGS = dict(episodes=96, start_states=5, rollouts=16, continuing_steps=60, max_batch=64)
 METRICS = ("return_mean", "return_var_total", "return_var_total_undiscounted", "vor", "vor_se", "vor_continuing")

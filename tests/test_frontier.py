@@ -10,6 +10,7 @@ from riskmarl.cli import main
 from riskmarl.experiments.frontier import verdicts
 
 FRONTIER = ["frontier", "--preset", "tiny", "--lambdas", "30", "--quiet"]
+pytestmark = pytest.mark.xdist_group("frontier")  # one worker: the module's tests share one frontier
 
 
 @pytest.fixture(scope="module")

@@ -631,6 +631,7 @@ def gradient_runs():
     }
 
 
+@pytest.mark.xdist_group("gradient_runs")  # one worker: its cases share the fixture's four runs
 @pytest.mark.parametrize("name", list(GRADIENT_RUNS))
 def test_trainer_gradient_multiplier(gradient_runs, name):
     tr, runs, out = gradient_runs[name]
