@@ -7,6 +7,7 @@ run (NaN/inf) exits with 3 and keeps its last good checkpoint.
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import sys
 from pathlib import Path
@@ -211,6 +212,23 @@ def render(
     print(f"wrote {out}")
 
 
+@dataclasses.dataclass(frozen=True)
+class HowToRun:
+    """How ``reproduce`` and ``frontier`` run their jobs; nothing here changes a result."""
+
+    backend: Literal["local", "ray"] = "local"
+    """local (jobs one after another in this process) or ray (one Ray task per job)."""
+    ray_address: Annotated[Optional[str], tyro.conf.DisallowNone] = None
+    """The Ray cluster for --backend ray (default: start a local Ray)."""
+    memory_gb: Annotated[Optional[float], tyro.conf.DisallowNone] = None
+    """Memory budget of one job, which decides how the seeds are split into jobs when OUT is
+    created (default: 60% of this machine's RAM)."""
+    checkpoint_minutes: float = 5.0
+    """Minimum time between two checkpoints of a training job."""
+    quiet: bool = False
+    """No progress output (the table is still printed)."""
+
+
 # An option of ``reproduce`` that replaces the preset's value only when given.
 T = TypeVar("T")
 Override = Annotated[Optional[T], tyro.conf.DisallowNone, tyro.conf.arg(help_behavior_hint="(default: the preset's)")]
@@ -244,11 +262,7 @@ def reproduce(
     eval_rollouts: Override[int] = None,
     eval_continuing_steps: Override[int] = None,
     control: Override[bool] = None,
-    backend: Literal["local", "ray"] = "local",
-    ray_address: Optional[str] = None,
-    memory_gb: Annotated[Optional[float], tyro.conf.DisallowNone] = None,
-    checkpoint_minutes: float = 5.0,
-    quiet: bool = False,
+    run: Annotated[HowToRun, tyro.conf.arg(name="")] = HowToRun(),
 ) -> None:
     """The paper's protocol end to end (docs/algorithm.md, "Protocol"): MADDPG, delta, RC-MADDPG, Table 1.
 
@@ -292,22 +306,16 @@ def reproduce(
         eval_rollouts: rollouts K per start state of vor.
         eval_continuing_steps: length of the vor_continuing rollouts.
         control: also train each RC-MADDPG mode with its multiplier held at 0 (default true).
-        backend: local (jobs one after another in this process) or ray (one Ray task per job).
-        ray_address: the Ray cluster for --backend ray (default: start a local Ray).
-        memory_gb: memory budget of one job, which decides how the seeds are split into jobs
-            when OUT is created (default: 60% of this machine's RAM).
-        checkpoint_minutes: minimum time between two checkpoints of a training job.
-        quiet: no progress output (the table is still printed).
+        run: how to run it (backend, memory, checkpoints, progress), not what.
     """
     # every protocol setting given on the command line (None = the preset's); first, so locals() = the arguments
     overrides = {k: v for k, v in locals().items()
-                 if k not in ("preset", "out", "backend", "ray_address", "memory_gb", "checkpoint_minutes", "quiet")}
+                 if k not in ("preset", "out", "run")}
     from riskmarl.experiments.files import check_output_dir
     from riskmarl.experiments.reproduce import reproduce as run_protocol
 
     check_output_dir(out)
-    _print_results(run_protocol(out, preset, overrides, backend=backend, ray_address=ray_address,
-                                memory_gb=memory_gb, checkpoint_minutes=checkpoint_minutes, quiet=quiet))
+    _print_results(run_protocol(out, preset, overrides, **dataclasses.asdict(run)))
 
 
 def _print_results(results) -> None:
@@ -334,11 +342,7 @@ def frontier(
     eval_episodes: Override[int] = None,
     eval_start_states: Override[int] = None,
     eval_rollouts: Override[int] = None,
-    backend: Literal["local", "ray"] = "local",
-    ray_address: Optional[str] = None,
-    memory_gb: Annotated[Optional[float], tyro.conf.DisallowNone] = None,
-    checkpoint_minutes: float = 5.0,
-    quiet: bool = False,
+    run: Annotated[HowToRun, tyro.conf.arg(name="")] = HowToRun(),
 ) -> None:
     """The reward-risk frontier: RC-MADDPG with its multiplier held at each of --lambdas.
 
@@ -366,22 +370,16 @@ def frontier(
         eval_episodes: evaluation episodes per seed.
         eval_start_states: start states S of vor.
         eval_rollouts: rollouts K per start state of vor.
-        backend: local or ray (as for reproduce).
-        ray_address: the Ray cluster for --backend ray.
-        memory_gb: memory budget of one job (as for reproduce).
-        checkpoint_minutes: minimum time between two checkpoints of a training job.
-        quiet: no progress output.
+        run: how to run it, as for reproduce.
     """
     overrides = {k: v for k, v in locals().items()
-                 if k not in ("out", "adversaries", "good", "lambdas", "preset", "backend", "ray_address",
-                              "memory_gb", "checkpoint_minutes", "quiet")}
+                 if k not in ("out", "adversaries", "good", "lambdas", "preset", "run")}
     from riskmarl.experiments.files import check_output_dir
     from riskmarl.experiments.reproduce import reproduce as run_protocol
 
     check_output_dir(out)
     overrides |= {"scenarios": (f"{adversaries},{good}",), "frontier": tuple(lambdas), "control": False}
-    _print_results(run_protocol(out, preset, overrides, backend=backend, ray_address=ray_address,
-                                memory_gb=memory_gb, checkpoint_minutes=checkpoint_minutes, quiet=quiet))
+    _print_results(run_protocol(out, preset, overrides, **dataclasses.asdict(run)))
 
 
 def report(out: tyro.conf.Positional[Path]) -> None:
