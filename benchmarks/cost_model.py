@@ -31,16 +31,17 @@ def matmul_flops(matmuls: list) -> int:
 
 
 def update_matmuls(trainer) -> list:
-    """Every matrix product of one update of every agent (``Trainer.update``)."""
+    """Every matrix product of one update of every agent (``Trainer.update``), for MADDPG and the
+    variance constraint (not ``--risk cvar``)."""
     c = trainer.cfg
     B, K, A, C = c.batch_size, c.variance_samples, c.n_agents, len(trainer.critic_names)
-    H, D = trainer.critic_sizes[1], trainer.action_dim
+    H, D = trainer.critic_sizes["q"][1], trainer.action_dim
 
     def actors(batch, **kw):
         return [m for s in trainer.actor_sizes for m in mlp_matmuls(s, batch, **kw)]
 
     def critics(n, batch, **kw):
-        return n * mlp_matmuls(trainer.critic_sizes, batch, **kw)
+        return n * mlp_matmuls(trainer.critic_sizes["q"], batch, **kw)
 
     total = actors(B) + critics(C * A, B)  # target actions and target critics
     total += critics(C * A, B, weight_grad=True)  # critic regression
@@ -50,10 +51,10 @@ def update_matmuls(trainer) -> list:
     scored = 2 if trainer.actor_uses_moment else 1
     total += scored * A * [("forward", B, trainer.critic_in, H)]
     own = [("forward", B, D, H), ("input_grad", B, D, H)]
-    total += scored * trainer.own_samples * A * (own + mlp_matmuls(trainer.critic_sizes[1:], B, input_grad=True))
+    total += scored * trainer.own_samples * A * (own + mlp_matmuls(trainer.critic_sizes["q"][1:], B, input_grad=True))
     if c.other_actions == "current":
         total += actors(B)
-    if c.risk:
+    if c.constrained:
         if c.variance_critic == "direct":
             total += critics(A, B)  # Q(x, a) in the TD error
         # Lambda(x) from K sampled joint actions: the actors run once (the samples share their

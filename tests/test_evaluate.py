@@ -17,7 +17,8 @@ pytestmark = pytest.mark.xdist_group("evaluate")  # one worker: the module's tes
 
 # max_batch=64: several chunks of start states, the last one padded
 SETTINGS = dict(episodes=96, start_states=5, rollouts=16, continuing_steps=60, max_batch=64)
-METRICS = ("return_mean", "return_var_total", "return_var_total_undiscounted", "vor", "vor_se", "vor_continuing")
+METRICS = ("return_mean", "return_var_total", "return_var_total_undiscounted", "vor", "vor_se", "vor_continuing",
+           "cvar", "cvar_total", "cvar_total_se")
 
 
 def untrained_runs(trainer, seeds):

@@ -201,3 +201,32 @@ def test_tasks_match_installed_mpe2(env, x64):
         assert np.isclose(speed, np.asarray(env.max_speed), rtol=0, atol=1e-12).any()
         prey = np.abs(pos[..., n:, :])
         assert ((prey >= 0.9) & (prey < 1)).any() and (prey >= 1).any()
+
+
+def _closed_loop():
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "mpe2_closed_loop.py"
+    spec = importlib.util.spec_from_file_location("mpe2_closed_loop", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("task", [dict(task="physical-deception", good=2),
+                                  dict(task="predator-prey", adversaries=2, good=1, obstacles=1)],
+                         ids=["physical-deception", "predator-prey"])
+def test_a_policy_earns_the_same_returns_inside_mpe2(task):
+    """A fixed policy (untrained actors with their weights tripled, so that actions follow the
+    observations closely) acting in closed loop in the real mpe2 package and in riskmarl, each
+    from its own start states and noise: every agent's mean return agrees within the 95% CI of
+    the difference (scripts/mpe2_closed_loop.py runs the same for a trained run)."""
+    from riskmarl.algos import Config, Trainer
+
+    cl = _closed_loop()
+    trainer = Trainer(Config(dynamics="mpe2", **task))
+    actors = jax.tree_util.tree_map(lambda w: 3.0 * w, trainer.init(0).actors)
+    ours, theirs = cl.riskmarl_returns(trainer, actors, 100), cl.mpe2_returns(trainer, actors, 100)
+    assert np.abs(ours.mean(0)).min() > 1.0  # the policy earns something to compare
+    assert all(row["agree"] for row in cl.compare(ours, theirs)), cl.compare(ours, theirs)

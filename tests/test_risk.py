@@ -637,7 +637,7 @@ def test_trainer_gradient_multiplier(gradient_runs, name):
     tr, runs, out = gradient_runs[name]
     mode = tr.cfg.constraint
     c = tr.cfg
-    lam, v = out["lambda"], out["variance_s0"]  # (updates, seeds, A)
+    lam, v = out["lambda"], out["risk_s0"]  # (updates, seeds, A)
     _check_multiplier_basics(c, lam, v)
     # every step is Algorithm 1 line 12 on the estimate the trainer reported
     prev = np.full((c.seeds, c.n_agents), c.lambda_init, np.float32)
@@ -667,7 +667,7 @@ def test_trainer_fixed_multiplier_with_variance_to_go_critic():
     tr, runs, out = _train(cfg)
     assert np.all(out["lambda"] == np.float32(0.5)) and np.all(np.asarray(runs.lam) == np.float32(0.5))
     assert np.all(np.isfinite(out["moment_loss"])) and np.all(out["moment_loss"] > 0)
-    assert np.all(np.isfinite(out["variance_s0"])) and np.any(out["variance_s0"] != 0)
+    assert np.all(np.isfinite(out["risk_s0"])) and np.any(out["risk_s0"] != 0)
 
 
 def test_rollout_estimate_is_the_evaluated_vor():
@@ -708,7 +708,7 @@ def test_trainer_pid_multiplier():
     cfg = Config(**TINY, constraint="target", delta=DELTA, multiplier="pid", lambda_max=0.05,
                  pid_kp=0.1, pid_ki=0.01, pid_kd=0.5, pid_ema=0.3, pid_delay=3)
     tr, runs, out = _train(cfg)
-    lam, v = out["lambda"], out["variance_s0"]
+    lam, v = out["lambda"], out["risk_s0"]
     _check_multiplier_basics(cfg, lam, v)
     assert np.any((lam[:, :, 0] > 0) & (lam[:, :, 0] < lam.dtype.type(cfg.lambda_max)))  # not only clipped values
     # the trainer's lambdas are the PID recursion (gains in the right places) on its estimates
@@ -728,7 +728,7 @@ def test_trainer_pid_multiplier():
     [
         (dict(algo="rc-maddpg", delta=(-0.1,)), "--delta must be >= 0"),
         (dict(algo="rc-maddpg", delta=(1.0, -2.0)), "--delta must be >= 0"),
-        (dict(algo="rc-maddpg", delta=(float("nan"),)), "--delta must be >= 0"),
+        (dict(algo="rc-maddpg", delta=(float("nan"),)), "--delta must be finite"),
         (dict(algo="rc-maddpg", delta=(1.0, 2.0, 3.0)), "--delta needs 1 value or 2"),
         (dict(algo="rc-maddpg", adversaries=2, good=2, delta=(1.0, 2.0)), "--delta needs 1 value or 4"),
         (dict(algo="rc-maddpg", delta=()), "--delta needs 1 value or 2 .*got 0"),
@@ -779,5 +779,5 @@ def test_config_validate_rejects(kwargs, message):
 def test_config_validate_accepts(kwargs):
     cfg = Config(**kwargs)
     assert cfg.validate() is cfg
-    if cfg.risk:
+    if cfg.constrained:
         assert cfg.deltas().shape == (cfg.n_agents,)

@@ -52,7 +52,10 @@ def test_learns_to_beat_a_random_policy():
 
 def test_same_seed_gives_bitwise_identical_parameters():
     cfg = Config(**TINY, seeds=2, algo="rc-maddpg", delta=(0.1,))
-    (_, (a, _, _)), (_, (b, _, _)) = _train_in_memory(cfg, True), _train_in_memory(cfg, True)
+    tr = Trainer(cfg)
+    step = jax.jit(tr.train_chunk, static_argnums=2, compiler_options=FAST_COMPILE)
+    # one program run twice from fresh initial states (a second Trainer would compile the same again)
+    a, b = (step(jax.vmap(tr.init)(jnp.arange(cfg.seeds)), jnp.int32(0), tr.total_rounds)[0] for _ in range(2))
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     # and different seeds differ
@@ -249,7 +252,7 @@ def test_a_finished_run_keeps_small_files_with_the_users_mode(trained_run):
     for name in ("config.json", "metrics.csv", "params.npz"):
         assert stat.S_IMODE((out / name).stat().st_mode) == 0o666 & ~umask, name
     header, *rows = [line.split(",") for line in (out / "metrics.csv").read_text().splitlines()]
-    empty = [header.index(c) for c in ("moment_loss", "penalised_loss", "lambda", "variance_s0", "delta")]
+    empty = [header.index(c) for c in ("moment_loss", "penalised_loss", "lambda", "risk_s0", "delta")]
     assert rows and all(row[i] == "" for row in rows for i in empty)
     assert all(row[header.index("q_loss")] not in ("", "nan") for row in rows)
 
@@ -262,6 +265,25 @@ def test_report_of_a_training_run_draws_its_curves(trained_run, tmp_path, capsys
     png = copy / "plots" / "learning.png"
     assert f"wrote {png}" in capsys.readouterr().out
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_an_older_metrics_csv_reads_the_same(trained_run, tmp_path):
+    """A metrics.csv whose estimate column is still named variance_s0 gives the same curves."""
+    from riskmarl.experiments.report import run_curves
+
+    out, _ = trained_run
+    new, old = tmp_path / "new", tmp_path / "old"
+    for copy in (new, old):
+        shutil.copytree(out, copy)
+    header, *rows = (out / "metrics.csv").read_text().splitlines()
+    column = header.split(",").index("risk_s0")
+    rows = [",".join(f"{0.01 * k}" if j == column else c for j, c in enumerate(r.split(","))) for k, r in enumerate(rows)]
+    (new / "metrics.csv").write_text("\n".join([header] + rows) + "\n")
+    (old / "metrics.csv").write_text("\n".join([header.replace(",risk_s0,", ",variance_s0,")] + rows) + "\n")
+    now, before = run_curves([new]), run_curves([old])
+    assert np.isfinite(now["risk_s0"]).any()
+    for name in ("return_mean", "lambda", "risk_s0", "delta"):
+        np.testing.assert_array_equal(now[name], before[name])
 
 
 def test_a_config_json_read_back_is_validated(tmp_path, trained_run, capsys):
@@ -323,7 +345,7 @@ def test_train_help_groups_every_config_field_in_plain_text(capsys):
     for group in ("environment options", "MADDPG options", "risk options", "multiplier options"):
         assert group in text
     assert "``" not in text and "{None}" not in text and "(default: )" not in text
-    assert "--delta [FLOAT [FLOAT ...]] Variance bound delta_i" in text and "(rc-maddpg needs it)" in text
+    assert "--delta [FLOAT [FLOAT ...]] The bound delta_i" in text and "(rc-maddpg needs it)" in text
     for field in dataclasses.fields(Config):
         assert re.search(f"--{field.name.replace('_', '-')}[ ,]", text), field.name
     assert TrainConfig().config() == Config()

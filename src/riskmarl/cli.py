@@ -117,8 +117,9 @@ def _print_eval(summary: dict) -> None:
     seeds = summary["seeds"]
     table = Table(title=f"evaluation: mean over {len(seeds)} seeds [95% bootstrap CI across seeds]")
     table.add_column("agent")
+    cvar_bound = summary.get("settings", {}).get("risk") == "cvar" and "delta" in summary
     metrics = [m for m in ("return_mean", "return_var_total", "vor", "vor_continuing", "vor_critic")
-               if m in summary["mean_ci"]]
+               + (("cvar_total",) if cvar_bound else ()) if m in summary["mean_ci"]]
     for m in metrics:
         table.add_column(m, justify="right")
     names = list(summary["agents"]) + [f"team {t}" for t in summary["teams"]]
@@ -143,8 +144,9 @@ def _print_eval(summary: dict) -> None:
         console.print(f"{len(seeds)} seed(s): with fewer than 5 a bracket is about the range of the seeds' values, "
                       "not a 95% CI (each seed's values: per_seed in eval.json)")
     if "delta" in summary:
-        bound = Table(title="rc-maddpg: each agent's bound delta on its vor, and the seeds within it")
-        for column in ("agent", "delta", "seeds with vor <= delta"):
+        within = "cvar_total >= delta" if cvar_bound else "vor <= delta"
+        bound = Table(title=f"rc-maddpg: each agent's bound delta on its {within.split()[0]}, and the seeds within it")
+        for column in ("agent", "delta", f"seeds with {within}"):
             bound.add_column(column, justify="left" if column == "agent" else "right")
         for i, agent in enumerate(summary["agents"]):
             under = [str(seed) for seed, ok in zip(seeds, summary["satisfied"]) if ok[i]]

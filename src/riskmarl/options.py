@@ -23,11 +23,11 @@ from riskmarl.algos import Config
 # shown in the command's main option box, beside --out and the run's own options
 RUN = ("algo", "episodes", "seeds", "seed")
 GROUPS = {
-    "environment": ("task", "adversaries", "good", "dynamics"),
+    "environment": ("task", "adversaries", "good", "obstacles", "dynamics"),
     "MADDPG": ("gamma", "lr_critic", "lr_actor", "tau", "batch_size", "buffer_size", "warmup", "train_every",
                "hidden", "grad_clip", "clip_mode", "logit_reg", "other_actions", "action_head", "exploration_std",
                "bootstrap_at_time_limit", "critic_sees_time", "schedule", "decay_updates"),
-    "risk": ("delta", "constraint", "variance_critic", "actor_variance", "variance_samples", "variance_estimate",
+    "risk": ("risk", "delta", "cvar_alpha", "lr_nu", "constraint", "variance_critic", "actor_variance", "variance_samples", "variance_estimate",
              "start_states", "rollout_states", "rollout_samples"),
     "multiplier": ("multiplier", "lr_lambda", "variance_ema", "lambda_init", "lambda_max", "pid_kp", "pid_ki",
                    "pid_kd", "pid_ema", "pid_delay"),
@@ -35,7 +35,7 @@ GROUPS = {
 GROUP_HELP = {
     "environment": "the task and its agents",
     "MADDPG": "the learner of both algorithms (defaults: the openai/maddpg reference)",
-    "risk": "rc-maddpg: the variance bound and the variance terms",
+    "risk": "rc-maddpg: the risk measure, its bound, and how it is estimated and penalised",
     "multiplier": "rc-maddpg: the Lagrange multiplier lambda_i on the slowest timescale",
     "other": "options of Config not sorted into a group",
 }

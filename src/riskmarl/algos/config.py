@@ -23,7 +23,16 @@ class Config:
     """One training run (all its seeds). Defaults are the openai/maddpg reference and the paper."""
 
     algo: Literal["maddpg", "rc-maddpg"] = "maddpg"
-    """``maddpg`` (risk-neutral) or ``rc-maddpg`` (variance-of-return constrained, the paper)."""
+    """``maddpg`` (risk-neutral) or ``rc-maddpg`` (risk-constrained: the paper)."""
+    risk: Literal["variance", "cvar"] = "variance"
+    """rc-maddpg's constrained risk measure: ``variance`` = the variance of return (the paper),
+    vor_i <= delta_i; ``cvar`` = CVaR_alpha of the discounted 25-step return, the mean of its
+    worst ``cvar_alpha``-fraction, CVaR_i >= delta_i (the supplement; Chow et al. 2018): a bound
+    from below in the return's units, so usually negative (docs/algorithm.md, "CVaR")."""
+    cvar_alpha: float = 0.1
+    """CVaR's tail fraction alpha in (0, 1]: the worst alpha-fraction of the returns."""
+    lr_nu: float = 0.01
+    """Step of each agent's learned VaR variable nu (``--risk cvar``; the supplement's 0.01)."""
     task: Task = "keepaway"
     """The environment (``riskmarl.envs.TASKS``): ``keepaway`` (MPE's simple_push),
     ``physical-deception`` (simple_adversary) or ``predator-prey`` (simple_tag)."""
@@ -100,7 +109,8 @@ class Config:
     out, and so rewards, the variance the agent's own randomness causes (``state`` and ``step``
     are beyond the paper)."""
     delta: tuple[float, ...] = ()
-    """Variance bound delta_i: one value for every agent, or one per agent in world order."""
+    """The bound delta_i: one value for every agent, or one per agent in world order. The
+    variance's upper bound (>= 0), or with ``--risk cvar`` CVaR's lower bound (any sign)."""
     lr_lambda: float = 1e-3
     """Step size b of the Lagrange multiplier (the slowest timescale)."""
     variance_ema: float = 1.0
@@ -157,8 +167,13 @@ class Config:
         return self.adversaries + self.good
 
     @property
-    def risk(self) -> bool:
+    def constrained(self) -> bool:
         return self.algo == "rc-maddpg"
+
+    @property
+    def cvar(self) -> bool:
+        """RC-MADDPG constraining CVaR (the augmented-state penalised critic and a learned nu)."""
+        return self.constrained and self.risk == "cvar"
 
     def deltas(self) -> np.ndarray:
         d = np.asarray(self.delta, np.float64)
@@ -194,7 +209,10 @@ class Config:
              f"of --train-every ({self.train_every}) frames: a round stores all its frames at once")
         need(0.0 <= self.gamma < 1.0, f"--gamma must be in [0, 1), got {self.gamma}")
         need(0.0 < self.tau <= 1.0, f"--tau must be in (0, 1], got {self.tau}")
-        for name in ("lr_critic", "lr_lambda"):
+        need(0.0 < self.cvar_alpha <= 1.0, f"--cvar-alpha must be in (0, 1], got {self.cvar_alpha}")
+        need(not self.cvar or self.constraint == "target",
+             "--risk cvar acts through the penalised critic: it needs --constraint target")
+        for name in ("lr_critic", "lr_lambda", "lr_nu"):
             need(getattr(self, name) > 0, f"{_flag(name)} must be > 0, got {getattr(self, name)}")
         need(self.actor_lr > 0, f"--lr-actor must be > 0, got {self.lr_actor}")
         for name in ("grad_clip", "exploration_std", "logit_reg", "pid_kp", "pid_ki", "pid_kd"):
@@ -204,11 +222,12 @@ class Config:
              f"--lambda-init must be in [0, lambda-max={self.lambda_max}], got {self.lambda_init}")
         need(0 < self.pid_ema <= 1, f"--pid-ema must be in (0, 1], got {self.pid_ema}")
         need(0 < self.variance_ema <= 1, f"--variance-ema must be in (0, 1], got {self.variance_ema}")
-        if self.risk:
+        if self.constrained:
             d = np.asarray(self.delta, np.float64)
             need(d.size in (1, self.n_agents),
                  f"--delta needs 1 value or {self.n_agents} (one per agent, adversaries first), got {d.size}")
-            need(bool(np.all(np.isfinite(d))) and bool(np.all(d >= 0)), f"--delta must be >= 0, got {list(self.delta)}")
+            need(bool(np.all(np.isfinite(d))), f"--delta must be finite, got {list(self.delta)}")
+            need(self.cvar or bool(np.all(d >= 0)), f"--delta must be >= 0 (a variance's bound), got {list(self.delta)}")
         else:
             need(len(self.delta) == 0, "--delta is only used with --algo rc-maddpg")
         return self

@@ -2,7 +2,9 @@
 
 MADDPG (Lowe et al. 2017) as the openai/maddpg reference runs it, and RC-MADDPG (the
 paper): MADDPG plus a risk part per agent (a variance critic, a variance-of-return
-estimate and a Lagrange multiplier on the slowest timescale; docs/algorithm.md).
+estimate and a Lagrange multiplier on the slowest timescale; docs/algorithm.md), or with
+``risk="cvar"`` a CVaR constraint (a learned VaR nu and a penalised critic on Chow et al.'s
+augmented state).
 ``algo="maddpg"`` is this trainer with the risk part switched off.
 
 Everything a run does is a pure function of its state: ``Trainer.train_chunk`` runs
@@ -41,10 +43,11 @@ class Critics:
     q: tuple
     """Q_i(x, a), the return's first moment (every algorithm)."""
     moment: tuple | None = None
-    """RC-MADDPG: W_i(x, a) = E[R^2 | x, a] (``variance_critic="second-moment"``) or
-    Var_i(x, a) (``"direct"``)."""
+    """RC-MADDPG with the variance: W_i(x, a) = E[R^2 | x, a] (``variance_critic="second-moment"``)
+    or Var_i(x, a) (``"direct"``, ``"to-go"``)."""
     penalised: tuple | None = None
-    """RC-MADDPG ``constraint="target"``: the Q of the penalised reward, the actor's critic."""
+    """RC-MADDPG ``constraint="target"``: the Q of the penalised reward, the actor's critic (with
+    the CVaR, on the augmented input [x, s_i, t / T])."""
 
     def map(self, fn) -> "Critics":
         """``fn`` applied to every network."""
@@ -65,12 +68,14 @@ class RunState:
     critic_opt: optax.OptState
     lam: jax.Array  # (A,) Lagrange multipliers
     pid: risk.PIDState
-    variance_ema: jax.Array  # (A,) the smoothed Lambda_hat(s0) the gradient multiplier sees
+    variance_ema: jax.Array  # (A,) the smoothed measure the gradient multiplier sees (Lambda_hat(s0), or -CVaR_hat)
     env_state: object
     episode_return: jax.Array  # (A,) running return of the current episode
     replay: Replay
     n_updates: jax.Array  # () int32
     key: jax.Array
+    nu: jax.Array | None = None  # (A,) CVaR's learned VaR variables (risk="cvar" only)
+    episode_so_far: jax.Array | None = None  # (A,) the current episode's discounted return so far (cvar)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +90,7 @@ class Batch:
     obs_next: tuple
     t_next: jax.Array
     mask: jax.Array  # (B,) 0 where the return ends (no bootstrap), else 1
+    so_far: jax.Array | None  # (A, B) the discounted return of the episode before the transition (cvar)
 
 
 def clip_gradients(grads, max_norm: float, mode: str):
@@ -94,6 +100,11 @@ def clip_gradients(grads, max_norm: float, mode: str):
         return grads
     clip = lambda g: optax.clip_by_global_norm(max_norm).update(g, optax.EmptyState())[0]  # noqa: E731
     return clip(grads) if mode == "global" else jax.tree_util.tree_map(clip, grads)
+
+
+def per_agent(x, n: int) -> list:
+    """One critic input per agent: ``x`` itself where it is such a list, else ``x`` n times."""
+    return x if isinstance(x, list) else [x] * n
 
 
 class Trainer:
@@ -117,22 +128,25 @@ class Trainer:
         self.action_dim = self.env.action_dim
         # the actor loss's variance term (None: plain MADDPG or target mode) and how many samples
         # of each agent's own action it takes
-        self.actor_term = c.actor_variance if (c.risk and c.constraint == "actor") else None
+        self.actor_term = c.actor_variance if (c.constrained and c.constraint == "actor") else None
         self.own_samples = c.variance_samples if self.actor_term in ("state", "step") else 1
         self.actor_uses_moment = self.actor_term in ("action", "state")
         A = c.n_agents
         self.actor_sizes = [(d, c.hidden, c.hidden, self.action_dim) for d in self.env.obs_dims]
         self.critic_in = sum(self.env.obs_dims) + A * self.action_dim + int(c.critic_sees_time)
-        self.critic_sizes = (self.critic_in, c.hidden, c.hidden, 1)
-        self.critic_names = ("q",) + (("moment",) if c.risk else ()) + (("penalised",) if self.penalised else ())
+        self.critic_names = (("q",) + (("moment",) if c.constrained and not c.cvar else ())
+                             + (("penalised",) if self.penalised else ()))
+        # CVaR's penalised critic also sees its agent's augmented state s_i and the time t / T
+        self.critic_sizes = {name: (self.critic_in + (2 if c.cvar and name == "penalised" else 0),
+                                    c.hidden, c.hidden, 1) for name in self.critic_names}
         self.actor_opt = optax.adam(self._rate(c.actor_lr, 0.8))
         self.critic_opt = optax.adam(self._rate(c.lr_critic, 0.6))
-        self.delta = jnp.asarray(c.deltas() if c.risk else np.zeros(A), self.dtype)
+        self.delta = jnp.asarray(c.deltas() if c.constrained else np.zeros(A), self.dtype)
 
     @property
     def penalised(self) -> bool:
         """Target mode: the actor's critic learns the penalised reward (Algorithm 1 line 9)."""
-        return self.cfg.risk and self.cfg.constraint == "target"
+        return self.cfg.constrained and self.cfg.constraint == "target"
 
     def _rate(self, base: float, power: float):
         if self.cfg.schedule == "constant":
@@ -146,7 +160,7 @@ class Trainer:
         key, k_act, k_crit, k_env = jax.random.split(key, 4)
         actors = tuple(mlp_init(k, s, self.dtype) for k, s in zip(jax.random.split(k_act, c.n_agents), self.actor_sizes))
         crit_keys = dict(zip(self.critic_names, jax.random.split(k_crit, len(self.critic_names))))
-        critics = Critics(**{name: tuple(mlp_init(k, self.critic_sizes, self.dtype)
+        critics = Critics(**{name: tuple(mlp_init(k, self.critic_sizes[name], self.dtype)
                                          for k in jax.random.split(crit_keys[name], c.n_agents))
                              for name in self.critic_names})
         env_state = self.env.reset_state(k_env)
@@ -162,18 +176,20 @@ class Trainer:
             variance_ema=jnp.zeros((c.n_agents,), self.dtype),
             env_state=env_state,
             episode_return=jnp.zeros((c.n_agents,), self.dtype),
-            replay=replay_init(env_state, (c.n_agents, self.action_dim), c.buffer_size, self.dtype),
+            replay=replay_init(env_state, (c.n_agents, self.action_dim), c.buffer_size, self.dtype, c.cvar),
             n_updates=jnp.int32(0),
             key=key,
+            nu=jnp.zeros((c.n_agents,), self.dtype) if c.cvar else None,
+            episode_so_far=jnp.zeros((c.n_agents,), self.dtype) if c.cvar else None,
         )
 
     # ------------------------------------------------------------------ policies
-    def policy(self, actors, obs, key, mode: Literal["explore", "sample", "argmax"]):
+    def policy(self, actors, obs, key, mode: Literal["sample", "argmax"]):
         """Joint action (..., A, action_dim) of all agents from their observations.
 
-        ``explore``: behaviour action (Gumbel-softmax sample, or mean + Gaussian noise);
-        ``sample``: the same without the Gaussian head's noise; ``argmax``: greedy
-        one-hot (gumbel) or the mean (gaussian). Returns (actions, raw outputs).
+        ``sample``: the stochastic policy's action, the behaviour action (a soft Gumbel-softmax
+        sample, or the Gaussian head's mean plus its noise, clipped to [0, 1]); ``argmax``: the
+        greedy one-hot (gumbel) or the mean (gaussian). Returns (actions, raw outputs).
         """
         raw = self.actor_outputs(actors, obs)
         return self.heads(raw, key, mode), raw
@@ -207,12 +223,15 @@ class Trainer:
                 return jax.nn.one_hot(jnp.argmax(out, axis=-1), self.action_dim, dtype=out.dtype)
             return jax.nn.softmax(out + noise, axis=-1)
         mean = 0.5 * (jnp.tanh(out) + 1.0)
-        if mode == "explore":
+        if mode == "sample":
             return jnp.clip(mean + self.cfg.exploration_std * noise, 0.0, 1.0)
         return mean
 
-    def _target_mode(self):
-        # target actions: Gumbel samples of the target actors (reference); DDPG's mean otherwise
+    @property
+    def ddpg_mode(self) -> str:
+        """The action DDPG's critic targets and actor gradient take: the Gumbel sample (the
+        reference) or the Gaussian head's mean (DDPG); wherever the policy's randomness is the
+        quantity (rollouts, variance estimates, the variance terms) the trainer samples."""
         return "sample" if self.cfg.action_head == "gumbel" else "argmax"
 
     # ------------------------------------------------------------------ critics
@@ -226,29 +245,40 @@ class Trainer:
 
     @staticmethod
     def critics_apply(critics: tuple, x):
-        """Every agent's critic of one kind on the same input: (A, *batch)."""
-        return jnp.stack([mlp_apply(critic, x)[..., 0] for critic in critics])
+        """Every agent's critic of one kind on the same input, or on its own where ``x`` is a
+        list of one input per agent (``penalised_input``): (A, *batch)."""
+        return jnp.stack([mlp_apply(critic, xi)[..., 0] for critic, xi in zip(critics, per_agent(x, len(critics)))])
 
     def own_action_values(self, critics: tuple, x, actions, own):
-        """critic_i(x with agent i's action replaced by ``own[..., i, :]``) for every agent i, (A, *batch).
+        """critic_i(x with agent i's action replaced by ``own[..., i, :]``) for every agent i, (A, *batch);
+        ``x`` as in ``critics_apply``.
 
         The first layer is linear, so its pre-activation is the input's plus the own action's
         change times agent i's rows of the weight: the input's product is formed once and
         shared by every sample of the own action (the caller's vmap hoists it)."""
         rows = sum(self.env.obs_dims)
         out = []
-        for i, critic in enumerate(critics):
+        for i, (critic, xi) in enumerate(zip(critics, per_agent(x, len(critics)))):
             first, *above = critic
             w_own = first["w"][rows + self.action_dim * i : rows + self.action_dim * (i + 1)]
-            base = x @ first["w"] + first["b"]
+            base = xi @ first["w"] + first["b"]
             out.append(mlp_above(above, base + (own[..., i, :] - actions[..., i, :]) @ w_own)[..., 0])
         return jnp.stack(out)
 
-    def sampled_values(self, critics: Critics, actors, obs, t, key, mode="sample"):
+    def penalised_input(self, x, nu, so_far, t):
+        """CVaR: every agent's penalised-critic input [x, s_i, t / T] with its augmented state
+        s_i = ``risk.shortfall_state``, a list of one (*batch, critic_in + 2) per agent; else ``x``."""
+        if not self.cfg.cvar:
+            return x
+        s = risk.shortfall_state(nu[:, None], so_far, t, self.cfg.gamma)  # (A, *batch)
+        time = jnp.broadcast_to(t / self.T, x.shape[:-1]).astype(self.dtype)[..., None]
+        return [jnp.concatenate([x, s_i[..., None], time], axis=-1) for s_i in s]
+
+    def sampled_values(self, critics: Critics, actors, obs, t, key):
         """Q and the variance critic of every agent at K = ``variance_samples`` sampled joint
         actions of ``actors``, each (K, A, *batch)."""
         keys = prng.split(key, self.cfg.variance_samples)
-        acts = jax.vmap(lambda k: self.policy(actors, obs, k, mode)[0])(keys)  # (K, *batch, A, action_dim)
+        acts = jax.vmap(lambda k: self.policy(actors, obs, k, "sample")[0])(keys)  # (K, *batch, A, action_dim)
         x = jax.vmap(lambda a: self.critic_input(obs, a, t))(acts)
         q = jax.vmap(lambda x: self.critics_apply(critics.q, x))(x)
         m = jax.vmap(lambda x: self.critics_apply(critics.moment, x))(x)
@@ -302,12 +332,17 @@ class Trainer:
 
     def rollout_start_state_variance(self, actors, key, n_states: int, n_rollouts: int, mode="sample"):
         """Monte Carlo Lambda_hat(s0), (A,): the ``vor`` of the policies (docs/algorithm.md,
-        "Metrics") from ``n_states`` fresh start states x ``n_rollouts`` rollouts."""
+        "Metrics") from ``rollout_returns``."""
+        return risk.monte_carlo_vor(self.rollout_returns(actors, key, n_states, n_rollouts, mode))
+
+    def rollout_returns(self, actors, key, n_states: int, n_rollouts: int, mode="sample"):
+        """Discounted episode returns of the policies, (n_states, n_rollouts, A), from ``n_states``
+        fresh start states x ``n_rollouts`` rollouts; ``mode`` as in ``heads_from_noise``."""
         k_states, k_roll = prng.split(key)
         states = jax.vmap(self.env.reset_state)(prng.split(k_states, n_states))
         keys = prng.split(k_roll, n_states * n_rollouts).reshape((n_states, n_rollouts) + k_roll.shape)
         per_state = lambda st, ks: jax.vmap(lambda k: self.rollout(actors, st, k, self.T, mode)[0])(ks)  # noqa: E731
-        return risk.monte_carlo_vor(jax.vmap(per_state)(states, keys))
+        return jax.vmap(per_state)(states, keys)
 
     # ------------------------------------------------------------------ acting
     def collect(self, run: RunState) -> tuple[RunState, dict]:
@@ -320,23 +355,25 @@ class Trainer:
         fresh = jax.vmap(self.env.reset_state)(prng.split(k_fresh, n))
 
         def frame(carry, xs):
-            state, ep_ret = carry
+            state, ep_ret, so_far = carry
             noise_t, fresh_t = xs
             outputs = self.actor_outputs(run.actors, self.env.observations(state))
-            actions = self.heads_from_noise(outputs, noise_t, "explore")
+            actions = self.heads_from_noise(outputs, noise_t, "sample")
             _, new_state, rewards, done, _ = self.env.step_to(fresh_t, state, actions)
             ep_ret = ep_ret + rewards
             finished = jnp.where(done, ep_ret, 0.0)
+            so_far_next = None if so_far is None else jnp.where(done, 0.0, so_far + self.cfg.gamma**state.t * rewards)
             # the frame's output is the state after it, not before: a scan that outputs its
             # carry's old value copies the whole carry every frame
-            return (new_state, jnp.where(done, 0.0, ep_ret)), (new_state, actions, finished, done)
+            return (new_state, jnp.where(done, 0.0, ep_ret), so_far_next), (new_state, actions, finished, done, so_far)
 
-        (env_state, ep_ret), (after, actions, finished, done) = jax.lax.scan(
-            frame, (run.env_state, run.episode_return), (noise, fresh)
+        (env_state, ep_ret, so_far), (after, actions, finished, done, so_far_before) = jax.lax.scan(
+            frame, (run.env_state, run.episode_return, run.episode_so_far), (noise, fresh)
         )
         states = jax.tree_util.tree_map(lambda s0, s: jnp.concatenate([s0[None], s[:-1]]), run.env_state, after)
         run = dataclasses.replace(
-            run, env_state=env_state, episode_return=ep_ret, replay=replay_add(run.replay, states, actions), key=key
+            run, env_state=env_state, episode_return=ep_ret, episode_so_far=so_far,
+            replay=replay_add(run.replay, states, actions, so_far_before), key=key,
         )
         return run, {"return_sum": finished.sum(0), "episodes": done.sum()}
 
@@ -349,43 +386,50 @@ class Trainer:
         targets = self.critic_targets(run, batch, k_targets)
         run, critic_losses = self.critic_step(run, batch, targets)
         run, actor_losses, q_mean = self.actor_step(run, batch, k_actor)
-        run, variance_s0 = self.multiplier_step(run, k_s0)
+        run, risk_s0 = self.multiplier_step(run, k_s0)
         run = self.soft_target_update(run)
         run = dataclasses.replace(run, n_updates=run.n_updates + 1, key=key)
         losses = {f"{name}_loss": loss for name, loss in critic_losses.items()}
         return run, {**losses, "actor_loss": actor_losses, "q_mean": q_mean, "lambda": run.lam,
-                     "variance_s0": variance_s0}
+                     "risk_s0": risk_s0}
 
     def sample_batch(self, run: RunState, key) -> Batch:
         """A replay sample, its transition recomputed from the stored states and actions."""
-        s, a = replay_sample(run.replay, key, self.cfg.batch_size)
+        s, a, so_far = replay_sample(run.replay, key, self.cfg.batch_size)
         s_next = jax.vmap(self.env.physics_step)(s, a)
         obs = jax.vmap(self.env.observations)(s)
         mask = (jnp.ones_like(s_next.t) if self.cfg.bootstrap_at_time_limit else s_next.t < self.T).astype(self.dtype)
         return Batch(obs=obs, actions=a, t=s.t, x=self.critic_input(obs, a, s.t),
                      r=jax.vmap(self.env.rewards)(s_next).T, obs_next=jax.vmap(self.env.observations)(s_next),
-                     t_next=s_next.t, mask=mask)
+                     t_next=s_next.t, mask=mask, so_far=None if so_far is None else so_far.T)
 
     def critic_targets(self, run: RunState, batch: Batch, key) -> dict[str, jax.Array]:
         """The TD target (A, B) of every critic, from the target networks."""
         c = self.cfg
         k_next, k_var = prng.split(key)
-        a_next, _ = self.policy(run.actors_target, batch.obs_next, k_next, self._target_mode())
+        a_next, _ = self.policy(run.actors_target, batch.obs_next, k_next, self.ddpg_mode)
         x_next = self.critic_input(batch.obs_next, a_next, batch.t_next)
         q_next = self.critics_apply(run.critics_target.q, x_next)
         targets = {"q": risk.q_target(batch.r, q_next, c.gamma, batch.mask)}
-        if c.risk:
+        if c.constrained and not c.cvar:
             m_next = self.critics_apply(run.critics_target.moment, x_next)
             if c.variance_critic == "direct":
                 q_now = self.critics_apply(run.critics.q, batch.x)
                 targets["moment"] = risk.direct_variance_target(batch.r, q_now, q_next, m_next, c.gamma, batch.mask)
             elif c.variance_critic == "to-go":
                 q_k, var_k = self.sampled_values(run.critics_target, run.actors_target, batch.obs_next,
-                                                 batch.t_next, prng.fold_in(k_var, 1), self._target_mode())
+                                                 batch.t_next, prng.fold_in(k_var, 1))
                 targets["moment"] = risk.variance_to_go_target(q_k, var_k, c.gamma, batch.mask)
             else:
                 targets["moment"] = risk.second_moment_target(batch.r, q_next, m_next, c.gamma, batch.mask)
-        if self.penalised:
+        if c.cvar:
+            so_far_next = batch.so_far + c.gamma**batch.t * batch.r
+            x_pen_next = self.penalised_input(x_next, run.nu, so_far_next, batch.t_next)
+            q_pen_next = self.critics_apply(run.critics_target.penalised, x_pen_next)
+            s_next = risk.shortfall_state(run.nu[:, None], so_far_next, batch.t_next, c.gamma)
+            targets["penalised"] = risk.cvar_penalised_target(batch.r, q_pen_next, s_next, run.lam[:, None],
+                                                              c.cvar_alpha, c.gamma, batch.t_next >= self.T)
+        elif self.penalised:
             variance = self.state_variance(run.critics, run.actors, batch.obs, batch.t, k_var)
             r_pen = risk.penalised_reward(batch.r, run.lam[:, None], variance, self.delta[:, None])
             q_pen_next = self.critics_apply(run.critics_target.penalised, x_next)
@@ -396,9 +440,13 @@ class Trainer:
         """One Adam step of every critic on its squared TD error; returns each kind's losses (A,)."""
         c = self.cfg
 
+        inputs = {name: batch.x for name in self.critic_names}
+        if self.penalised:
+            inputs["penalised"] = self.penalised_input(batch.x, run.nu, batch.so_far, batch.t)
+
         def loss_fn(critics: Critics):
-            per = {name: jnp.stack([jnp.mean((mlp_apply(critic, batch.x)[..., 0] - y) ** 2)
-                                    for critic, y in zip(getattr(critics, name), targets[name])])
+            per = {name: jnp.stack([jnp.mean((mlp_apply(critic, x)[..., 0] - y) ** 2) for critic, x, y
+                                    in zip(getattr(critics, name), per_agent(inputs[name], c.n_agents), targets[name])])
                    for name in self.critic_names}
             return sum(v.sum() for v in per.values()), per
 
@@ -418,27 +466,29 @@ class Trainer:
             x = self.critic_input(batch.obs, others, batch.t)
         else:
             others, x = batch.actions, batch.x
+        x = self.penalised_input(x, run.nu, batch.so_far, batch.t) if self.penalised else x
         scored = [critics.penalised if self.penalised else critics.q] + ([critics.moment] if self.actor_uses_moment else [])
         own_keys = prng.split(prng.fold_in(key, 1), self.own_samples)
 
         def loss_fn(actors):
             raw = self.actor_outputs(actors, batch.obs)
 
-            def values(k):  # per scored critic kind: (A, B)
-                own = self.heads(raw, k, "sample")
+            def values(k, mode):  # per scored critic kind: (A, B)
+                own = self.heads(raw, k, mode)
                 return [self.own_action_values(kind, x, others, own) for kind in scored]
 
-            samples = jax.vmap(values)(own_keys)  # per kind: (K, A, B)
-            q = samples[0]
+            samples = jax.vmap(lambda k: values(k, "sample"))(own_keys)  # per kind: (K, A, B)
+            # DDPG's term at its action: the first sample (gumbel), or the mean (gaussian)
+            q = samples[0][0] if self.ddpg_mode == "sample" else values(own_keys[0], self.ddpg_mode)[0]
             if self.actor_term == "step":
-                loss = risk.mean_variance_actor_loss(q[0], risk.action_variance(q), run.lam[:, None])
+                loss = risk.mean_variance_actor_loss(q, risk.action_variance(samples[0]), run.lam[:, None])
             elif self.actor_uses_moment:
-                loss = risk.mean_variance_actor_loss(q[0], self.moments_variance(samples[1], q), run.lam[:, None])
+                loss = risk.mean_variance_actor_loss(q, self.moments_variance(samples[1], samples[0]), run.lam[:, None])
             else:
-                loss = -q[0]
+                loss = -q
             reg = jnp.stack([jnp.mean(o**2) for o in raw])
             per = jnp.mean(loss, axis=-1) + c.logit_reg * reg
-            return per.sum(), (per, q[0].mean(-1))
+            return per.sum(), (per, q.mean(-1))
 
         (_, (losses, q_mean)), g = jax.value_and_grad(loss_fn, has_aux=True)(run.actors)
         g = tuple(clip_gradients(gi, c.grad_clip, c.clip_mode) for gi in g)
@@ -446,30 +496,40 @@ class Trainer:
         return dataclasses.replace(run, actors=optax.apply_updates(run.actors, upd), actor_opt=actor_opt), losses, q_mean
 
     def multiplier_step(self, run: RunState, key) -> tuple[RunState, jax.Array]:
-        """RC-MADDPG: the Lagrange multipliers' step on Lambda_hat(s0) - delta (eq. 4), the
-        slowest timescale. Returns the run and Lambda_hat(s0) (A,) (zeros for MADDPG)."""
+        """RC-MADDPG: the Lagrange multipliers' step on the constraint's violation (eq. 4), the
+        slowest timescale: Lambda_hat(s0) - delta, or with the CVaR delta - CVaR_hat after nu's
+        step. Returns the run and the estimate, Lambda_hat(s0) or CVaR_hat (A,) (zeros for MADDPG)."""
         c = self.cfg
-        if not c.risk:
+        if not c.constrained:
             return run, jnp.zeros_like(run.lam)
-        if c.variance_estimate == "rollout":
-            variance_s0 = self.rollout_start_state_variance(run.actors, key, c.rollout_states, c.rollout_samples)
+        if c.cvar:  # one pool of returns: CVaR is over start states and noise alike
+            returns = self.rollout_returns(run.actors, key, c.rollout_states, c.rollout_samples).reshape(-1, c.n_agents)
+            # nu starts at the first pool's alpha-quantile: the estimate at a nu far from it is far
+            # too low, and would wind the multiplier up before anything is learned
+            nu = jnp.where(run.n_updates == 0, jnp.quantile(returns, c.cvar_alpha, axis=0), run.nu)
+            run = dataclasses.replace(run, nu=risk.var_step(nu, returns, c.cvar_alpha, c.lr_nu))
+            estimate = risk.cvar_rockafellar_uryasev(run.nu, returns, c.cvar_alpha)
+        elif c.variance_estimate == "rollout":
+            estimate = self.rollout_start_state_variance(run.actors, key, c.rollout_states, c.rollout_samples)
         else:
-            variance_s0 = self.start_state_variance(run.critics, run.actors, key, c.start_states)
+            estimate = self.start_state_variance(run.critics, run.actors, key, c.start_states)
         if c.multiplier == "fixed":
-            return run, variance_s0
+            return run, estimate
+        # every update below acts on a measure bounded from above: the variance, or the negated CVaR
+        measure, bound = (-estimate, -self.delta) if c.cvar else (estimate, self.delta)
         if c.multiplier == "pid":
             lam, pid = risk.pid_lagrange_update(
-                run.pid, variance_s0, self.delta, c.pid_kp, c.pid_ki, c.pid_kd, c.pid_ema, c.lambda_max
+                run.pid, measure, bound, c.pid_kp, c.pid_ki, c.pid_kd, c.pid_ema, c.lambda_max
             )
-            return dataclasses.replace(run, lam=lam, pid=pid), variance_s0
+            return dataclasses.replace(run, lam=lam, pid=pid), estimate
         step = c.lr_lambda if c.schedule == "constant" else self._rate(c.lr_lambda, 1.0)(run.n_updates)
-        smoothed = risk.seeded_ema(run.variance_ema, variance_s0, c.variance_ema, run.n_updates == 0)
+        smoothed = risk.seeded_ema(run.variance_ema, measure, c.variance_ema, run.n_updates == 0)
         if c.multiplier == "normalised":  # eq. 4's update on the relative violation
-            rel = risk.relative_violation(smoothed, self.delta)
+            rel = risk.relative_violation(smoothed, bound)
             lam = risk.lagrange_update(run.lam, rel, jnp.zeros_like(rel), step, c.lambda_max)
         else:
-            lam = risk.lagrange_update(run.lam, smoothed, self.delta, step, c.lambda_max)
-        return dataclasses.replace(run, lam=lam, variance_ema=smoothed), variance_s0
+            lam = risk.lagrange_update(run.lam, smoothed, bound, step, c.lambda_max)
+        return dataclasses.replace(run, lam=lam, variance_ema=smoothed), estimate
 
     def soft_target_update(self, run: RunState) -> RunState:
         """target <- (1 - tau) target + tau online, for every actor and critic."""

@@ -1,4 +1,4 @@
-"""The risk part of RC-MADDPG: moment critics, variance of return, Lagrange multiplier.
+"""The risk part of RC-MADDPG: moment critics, variance of return, CVaR, Lagrange multiplier.
 
 Each function is one equation; its docstring names where it comes from. Conventions:
 rewards (MPE), not costs, so the penalty is subtracted where the paper adds it.
@@ -88,6 +88,37 @@ def action_variance(q):
     return jnp.var(q, axis=0, ddof=VARIANCE_DDOF)
 
 
+def cvar_rockafellar_uryasev(nu, returns, alpha):
+    """CVaR_alpha(R) in the Rockafellar-Uryasev form at nu, reward convention (docs/algorithm.md,
+    "CVaR"): nu - E[(nu - R)^+] / alpha over the samples on axis 0. Its maximum over nu, at the
+    alpha-quantile VaR_alpha, is the mean of the worst alpha-fraction of R; at any other nu it
+    is lower, so with a learned nu it errs on the safe side."""
+    return nu - jnp.mean(jnp.maximum(nu - returns, 0.0), axis=0) / alpha
+
+
+def var_step(nu, returns, alpha, step):
+    """One stochastic gradient ascent step of nu on ``cvar_rockafellar_uryasev`` (Chow et al.
+    2018; the supplement's step 0.01): d/dnu = 1 - P(R < nu) / alpha, zero at the alpha-quantile,
+    from the samples on axis 0. Chow et al. scale it by the multiplier; unscaled, nu tracks
+    VaR_alpha while the constraint is slack too, so the multiplier sees a CVaR estimate from
+    the start."""
+    return nu + step * (1.0 - jnp.mean(returns < nu, axis=0) / alpha)
+
+
+def shortfall_state(nu, so_far, t, gamma):
+    """Chow et al. 2018's augmented state s_t = (nu - sum_{k<t} gamma^k r_k) / gamma^t: what the
+    return to go must still reach for the whole return to reach nu, in its own units."""
+    return (nu - so_far) / gamma**t
+
+
+def cvar_penalised_target(r, q_next, s_next, lam, alpha, gamma, end):
+    """TD target of the CVaR-penalised critic on the augmented state (Chow et al. 2018, in
+    reward convention): y = r + gamma (-(lam / alpha) (s')^+ where the episode ends at x',
+    else Q_pen(x', s', a')). From s_0 = nu its value is E[R - (lam / alpha) (nu - R)^+], the
+    policy's part of the Lagrangian E[R] + lam (nu - E[(nu - R)^+] / alpha - delta)."""
+    return r + gamma * jnp.where(end, -(lam / alpha) * jnp.maximum(s_next, 0.0), q_next)
+
+
 def penalised_reward(r, lam, variance, delta):
     """Reward of the actor's critic in ``target`` mode (Algorithm 1 line 9, eq. 4).
 
@@ -131,8 +162,9 @@ def relative_violation(variance_s0, delta):
     times a trained one's) winds the multiplier up before anything is learned. Relative
     and bounded, the error moves lambda by at most b per update, for every agent alike.
     """
-    safe = jnp.where(delta > 0, delta, 1.0)
-    return jnp.where(delta > 0, jnp.clip((variance_s0 - delta) / safe, -1.0, 1.0), jnp.sign(variance_s0 - delta))
+    scale = jnp.abs(delta)  # a CVaR's bound, negated, may be of either sign
+    safe = jnp.where(scale > 0, scale, 1.0)
+    return jnp.where(scale > 0, jnp.clip((variance_s0 - delta) / safe, -1.0, 1.0), jnp.sign(variance_s0 - delta))
 
 
 @jax.tree_util.register_dataclass

@@ -28,8 +28,9 @@ r_{t+1} the reward after step t, gamma = ``cfg.gamma``, as in the critics' TD ta
   ``actions`` is, because that is the estimate the multiplier sees in training (unless
   it trains with ``variance_estimate="rollout"``, whose Monte Carlo estimate is ``vor``).
 
-Actions: ``"sample"`` (default, the reference's evaluation: Gumbel-softmax samples;
-for the Gaussian head, its mean) or ``"argmax"`` (greedy), as ``Trainer.rollout`` takes them.
+Actions: ``"sample"`` (default, the stochastic policy: Gumbel-softmax samples, the reference's
+evaluation, or the Gaussian head's mean plus its noise) or ``"argmax"`` (greedy, or the
+Gaussian mean), as ``Trainer.rollout`` takes them.
 A deterministic policy makes every rollout from a start state the same (the
 environment has no noise), so ``vor`` is 0; ``vmap`` then computes them only once.
 
@@ -53,7 +54,8 @@ same noise, so their comparison is paired.
                    "continuing_steps": 200, "continuing_start_states": 200,
                    "actions": "sample", "max_batch": 4096,
                    "gamma": 0.95, "episode_steps": 25, "variance_ddof": 1,
-                   "critic_variance_samples": 4, "algo": "maddpg",
+                   "critic_variance_samples": 4, "algo": "maddpg", "risk": "variance",
+                   "cvar_alpha": 0.1,
                    "variance_critic": "second-moment", "bootstrap_at_time_limit": true,
                    "key": [0, 0], "n_seeds": 30},
       "seeds": [0, 1, ...],
@@ -66,7 +68,7 @@ same noise, so their comparison is paired.
                            "teams":  [{"mean": m, "ci95": [lo, hi]} per team]}},
       # only with moment critics (rc-maddpg):
       "vor_critic_compare_with": "vor_continuing" | "vor",
-      # only for rc-maddpg (cfg.risk):
+      # only for rc-maddpg (cfg.constrained); with risk "cvar", cvar_total >= delta instead:
       "delta": [delta per agent],
       "satisfied": [[vor <= delta per agent] per seed],
       "satisfied_95": [[vor + 1.645 vor_se <= delta per agent] per seed],
@@ -74,7 +76,8 @@ same noise, so their comparison is paired.
     }
 
 Metrics (keys of ``per_seed`` / ``mean_ci``): ``return_mean``, ``return_var_total``,
-``return_var_total_undiscounted``, ``vor``, ``vor_se``, ``vor_continuing`` (agents and teams);
+``return_var_total_undiscounted``, ``vor``, ``vor_se``, ``vor_continuing``, ``cvar``,
+``cvar_total``, ``cvar_total_se`` (at ``cfg.cvar_alpha``; agents and teams);
 with moment critics also ``vor_critic`` and ``vor_critic_rel_error`` =
 (vor_critic - reference) / reference with the reference named by
 ``vor_critic_compare_with`` (agents only: the critics estimate per-agent variances).
@@ -254,18 +257,53 @@ def relative_error(estimate, reference):
         return (np.asarray(estimate, np.float64) - reference) / np.abs(reference)
 
 
-def satisfied(vor_values, delta):
-    """Metrics: ``satisfied``: vor <= delta per agent (the point comparison)."""
-    return np.asarray(vor_values) <= np.asarray(delta)
+def empirical_cvar(returns, alpha: float, axis: int):
+    """CVaR_alpha of the samples along ``axis``: the mean of their worst alpha-fraction, the
+    sample at the fraction's edge weighted by the part of it inside (the Rockafellar-Uryasev
+    value of the empirical distribution; below 1 / alpha samples, the worst one)."""
+    x = np.sort(np.asarray(returns, np.float64), axis=axis)
+    n = x.shape[axis]
+    m = alpha * n
+    w = np.clip(m - np.arange(n), 0.0, 1.0) / m
+    return np.moveaxis(x, axis, -1) @ w
+
+
+def cvar(returns, alpha: float):
+    """Metrics: ``cvar``: CVaR_alpha conditional on the start state, the CVaR of the K rollouts
+    from each start state averaged over the start states (like ``vor``), (S, S0, K, U) -> (S, U)."""
+    return empirical_cvar(returns, alpha, axis=2).mean(axis=1)
+
+
+def cvar_total(returns, alpha: float):
+    """Metrics: ``cvar_total``: CVaR_alpha of the discounted returns of all episodes, random
+    start states included (the constrained quantity), (S, E, U) -> (S, U)."""
+    return empirical_cvar(returns, alpha, axis=1)
+
+
+def cvar_total_se(returns, alpha: float):
+    """Metrics: ``cvar_total_se``: the standard error of ``cvar_total``, sd((VaR - R)^+) / (alpha
+    sqrt(E)) (the estimator's influence function; its derivative in VaR is 0 at the quantile),
+    (S, E, U) -> (S, U)."""
+    x = np.asarray(returns, np.float64)
+    var_alpha = np.quantile(x, alpha, axis=1, keepdims=True)
+    return np.maximum(var_alpha - x, 0.0).std(axis=1, ddof=1) / (alpha * np.sqrt(x.shape[1]))
+
+
+def satisfied(values, delta, above: bool = False):
+    """Metrics: ``satisfied``: the measure is within its bound per agent (the point comparison):
+    vor <= delta, or cvar_total >= delta (``above``)."""
+    return np.asarray(values) >= np.asarray(delta) if above else np.asarray(values) <= np.asarray(delta)
 
 
 Z_95 = 1.6448536269514722  # one-sided 95% quantile of the standard normal
 
 
-def satisfied_95(vor_values, standard_error, delta):
-    """Metrics: ``satisfied_95``: the bound holds at 95% confidence, the upper confidence limit
-    vor + z_0.95 * vor_se <= delta (one-sided; vor is a mean over many start states, so normal)."""
-    return np.asarray(vor_values) + Z_95 * np.asarray(standard_error) <= np.asarray(delta)
+def satisfied_95(values, standard_error, delta, above: bool = False):
+    """Metrics: ``satisfied_95``: the bound holds at 95% confidence, the one-sided confidence
+    limit within it: vor + z_0.95 vor_se <= delta, or cvar_total - z_0.95 cvar_total_se >= delta
+    (``above``; both are means of many independent terms, so normal)."""
+    sign = -1.0 if above else 1.0
+    return satisfied(np.asarray(values) + sign * Z_95 * np.asarray(standard_error), delta, above)
 
 
 def evaluated(path) -> bool:
@@ -287,7 +325,8 @@ def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettin
     each simulation is a phase of ``progress``."""
     c = trainer.cfg
     S, E, S0, K = _n_seeds(runs, c.n_agents), settings.episodes, settings.start_states, settings.rollouts
-    n_phases = 4 if c.risk else 3
+    moments = "moment" in trainer.critic_names  # the variance critics vor_critic reads
+    n_phases = 4 if moments else 3
 
     def phase(i: int, text: str):
         return contextlib.nullcontext() if progress is None else progress.phase(f"{text} ({i}/{n_phases})")
@@ -322,7 +361,7 @@ def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettin
         "vor_returns": vor_disc,
         "vor_continuing_returns": cont_disc,
     }
-    if trainer.cfg.risk:
+    if moments:
         with phase(4, "the critics' variance at the vor start states"):
             raw["vor_critic_states"] = jax.block_until_ready(
                 _critic_states(trainer, runs.critics, runs.actors, vor_states, k_critic))
@@ -364,6 +403,9 @@ def summarise_returns(trainer: Trainer, raw: dict[str, np.ndarray], settings: Ev
         ("vor", vor, "vor_returns"),
         ("vor_se", vor_standard_error, "vor_returns"),
         ("vor_continuing", vor, "vor_continuing_returns"),
+        ("cvar", functools.partial(cvar, alpha=c.cvar_alpha), "vor_returns"),
+        ("cvar_total", functools.partial(cvar_total, alpha=c.cvar_alpha), "returns_discounted"),
+        ("cvar_total_se", functools.partial(cvar_total_se, alpha=c.cvar_alpha), "returns_discounted"),
     ):
         agents_and_teams[name] = (fn(raw[data]), fn(team_returns(raw[data], N)))
     extra = {}
@@ -373,13 +415,14 @@ def summarise_returns(trainer: Trainer, raw: dict[str, np.ndarray], settings: Ev
         agents_and_teams["vor_critic"] = (estimate, None)
         agents_and_teams["vor_critic_rel_error"] = (relative_error(estimate, agents_and_teams[reference][0]), None)
         extra["vor_critic_compare_with"] = reference
-    if c.risk:
+    if c.constrained:
         delta = c.deltas()
-        vor_agents = agents_and_teams["vor"][0]
+        measure, se = ("cvar_total", "cvar_total_se") if c.cvar else ("vor", "vor_se")
+        values = agents_and_teams[measure][0]
         extra["delta"] = _nested(delta)
-        extra["satisfied"] = _nested(satisfied(vor_agents, delta))
-        extra["satisfied_95"] = _nested(satisfied_95(vor_agents, agents_and_teams["vor_se"][0], delta))
-        extra["satisfied_mean"] = _nested(satisfied(vor_agents.mean(axis=0), delta))
+        extra["satisfied"] = _nested(satisfied(values, delta, c.cvar))
+        extra["satisfied_95"] = _nested(satisfied_95(values, agents_and_teams[se][0], delta, c.cvar))
+        extra["satisfied_mean"] = _nested(satisfied(values.mean(axis=0), delta, c.cvar))
 
     summary = {
         "settings": {
@@ -389,6 +432,8 @@ def summarise_returns(trainer: Trainer, raw: dict[str, np.ndarray], settings: Ev
             "variance_ddof": VARIANCE_DDOF,
             "critic_variance_samples": c.variance_samples,
             "algo": c.algo,
+            "risk": c.risk,
+            "cvar_alpha": c.cvar_alpha,
             "variance_critic": c.variance_critic,
             "bootstrap_at_time_limit": c.bootstrap_at_time_limit,
             "key": None if key is None else _key_list(key),

@@ -381,27 +381,31 @@ def read_curves(stage_dir: Path) -> dict | None:
 
 def run_curves(run_dirs: list[Path]) -> dict:
     """The metrics.csv of training runs (the seeds of one configuration) as arrays: episode
-    (T,), agents, and return_mean / lambda / variance_s0 / delta of shape (seeds, T, agents),
-    and how the multiplier's estimate was made (``estimate``); NaN where a cell is empty, and
-    variance_s0 NaN until the first update (the metrics.csv of riskmarl 0.2.0 hold 0 there)."""
+    (T,), agents, and return_mean / lambda / risk_s0 / delta of shape (seeds, T, agents),
+    the estimate's name (``measure``) and how it was made (``estimate``); NaN where a cell is
+    empty, and risk_s0 NaN until the first update (the metrics.csv of riskmarl 0.2.0 hold 0
+    there; before --risk cvar its column was named variance_s0)."""
     rows = []
     for job in run_dirs:
         cfg = read_run_config(job)[0]
         warmup = cfg.warmup
         with (job / METRICS).open() as f:
-            rows += [r | ({"variance_s0": "nan"} if int(r["frame"]) <= warmup else {}) for r in csv.DictReader(f)]
+            rows += [{"risk_s0": r.get("variance_s0")} | r | ({"risk_s0": "nan"} if int(r["frame"]) <= warmup else {})
+                     for r in csv.DictReader(f)]
     episodes = sorted({int(r["episode"]) for r in rows})
     agents = list(dict.fromkeys(r["agent"] for r in rows))
     seeds = sorted({int(r["seed"]) for r in rows})
     e_ix, a_ix, s_ix = ({v: i for i, v in enumerate(x)} for x in (episodes, agents, seeds))
-    names = ("return_mean", "lambda", "variance_s0", "delta")
+    names = ("return_mean", "lambda", "risk_s0", "delta")
     arrays = {n: np.full((len(seeds), len(episodes), len(agents)), np.nan) for n in names}
     for r in rows:
         at = (s_ix[int(r["seed"])], e_ix[int(r["episode"])], a_ix[r["agent"]])
         for n in names:
             arrays[n][at] = float(r[n]) if r[n] not in ("", "nan") else np.nan
-    estimate = "Monte Carlo rollouts" if cfg.variance_estimate == "rollout" else "critics at start states"
-    return {"episode": np.asarray(episodes), "agents": agents, "estimate": estimate, **arrays}
+    rollouts = cfg.cvar or cfg.variance_estimate == "rollout"
+    estimate = "Monte Carlo rollouts" if rollouts else "critics at start states"
+    measure = f"CVaR_{cfg.cvar_alpha:g} hat" if cfg.cvar else "Lambda_hat(s0)"
+    return {"episode": np.asarray(episodes), "agents": agents, "estimate": estimate, "measure": measure, **arrays}
 
 
 def _band(ax, x, per_seed, label, color):
@@ -430,11 +434,11 @@ def plot_run(run_dir: Path) -> Path:
     cfg = read_run_config(run_dir)[0]
     if not (run_dir / METRICS).exists():
         raise UsageError(f"{run_dir} has no {METRICS} yet: it has not finished its first chunk")
-    name = Stage(cfg.algo, cfg.constraint if cfg.risk else None).name
+    name = Stage(cfg.algo, cfg.constraint if cfg.constrained else None).name
     title = (f"{run_dir}: {STAGE_STYLE[name][0]}, {TASKS[cfg.task].title} {cfg.adversaries},{cfg.good}, "
              f"training curves\nmean over {cfg.seeds} seeds, band: 95% bootstrap CI")
     return _plot_curves([(name, run_curves([run_dir]))], cfg.adversaries, cfg.good, cfg.episodes, title,
-                        run_dir / PLOTS / "learning.png", risk_rows=cfg.risk)
+                        run_dir / PLOTS / "learning.png", risk_rows=cfg.constrained)
 
 
 def _plot_curves(drawn: list[tuple[str, dict]], n: int, m: int, episodes: int, title: str, path: Path,
@@ -458,13 +462,13 @@ def _plot_curves(drawn: list[tuple[str, dict]], n: int, m: int, episodes: int, t
         if name == "maddpg" or not risk_rows:
             continue
         for i, agent in enumerate(curves["agents"]):
-            _band(axes[1, i], x, curves["variance_s0"][:, :, i], label, color)
+            _band(axes[1, i], x, curves["risk_s0"][:, :, i], label, color)
             _band(axes[2, i], x, curves["lambda"][:, :, i], label, color)
             delta = np.nanmean(curves["delta"][:, :, i])
             axes[1, i].axhline(delta, color="black", ls="--", lw=1.2, label="delta" if name == first_rc else None)
-            axes[1, i].set_title(f"{agent}: Lambda_hat(s0)\n(the multiplier's estimate; {curves['estimate']})",
+            axes[1, i].set_title(f"{agent}: {curves['measure']}\n(the multiplier's estimate; {curves['estimate']})",
                                  fontsize=10)
-            v = curves["variance_s0"][:, :, i]
+            v = curves["risk_s0"][:, :, i]
             if np.nanmin(v, initial=np.inf) > 0:  # early values are 100x delta
                 axes[1, i].set_yscale("log")
             else:  # a critics' estimate W - Q^2 can be negative

@@ -40,6 +40,7 @@ import numpy as np
 from riskmarl import __version__
 from riskmarl.algos import Config, RunState, Trainer
 from riskmarl.algos.maddpg import CRITICS
+from riskmarl.algos.replay import replay_map_slots
 from riskmarl.errors import CheckpointError, ConfigError, Interrupted, TrainingDiverged, UsageError
 from riskmarl.experiments import stop
 from riskmarl.atomic import TEMP_GLOB, remove_temp_files
@@ -53,7 +54,7 @@ PARAMS = "params.npz"
 METRICS = "metrics.csv"
 METRIC_COLUMNS = [
     "frame", "episode", "seed", "agent", "return_mean", "q_loss", "moment_loss", "penalised_loss",
-    "actor_loss", "q_mean", "lambda", "variance_s0", "delta",
+    "actor_loss", "q_mean", "lambda", "risk_s0", "delta",
 ]
 
 
@@ -101,10 +102,7 @@ def run_template(trainer: Trainer) -> tuple[RunState, Any]:
 def _replay_prefix(runs: RunState, n: int) -> RunState:
     """``runs`` with only the first ``n`` slots of every seed's replay buffer: the filled part,
     as a buffer fills from slot 0 and every seed has stored the same number of frames."""
-    cut = lambda x: x[:, :n]  # noqa: E731
-    replay = runs.replay
-    return dataclasses.replace(runs, replay=dataclasses.replace(
-        replay, states=jax.tree_util.tree_map(cut, replay.states), actions=cut(replay.actions)))
+    return dataclasses.replace(runs, replay=replay_map_slots(runs.replay, lambda x: x[:, :n]))
 
 
 def _save_checkpoint(out: Path, runs: RunState, frame: int) -> None:
@@ -123,8 +121,7 @@ def load_checkpoint(out: Path, trainer: Trainer) -> tuple[RunState, int]:
     (runs, frame), _ = load_pytree(path, template)
     empty = trainer.cfg.buffer_size - n  # never-written slots are zeros, as replay_init makes them
     grow = lambda x: np.concatenate([x, np.zeros((x.shape[0], empty) + x.shape[2:], x.dtype)], axis=1)  # noqa: E731
-    replay = dataclasses.replace(runs.replay, states=jax.tree_util.tree_map(grow, runs.replay.states),
-                                 actions=grow(runs.replay.actions))
+    replay = replay_map_slots(runs.replay, grow)
     return jax.tree_util.tree_map(jnp.asarray, dataclasses.replace(runs, replay=replay)), int(frame)
 
 
@@ -170,15 +167,15 @@ def _chunk_rows(cfg: Config, trainer: Trainer, out: dict, frame_end: int) -> lis
     rows = []
     names = trainer.env.agent_names
     lam_last = np.asarray(out["lambda"])[-1]
-    var_last = np.asarray(out["variance_s0"])[-1]  # estimated in an update only
+    risk_last = np.asarray(out["risk_s0"])[-1]  # estimated in an update only
     for s in range(cfg.seeds):
         for i, name in enumerate(names):
             rows.append([
                 frame_end, frame_end // trainer.T, cfg.seed + s, name, ret[s, i],
                 *(_cell(None if loss is None else loss[s, i]) for loss in losses),
                 _cell(over_updates("actor_loss")[s, i]), _cell(over_updates("q_mean")[s, i]),
-                lam_last[s, i] if cfg.risk else None, var_last[s, i] if cfg.risk and updated[-1] else None,
-                float(trainer.delta[i]) if cfg.risk else None,
+                lam_last[s, i] if cfg.constrained else None, risk_last[s, i] if cfg.constrained and updated[-1] else None,
+                float(trainer.delta[i]) if cfg.constrained else None,
             ])
     return rows
 
@@ -187,7 +184,7 @@ def _first_non_finite(out: dict) -> tuple[int, int] | None:
     """(round, seed) of the first NaN/inf in a loss, multiplier or estimate, else None."""
     bad = None
     for name in [f"{c}_loss" for c in CRITICS if f"{c}_loss" in out] + ["actor_loss", "q_mean", "lambda",
-                                                                          "variance_s0", "return_sum"]:
+                                                                          "risk_s0", "return_sum"]:
         x = np.asarray(out[name])
         nf = ~np.isfinite(x.reshape(x.shape[0], x.shape[1], -1)).all(-1)  # (rounds, seeds)
         if nf.any():

@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The Gaussian head's variance under a held multiplier (docs/results.md, "Continuous actions"):
+# 1v1 Keep-Away, mpe2 dynamics, --action-head gaussian; RC-MADDPG with the `step` term and the
+# multiplier held at each lambda (0 = the control), the same seeds, evaluated from the same
+# start states. Rerun after a stop: finished runs are skipped.
+#   bash scripts/gaussian_study.sh [SEEDS] [EPISODES] [OUT]
+# Needs the venv on PATH (`source .venv/bin/activate`).
+set -euo pipefail
+seeds=${1:-3}; episodes=${2:-4000}; out=${3:-runs/gaussian}
+cd "$(dirname "$0")/.."
+for lam in 0 30 100; do
+  run="$out/lambda$lam"
+  if [ ! -f "$run/params.npz" ]; then
+    rm -rf "$run"
+    riskmarl train --algo rc-maddpg --action-head gaussian --dynamics mpe2 --constraint actor \
+      --variance-critic direct --actor-variance step --multiplier fixed --lambda-init "$lam" \
+      --lambda-max "$(( lam > 100 ? lam : 100 ))" --delta 0 --seeds "$seeds" --episodes "$episodes" --out "$run"
+  fi
+  [ -f "$run/eval.json" ] || riskmarl evaluate "$run"
+done
+python - "$out" <<'PY'
+import json, pathlib, sys
+from riskmarl.experiments.report import ci_text, md_table
+rows = []
+for run in sorted(pathlib.Path(sys.argv[1]).glob("lambda*"), key=lambda p: float(p.name[6:])):
+    s = json.loads((run / "eval.json").read_text())
+    ci = lambda m, i: (s["mean_ci"][m]["agents"][i]["mean"], *s["mean_ci"][m]["agents"][i]["ci95"])
+    rows.append([run.name[6:]] + [ci_text(ci(m, i), d) for i in range(len(s["agents"]))
+                                  for m, d in (("vor", 4), ("return_mean", 2))])
+print(md_table(["lambda", "adversary vor", "adversary return", "good agent vor", "good agent return"], rows, 1))
+PY

@@ -1,0 +1,78 @@
+"""The Gaussian head (``--action-head gaussian``) end to end: it learns, its sampled actions
+carry its noise wherever the policy's randomness is the quantity (rollouts, vor, the
+variance terms), DDPG's targets and -Q term take its mean, and the variance term lowers the
+variance its noise causes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from riskmarl.algos import Config, Trainer, risk
+
+GAUSSIAN = dict(action_head="gaussian", dynamics="mpe2")
+STEP_TERM = dict(algo="rc-maddpg", constraint="actor", variance_critic="direct", actor_variance="step",
+                 multiplier="fixed", delta=(0.0,))
+
+
+def test_learns_to_beat_a_random_policy():
+    """1v1 mpe2, short: the good agent ends far closer to its goal than the untrained policy."""
+    cfg = Config(**GAUSSIAN, episodes=600, buffer_size=20000, batch_size=256, warmup=2500, train_every=25)
+    tr = Trainer(cfg)
+    runs = jax.vmap(tr.init)(jnp.arange(1))
+    _, _, out = jax.jit(tr.train_chunk, static_argnums=2)(runs, jnp.int32(0), tr.total_rounds)
+    ret = np.asarray(out["return_sum"])[:, 0, :] / np.maximum(np.asarray(out["episodes"])[:, 0], 1)[:, None]
+    before, after = ret[:100, 1].mean(), ret[-100:, 1].mean()  # 100 rounds = 100 episodes at train_every 25
+    assert before < -20, before
+    assert after > before + 10, (before, after)
+
+
+def test_sampled_actions_carry_the_noise_and_ddpg_takes_the_mean():
+    tr = Trainer(Config(**GAUSSIAN, exploration_std=0.1))
+    run = tr.init(0)
+    obs = tr.env.observations(tr.env.reset_state(jax.random.PRNGKey(1)))
+    keys = jax.random.split(jax.random.PRNGKey(2), 2000)
+    samples = jax.jit(jax.vmap(lambda k: tr.policy(run.actors, obs, k, "sample")[0]))(keys)
+    mean = tr.policy(run.actors, obs, keys[0], tr.ddpg_mode)[0]
+    np.testing.assert_allclose(samples.mean(0), mean, atol=0.01)  # an untrained mean is inside [0, 1]
+    np.testing.assert_allclose(samples.std(0), 0.1, rtol=0.1)
+    assert tr.ddpg_mode == "argmax" and Trainer(Config()).ddpg_mode == "sample"
+    # rollouts: the stochastic policy's vor > 0, the mean's exactly 0 (the environment has no noise)
+    vor = jax.jit(tr.rollout_start_state_variance, static_argnums=(2, 3, 4))
+    assert np.all(np.asarray(vor(run.actors, jax.random.PRNGKey(3), 64, 8, "sample")) > 0)
+    np.testing.assert_array_equal(np.asarray(vor(run.actors, jax.random.PRNGKey(3), 64, 8, "argmax")), 0.0)
+
+
+def test_the_step_term_lowers_the_variance_its_noise_causes():
+    """Actor steps alone on one replay batch with the critics held: with lambda = 100 the
+    variance of Q over the agent's own sampled actions (the ``step`` term) ends lower than where
+    lambda = 0 takes it, for every agent (a head whose samples were its mean would have no such
+    variance; at lambda = 0 it falls too, as the means move to where the clip cuts the noise)."""
+    cfg = Config(**GAUSSIAN, **STEP_TERM, lambda_max=100.0, exploration_std=0.3, batch_size=128, warmup=200,
+                 buffer_size=1000, variance_samples=8)
+    tr = Trainer(cfg)
+    run = tr.init(0)
+    collect = jax.jit(tr.collect)
+    run, _ = collect(collect(collect(run)[0])[0])
+    batch = tr.sample_batch(run, jax.random.PRNGKey(4))
+
+    def step_variance(actors):  # (A,)
+        own = jax.vmap(lambda k: tr.heads(tr.actor_outputs(actors, batch.obs), k, "sample"))(
+            jax.random.split(jax.random.PRNGKey(5), 64))
+        q = jax.vmap(lambda a: tr.own_action_values(run.critics.q, batch.x, batch.actions, a))(own)
+        return risk.action_variance(q).mean(-1)
+
+    @jax.jit
+    def after(lam):
+        start = dataclasses.replace(run, lam=jnp.full_like(run.lam, lam))
+        end, _ = jax.lax.scan(lambda r, k: (tr.actor_step(r, batch, k)[0], None), start,
+                              jax.random.split(jax.random.PRNGKey(6), 50))
+        return step_variance(end.actors)
+
+    start = np.asarray(step_variance(run.actors))
+    free, penalised = np.asarray(after(0.0)), np.asarray(after(100.0))
+    assert np.all(start > 0)
+    assert np.all(penalised < 0.9 * free), (start, free, penalised)
