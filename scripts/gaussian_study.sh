@@ -3,12 +3,13 @@
 # 1v1 Keep-Away, mpe2 dynamics, --action-head gaussian; RC-MADDPG with the `step` term and the
 # multiplier held at each lambda (0 = the control), the same seeds, evaluated from the same
 # start states. Rerun after a stop: finished runs are skipped.
-#   bash scripts/gaussian_study.sh [SEEDS] [EPISODES] [OUT]
+#   bash scripts/gaussian_study.sh [SEEDS] [EPISODES] [OUT] [LAMBDA ...]   (default lambdas 0 30 100)
 # Needs the venv on PATH (`source .venv/bin/activate`).
 set -euo pipefail
-seeds=${1:-3}; episodes=${2:-4000}; out=${3:-runs/gaussian}
+seeds=${1:-3}; episodes=${2:-4000}; out=${3:-runs/gaussian}; shift $(( $# < 3 ? $# : 3 ))
+lambdas=("${@:-0 30 100}"); lambdas=(${lambdas[@]})
 cd "$(dirname "$0")/.."
-for lam in 0 30 100; do
+for lam in "${lambdas[@]}"; do
   run="$out/lambda$lam"
   if [ ! -f "$run/params.npz" ]; then
     rm -rf "$run"

@@ -27,7 +27,7 @@ def _within(summary: dict, i: int) -> str:
 
 
 def table(out: pathlib.Path) -> str:
-    scenario = next((out / "vor").glob("*v*"))
+    scenario = next(p for p in (out / "vor").glob("[0-9]*v[0-9]*") if p.is_dir())
     runs = [("MADDPG", read_summary(scenario / "maddpg")),
             ("RC-MADDPG, vor <= delta", read_summary(next(scenario.glob("rc-maddpg-*")))),
             ("RC-MADDPG, cvar_total >= delta", read_summary(out / "cvar"))]

@@ -125,7 +125,7 @@ def test_trainer_learns_nu_and_the_cvar_of_its_own_policies():
     cfg = Config(algo="rc-maddpg", risk="cvar", delta=(0.0,), hidden=16, buffer_size=100, warmup=100,
                  rollout_states=16, rollout_samples=8, lr_nu=0.05)
     tr = Trainer(cfg)
-    run = tr.init(0)
+    run = jax.jit(tr.init)(0)
 
     def body(run, _):
         key, k = jax.random.split(run.key)
@@ -149,8 +149,9 @@ def test_checkpoint_keeps_the_returns_so_far(tmp_path):
 
     cfg = Config(algo="rc-maddpg", risk="cvar", delta=(-3.0,), hidden=16, buffer_size=500, warmup=100, seeds=2)
     tr = Trainer(cfg)
-    collect = jax.jit(jax.vmap(tr.collect))
-    runs = jax.vmap(tr.init)(jnp.arange(2))
+    collect = jax.jit(jax.vmap(tr.collect), compiler_options={"xla_backend_optimization_level": 0,
+                                                              "xla_cpu_use_fusion_emitters": False})
+    runs = jax.jit(jax.vmap(tr.init))(jnp.arange(2))
     for _ in range(2):
         runs, _ = collect(runs)
     _save_checkpoint(tmp_path, runs, 200)

@@ -6,6 +6,7 @@ variance its noise causes."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +15,8 @@ import numpy as np
 from riskmarl.algos import Config, Trainer, risk
 
 GAUSSIAN = dict(action_head="gaussian", dynamics="mpe2")
+# XLA's cheapest compile, where a test's programs cost far more to compile than to run
+FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
 STEP_TERM = dict(algo="rc-maddpg", constraint="actor", variance_critic="direct", actor_variance="step",
                  multiplier="fixed", delta=(0.0,))
 
@@ -32,7 +35,7 @@ def test_learns_to_beat_a_random_policy():
 
 def test_sampled_actions_carry_the_noise_and_ddpg_takes_the_mean():
     tr = Trainer(Config(**GAUSSIAN, exploration_std=0.1))
-    run = tr.init(0)
+    run = jax.jit(tr.init)(0)
     obs = tr.env.observations(tr.env.reset_state(jax.random.PRNGKey(1)))
     keys = jax.random.split(jax.random.PRNGKey(2), 2000)
     samples = jax.jit(jax.vmap(lambda k: tr.policy(run.actors, obs, k, "sample")[0]))(keys)
@@ -54,8 +57,8 @@ def test_the_step_term_lowers_the_variance_its_noise_causes():
     cfg = Config(**GAUSSIAN, **STEP_TERM, lambda_max=100.0, exploration_std=0.3, batch_size=128, warmup=200,
                  buffer_size=1000, variance_samples=8)
     tr = Trainer(cfg)
-    run = tr.init(0)
-    collect = jax.jit(tr.collect)
+    run = jax.jit(tr.init)(0)
+    collect = jax.jit(tr.collect, compiler_options=FAST_COMPILE)
     run, _ = collect(collect(collect(run)[0])[0])
     batch = tr.sample_batch(run, jax.random.PRNGKey(4))
 
@@ -65,7 +68,7 @@ def test_the_step_term_lowers_the_variance_its_noise_causes():
         q = jax.vmap(lambda a: tr.own_action_values(run.critics.q, batch.x, batch.actions, a))(own)
         return risk.action_variance(q).mean(-1)
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options=FAST_COMPILE)
     def after(lam):
         start = dataclasses.replace(run, lam=jnp.full_like(run.lam, lam))
         end, _ = jax.lax.scan(lambda r, k: (tr.actor_step(r, batch, k)[0], None), start,
