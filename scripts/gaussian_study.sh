@@ -4,17 +4,20 @@
 # multiplier held at each lambda (0 = the control), the same seeds, evaluated from the same
 # start states. Rerun after a stop: finished runs are skipped.
 #   bash scripts/gaussian_study.sh [SEEDS] [EPISODES] [OUT] [LAMBDA ...]   (default lambdas 0 30 100)
+#   MODE=target bash scripts/gaussian_study.sh 3 4000 runs/gaussian-target 0 30 300
+# MODE=target penalises the actor's critic target instead (--constraint target, direct critic).
 # Needs the venv on PATH (`source .venv/bin/activate`).
 set -euo pipefail
 seeds=${1:-3}; episodes=${2:-4000}; out=${3:-runs/gaussian}; shift $(( $# < 3 ? $# : 3 ))
 lambdas=("${@:-0 30 100}"); lambdas=(${lambdas[@]})
 cd "$(dirname "$0")/.."
+if [ "${MODE:-step}" = target ]; then term=(--constraint target); else term=(--constraint actor --actor-variance step); fi
 for lam in "${lambdas[@]}"; do
   run="$out/lambda$lam"
   if [ ! -f "$run/params.npz" ]; then
     rm -rf "$run"
-    riskmarl train --algo rc-maddpg --action-head gaussian --dynamics mpe2 --constraint actor \
-      --variance-critic direct --actor-variance step --multiplier fixed --lambda-init "$lam" \
+    riskmarl train --algo rc-maddpg --action-head gaussian --dynamics mpe2 "${term[@]}" \
+      --variance-critic direct --multiplier fixed --lambda-init "$lam" \
       --lambda-max "$(( lam > 100 ? lam : 100 ))" --delta 0 --seeds "$seeds" --episodes "$episodes" --out "$run"
   fi
   [ -f "$run/eval.json" ] || riskmarl evaluate "$run"
