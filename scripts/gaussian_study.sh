@@ -24,12 +24,11 @@ for lam in "${lambdas[@]}"; do
 done
 python - "$out" <<'PY'
 import json, pathlib, sys
-from riskmarl.experiments.report import ci_text, md_table
+from riskmarl.experiments.report import agent_ci, ci_text, md_table
 rows = []
 for run in sorted(pathlib.Path(sys.argv[1]).glob("lambda*"), key=lambda p: float(p.name[6:])):
     s = json.loads((run / "eval.json").read_text())
-    ci = lambda m, i: (s["mean_ci"][m]["agents"][i]["mean"], *s["mean_ci"][m]["agents"][i]["ci95"])
-    rows.append([run.name[6:]] + [ci_text(ci(m, i), d) for i in range(len(s["agents"]))
+    rows.append([run.name[6:]] + [ci_text(agent_ci(s, m, i), d) for i in range(len(s["agents"]))
                                   for m, d in (("vor", 4), ("return_mean", 2))])
 print(md_table(["lambda", "adversary vor", "adversary return", "good agent vor", "good agent return"], rows, 1))
 PY

@@ -11,12 +11,7 @@ import pathlib
 
 import numpy as np
 
-from riskmarl.experiments.report import ci_text, md_table, read_summary
-
-
-def _ci(summary: dict, metric: str, i: int):
-    m = summary["mean_ci"][metric]["agents"][i]
-    return (m["mean"], *m["ci95"])
+from riskmarl.experiments.report import agent_ci, ci_text, md_table, read_summary
 
 
 def _within(summary: dict, i: int) -> str:
@@ -38,8 +33,8 @@ def table(out: pathlib.Path) -> str:
             continue
         for i, agent in enumerate(s["agents"]):
             bound = "" if "delta" not in s else f"{s['delta'][i]:.4f}"
-            rows.append([name, agent, ci_text(_ci(s, "vor", i), 4), ci_text(_ci(s, "cvar_total", i), 3), bound,
-                         "" if "delta" not in s else _within(s, i), ci_text(_ci(s, "return_mean", i), 2),
+            rows.append([name, agent, ci_text(agent_ci(s, "vor", i), 4), ci_text(agent_ci(s, "cvar_total", i), 3),
+                         bound, "" if "delta" not in s else _within(s, i), ci_text(agent_ci(s, "return_mean", i), 2),
                          str(len(s["seeds"]))])
     header = ["run", "agent", "vor", "cvar_total", "delta", "seeds within delta (95%)", "return", "seeds"]
     return md_table(header, rows)

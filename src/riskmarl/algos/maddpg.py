@@ -362,7 +362,8 @@ class Trainer:
             _, new_state, rewards, done, _ = self.env.step_to(fresh_t, state, actions)
             ep_ret = ep_ret + rewards
             finished = jnp.where(done, ep_ret, 0.0)
-            so_far_next = None if so_far is None else jnp.where(done, 0.0, so_far + self.cfg.gamma**state.t * rewards)
+            so_far_next = None if so_far is None else jnp.where(
+                done, 0.0, risk.return_so_far(so_far, rewards, state.t, self.cfg.gamma))
             # the frame's output is the state after it, not before: a scan that outputs its
             # carry's old value copies the whole carry every frame
             return (new_state, jnp.where(done, 0.0, ep_ret), so_far_next), (new_state, actions, finished, done, so_far)
@@ -423,7 +424,7 @@ class Trainer:
             else:
                 targets["moment"] = risk.second_moment_target(batch.r, q_next, m_next, c.gamma, batch.mask)
         if c.cvar:
-            so_far_next = batch.so_far + c.gamma**batch.t * batch.r
+            so_far_next = risk.return_so_far(batch.so_far, batch.r, batch.t, c.gamma)
             x_pen_next = self.penalised_input(x_next, run.nu, so_far_next, batch.t_next)
             q_pen_next = self.critics_apply(run.critics_target.penalised, x_pen_next)
             s_next = risk.shortfall_state(run.nu[:, None], so_far_next, batch.t_next, c.gamma)
@@ -466,7 +467,7 @@ class Trainer:
             x = self.critic_input(batch.obs, others, batch.t)
         else:
             others, x = batch.actions, batch.x
-        x = self.penalised_input(x, run.nu, batch.so_far, batch.t) if self.penalised else x
+        x = self.penalised_input(x, run.nu, batch.so_far, batch.t)
         scored = [critics.penalised if self.penalised else critics.q] + ([critics.moment] if self.actor_uses_moment else [])
         own_keys = prng.split(prng.fold_in(key, 1), self.own_samples)
 

@@ -105,6 +105,12 @@ def var_step(nu, returns, alpha, step):
     return nu + step * (1.0 - jnp.mean(returns < nu, axis=0) / alpha)
 
 
+def return_so_far(so_far, r, t, gamma):
+    """sum_{k<=t} gamma^k r_k from sum_{k<t} gamma^k r_k and the reward r_t of step t: the
+    discounted return of the episode so far, which the augmented state needs."""
+    return so_far + gamma**t * r
+
+
 def shortfall_state(nu, so_far, t, gamma):
     """Chow et al. 2018's augmented state s_t = (nu - sum_{k<t} gamma^k r_k) / gamma^t: what the
     return to go must still reach for the whole return to reach nu, in its own units."""

@@ -94,6 +94,15 @@ def _floats(*values):
     return tuple(float("nan") if v is None else float(v) for v in values)
 
 
+def agent_ci(summary: dict | None, metric: str, i: int):
+    """(mean, lo, hi) over seeds of agent i's ``metric`` (eval.json's bootstrap CI), or None
+    where the stage is missing."""
+    if summary is None:
+        return None
+    e = summary["mean_ci"][metric]["agents"][i]
+    return _floats(e["mean"], *e["ci95"])
+
+
 def _satisfied(summary: dict | None):
     """(fraction of seeds where every good agent has vor <= delta, the same over all agents,
     every good agent's mean vor <= its delta, the fraction of seeds where every good agent's
@@ -113,21 +122,16 @@ def per_agent(uncon: dict | None, con: dict | None, delta, seeds: int, ctrl: dic
     too; Table 1 shows only the good agents)."""
     if uncon is None:
         return []
-
-    def ci(summary, metric, i):
-        if summary is None:
-            return None
-        return _floats(*bootstrap_ci(np.asarray(summary["per_seed"][metric], np.float64)[:, i]))
-
     rows = []
     for i, agent in enumerate(uncon["agents"]):
         sat = None if con is None or "satisfied" not in con else np.asarray(con["satisfied"], bool)[:, i]
         sure = None if sat is None or "satisfied_95" not in con else np.asarray(con["satisfied_95"], bool)[:, i]
         rows.append({
             "agent": agent, "delta": None if delta is None else float(delta[i]),
-            "uncon_vor": ci(uncon, "vor", i), "con_vor": ci(con, "vor", i), "ctrl_vor": ci(ctrl, "vor", i),
-            "uncon_return": ci(uncon, "return_mean", i), "con_return": ci(con, "return_mean", i),
-            "ctrl_return": ci(ctrl, "return_mean", i),
+            "uncon_vor": agent_ci(uncon, "vor", i), "con_vor": agent_ci(con, "vor", i),
+            "ctrl_vor": agent_ci(ctrl, "vor", i),
+            "uncon_return": agent_ci(uncon, "return_mean", i), "con_return": agent_ci(con, "return_mean", i),
+            "ctrl_return": agent_ci(ctrl, "return_mean", i),
             "satisfied": None if sat is None else f"{int(sat.sum())}/{seeds}",
             "satisfied_95": None if sure is None else f"{int(sure.sum())}/{seeds}",
         })
