@@ -1,9 +1,16 @@
 import os
 import pathlib
 
+import jax
 import pytest
 
 DATA = pathlib.Path(__file__).resolve().parent / "data"
+
+# The suite's programs are small and run briefly, so XLA's optimisation passes cost more than
+# they save (a quarter of the suite's CPU time); results agree to rounding. For this process
+# and the commands the tests start.
+os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] = "1"
+jax.config.update("jax_disable_most_optimizations", True)  # should a plugin have imported jax first
 
 
 def fixture_dir(task: str = "keepaway") -> pathlib.Path:

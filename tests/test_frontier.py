@@ -8,6 +8,7 @@ import pytest
 
 from riskmarl.cli import main
 from riskmarl.experiments.frontier import verdicts
+from riskmarl.experiments.report import REACHABILITY_JSON, frontier_text, own_frontier_verdicts
 
 FRONTIER = ["frontier", "--preset", "tiny", "--lambdas", "30", "--quiet"]
 pytestmark = pytest.mark.xdist_group("frontier")  # one worker: the module's tests share one frontier
@@ -15,15 +16,9 @@ pytestmark = pytest.mark.xdist_group("frontier")  # one worker: the module's tes
 
 @pytest.fixture(scope="module")
 def made(tmp_path_factory):
-    """One tiny frontier, compiled with XLA's expensive optimisations off (as test_reproduce's runs)."""
-    import jax
-
+    """One tiny frontier (compiled with XLA's expensive optimisations off, as every test's: conftest)."""
     out = tmp_path_factory.mktemp("frontier") / "f"
-    jax.config.update("jax_disable_most_optimizations", True)
-    try:
-        assert main([*FRONTIER, "--out", str(out)]) == 0
-    finally:
-        jax.config.update("jax_disable_most_optimizations", False)
+    assert main([*FRONTIER, "--out", str(out)]) == 0
     return out
 
 
@@ -41,7 +36,10 @@ def test_each_lambda_is_held_and_reported(made):
     for p in points:
         assert p["delta"] == delta[0 if p["agent"] == "adversary_0" else 1]
         assert p["vor"][1] <= p["vor"][0] <= p["vor"][2] and p["return"][1] <= p["return"][0] <= p["return"][2]
-    assert data["verdicts"] == verdicts(points) and len(data["verdicts"]) == 2
+    for p in points:  # one good agent: its return is the good team's
+        mine = next(q for q in points if q["agent"] == "agent_0" and q["lambda"] == p["lambda"])
+        assert p["good_team_return"] == mine["return"]
+    assert data["verdicts"] == verdicts(points, {"1v1": (11.036 - 9.293) / 9.293}) and len(data["verdicts"]) == 2
     for v in data["verdicts"]:
         held = [p for p in points if p["agent"] == v["agent"] and p["lambda"] is not None]
         assert v["lowest_vor"] == min(p["vor"][0] for p in held)
@@ -61,9 +59,74 @@ def test_report_rebuilds_it_and_bad_lambdas_exit_2(made, tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
+def _points(rows, delta=0.1):
+    return [{"scenario": "1v1", "mode": "actor", "agent": "a", "lambda": lam, "delta": delta, "vor": [v, v, v],
+             "return": [r, r, r], "good_team_return": [g, g, g], "seeds": 3} for lam, v, r, g in rows]
+
+
 def test_verdict_says_unreachable_when_no_point_is_under_delta():
-    pts = [{"scenario": "1v1", "mode": "actor", "agent": "a", "lambda": lam, "delta": 0.1, "vor": [v, v, v],
-            "return": [r, r, r], "seeds": 3} for lam, v, r in ((None, 0.2, -1.0), (1.0, 0.15, -2.0), (10.0, 0.12, -4.0))]
-    (v,) = verdicts(pts)
+    (v,) = verdicts(_points([(None, 0.2, -1.0, -8.0), (1.0, 0.15, -2.0, -8.0), (10.0, 0.12, -4.0, -9.0)]),
+                    {"1v1": 0.188})
     assert (v["lowest_vor"], v["at_lambda"], v["reachable"]) == (0.12, 10.0, False)
     assert np.isclose(v["return_cost"], 3.0)
+    assert v["cheapest_under_delta"] is None and v["within_paper_cost"] is False
+
+
+def test_the_least_good_team_cost_under_delta_against_the_papers():
+    """Of the points under delta the one that costs the good team least, not the lowest vor."""
+    rows = [(None, 0.2, -1.0, -10.0), (3.0, 0.15, -1.0, -10.5), (10.0, 0.09, -2.0, -11.0), (30.0, 0.01, -9.0, -20.0)]
+    (v,) = verdicts(_points(rows), {"1v1": 0.188})
+    assert v["at_lambda"] == 30.0 and v["cheapest_under_delta"]["lambda"] == 10.0
+    assert np.isclose(v["cheapest_under_delta"]["good_team_cost"], 0.1) and v["within_paper_cost"] is True
+    (v,) = verdicts(_points(rows), {"1v1": 0.05})
+    assert v["within_paper_cost"] is False
+    (v,) = verdicts(_points(rows))  # no paper row (another task): no verdict against it
+    assert v["paper_cost"] is None and v["within_paper_cost"] is None
+
+
+def test_a_frontier_attached_to_a_reproduction_says_per_agent_whether_its_bound_is_reachable(made, tmp_path, capsys):
+    """riskmarl report OUT --frontier F records F's verdicts in OUT; each agent takes the verdict
+    of its own team's frontier over one held for every agent. Bad frontiers exit 2, writing nothing."""
+    from riskmarl.experiments.frontier import attach_frontiers
+
+    repro = tmp_path / "repro"  # a reproduction's protocol.json: the frontier's settings without the frontier
+    repro.mkdir()
+    record = json.loads((made / "protocol.json").read_text())
+    record["settings"]["frontier"] = []
+    (repro / "protocol.json").write_text(json.dumps(record))
+    good = tmp_path / "good"  # the same frontier, as if held for the good team alone
+    good.mkdir()
+    for name in ("frontier.json", "1v1"):
+        (good / name).symlink_to(made / name)
+    record["settings"] |= {"frontier": [30.0], "held_for": "good"}
+    (good / "protocol.json").write_text(json.dumps(record))
+
+    attach_frontiers(repro, [made, good])
+    attach_frontiers(repro, [good])  # again: replaces its record
+    frontiers = json.loads((repro / REACHABILITY_JSON).read_text())["frontiers"]
+    assert [f["held_for"] for f in frontiers] == ["all", "good"]
+    found = own_frontier_verdicts(repro, (1, 1), "target")
+    assert (found["adversary_0"]["held_for"], found["agent_0"]["held_for"]) == ("all", "good")
+    want = {v["agent"]: v for v in json.loads((made / "frontier.json").read_text())["verdicts"]}
+    for agent, v in found.items():
+        assert v["lowest_vor"] == want[agent]["lowest_vor"] and v["delta"] == want[agent]["delta"]
+        text = frontier_text(v)
+        assert text.startswith("reached at lambda 30" if v["reachable"] else "out of reach: lowest"), text
+    assert own_frontier_verdicts(repro, (1, 1), "actor") == {}  # another mode's frontier says nothing
+
+    before = (repro / REACHABILITY_JSON).read_text()
+    for bad, message in ((tmp_path / "nothing", "not a frontier"), (repro, "not a frontier")):
+        assert main(["report", str(repro), "--frontier", str(bad)]) == 2
+        assert message in capsys.readouterr().err
+    assert main(["report", str(made), "--frontier", str(good)]) == 2
+    assert "attaches frontiers to a reproduction" in capsys.readouterr().err
+    assert (repro / REACHABILITY_JSON).read_text() == before
+
+
+def test_frontier_text_names_the_cost_against_the_papers():
+    v = {"held_for": "good", "lowest_vor": 0.002, "delta": 0.004, "paper_cost": 0.188,
+         "cheapest_under_delta": {"lambda": 30.0, "vor": 0.003, "good_team_cost": 0.5}}
+    assert frontier_text(v) == "reached at lambda 30, good-team cost 50.0%, paper 18.8% (good held)"
+    v |= {"cheapest_under_delta": None, "lowest_vor": 0.009}
+    assert frontier_text(v) == "out of reach: lowest 0.0090 > delta 0.0040 (good held)"
+    assert frontier_text(None) == "n/a"

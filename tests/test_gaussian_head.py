@@ -26,7 +26,8 @@ def test_learns_to_beat_a_random_policy():
     cfg = Config(**GAUSSIAN, episodes=600, buffer_size=20000, batch_size=256, warmup=2500, train_every=25)
     tr = Trainer(cfg)
     runs = jax.vmap(tr.init)(jnp.arange(1))
-    _, _, out = jax.jit(tr.train_chunk, static_argnums=2)(runs, jnp.int32(0), tr.total_rounds)
+    _, _, out = jax.jit(tr.train_chunk, static_argnums=2, compiler_options=FAST_COMPILE)(runs, jnp.int32(0),
+                                                                                        tr.total_rounds)
     ret = np.asarray(out["return_sum"])[:, 0, :] / np.maximum(np.asarray(out["episodes"])[:, 0], 1)[:, None]
     before, after = ret[:100, 1].mean(), ret[-100:, 1].mean()  # 100 rounds = 100 episodes at train_every 25
     assert before < -20, before
@@ -38,13 +39,14 @@ def test_sampled_actions_carry_the_noise_and_ddpg_takes_the_mean():
     run = jax.jit(tr.init)(0)
     obs = tr.env.observations(tr.env.reset_state(jax.random.PRNGKey(1)))
     keys = jax.random.split(jax.random.PRNGKey(2), 2000)
-    samples = jax.jit(jax.vmap(lambda k: tr.policy(run.actors, obs, k, "sample")[0]))(keys)
+    samples = jax.jit(jax.vmap(lambda k: tr.policy(run.actors, obs, k, "sample")[0]),
+                      compiler_options=FAST_COMPILE)(keys)
     mean = tr.policy(run.actors, obs, keys[0], tr.ddpg_mode)[0]
     np.testing.assert_allclose(samples.mean(0), mean, atol=0.01)  # an untrained mean is inside [0, 1]
     np.testing.assert_allclose(samples.std(0), 0.1, rtol=0.1)
     assert tr.ddpg_mode == "argmax" and Trainer(Config()).ddpg_mode == "sample"
     # rollouts: the stochastic policy's vor > 0, the mean's exactly 0 (the environment has no noise)
-    vor = jax.jit(tr.rollout_start_state_variance, static_argnums=(2, 3, 4))
+    vor = jax.jit(tr.rollout_start_state_variance, static_argnums=(2, 3, 4), compiler_options=FAST_COMPILE)
     assert np.all(np.asarray(vor(run.actors, jax.random.PRNGKey(3), 64, 8, "sample")) > 0)
     np.testing.assert_array_equal(np.asarray(vor(run.actors, jax.random.PRNGKey(3), 64, 8, "argmax")), 0.0)
 

@@ -23,7 +23,7 @@ import pytest
 from riskmarl.cli import main
 from riskmarl.experiments.evaluate import read_eval
 from riskmarl.experiments.files import read_meta
-from riskmarl.experiments.protocol import stages
+from riskmarl.experiments.protocol import Stage, stages
 from riskmarl.experiments.reproduce import plan_jobs, resolve, seed_bytes, split_seeds, stage_config, stage_jobs
 from riskmarl.errors import UsageError
 
@@ -206,7 +206,7 @@ def test_control_and_first_seed():
     demo = resolve("demo", {"seed": 100})
     assert [st.name for st in stages(demo)] == ["maddpg", "rc-maddpg-actor", "rc-maddpg-actor-lambda0"]
     rc, ctrl = (stage_config(demo, (1, 1), st, (0.1,)) for st in stages(demo)[1:])
-    assert (ctrl.multiplier, ctrl.lambda_init) == ("fixed", 0.0) and rc.multiplier == "normalised"
+    assert (ctrl.multiplier, ctrl.lambda_init) == ("fixed", (0.0,)) and rc.multiplier == "normalised"
     assert dataclasses.replace(ctrl, multiplier=rc.multiplier, lambda_init=rc.lambda_init) == rc
     assert rc.seed == ctrl.seed == stage_config(demo, (1, 1), stages(demo)[0]).seed == 100
     record = {"jobs": {"1v1/rc-maddpg-actor-lambda0": [[0, 1], [2, 2]]}}
@@ -218,12 +218,38 @@ def test_control_and_first_seed():
         resolve("demo", {"seed": -1})
 
 
+def test_the_learned_multipliers_start_per_team():
+    """The demo starts the adversaries' multipliers at 30 and the good agents' at 0, for any
+    count; held stages (the control, a frontier's points) hold their own values."""
+    demo = resolve("demo", {"scenarios": ("2,1",)})
+    rc, ctrl = (stage_config(demo, (2, 1), st, (0.1,)) for st in stages(demo)[1:])
+    assert rc.lambda_init == (30.0, 30.0, 0.0) and ctrl.lambda_init == (0.0,)
+    assert stage_config(resolve("paper", {}), (1, 2), Stage("rc-maddpg", "actor"), (0.1,)).lambda_init == (0.0,)
+    same = resolve("demo", {"lambda_init": (5.0, 5.0)})
+    assert stage_config(same, (1, 1), stages(same)[1], (0.1,)).lambda_init == (5.0,)
+    for bad in ((-1.0, 0.0), (0.0, 1e9)):
+        with pytest.raises(UsageError, match="--lambda-init needs 2 values in"):
+            resolve("demo", {"lambda_init": bad})
+
+
+def test_a_frontier_held_for_one_team_holds_the_others_at_0():
+    p = resolve("demo", {"frontier": (30.0,), "held_for": "good", "control": False})
+    (point,) = [st for st in stages(p) if st.held is not None]
+    cfg = stage_config(p, (2, 1), point, (0.1,))
+    assert (cfg.multiplier, cfg.lambda_init) == ("fixed", (0.0, 0.0, 30.0))
+    assert list(cfg.lambda_inits()) == [0.0, 0.0, 30.0]
+    adv = stage_config(resolve("demo", {"frontier": (30.0,), "held_for": "adversaries"}), (1, 2), point, (0.1,))
+    assert adv.lambda_init == (30.0, 0.0, 0.0)
+    with pytest.raises(UsageError, match="--held-for must be all, adversaries or good"):
+        resolve("demo", {"frontier": (30.0,), "held_for": "both"})
+
+
 def test_a_protocol_json_from_before_seed_control_and_frontier_keeps_its_meaning():
     from riskmarl.experiments.protocol import Protocol
 
-    p = resolve("demo", {"control": False})
+    p = resolve("demo", {"control": False, "lambda_init": (0.0, 0.0)})
     old = p.to_json()
-    for k in ("seed", "control", "frontier"):
+    for k in ("seed", "control", "frontier", "held_for", "lambda_init"):
         del old[k]
     assert Protocol.from_json(old) == p
 

@@ -640,7 +640,7 @@ def test_trainer_gradient_multiplier(gradient_runs, name):
     lam, v = out["lambda"], out["risk_s0"]  # (updates, seeds, A)
     _check_multiplier_basics(c, lam, v)
     # every step is Algorithm 1 line 12 on the estimate the trainer reported
-    prev = np.full((c.seeds, c.n_agents), c.lambda_init, np.float32)
+    prev = np.broadcast_to(np.float32(c.lambda_inits()), (c.seeds, c.n_agents))
     delta = np.float32(c.deltas())
     smoothed = v[0]
     for k in range(len(lam)):
@@ -660,12 +660,14 @@ def test_trainer_gradient_multiplier(gradient_runs, name):
 
 
 def test_trainer_fixed_multiplier_with_variance_to_go_critic():
-    """``multiplier="fixed"`` holds lambda at lambda_init (a frontier point) while the to-go
-    critic learns; the actor's loss then carries lambda times the variance."""
+    """``multiplier="fixed"`` holds each agent's lambda at its lambda_init (a frontier point, here
+    one per agent) while the to-go critic learns; the actor's loss then carries lambda times the
+    variance."""
     cfg = Config(**TINY, constraint="actor", actor_variance="state", variance_critic="to-go", multiplier="fixed",
-                 lambda_init=0.5, delta=DELTA)
+                 lambda_init=(0.0, 0.5), delta=DELTA)
     tr, runs, out = _train(cfg)
-    assert np.all(out["lambda"] == np.float32(0.5)) and np.all(np.asarray(runs.lam) == np.float32(0.5))
+    held = np.asarray([0.0, 0.5], np.float32)
+    assert np.all(out["lambda"] == held) and np.all(np.asarray(runs.lam) == held)
     assert np.all(np.isfinite(out["moment_loss"])) and np.all(out["moment_loss"] > 0)
     assert np.all(np.isfinite(out["risk_s0"])) and np.any(out["risk_s0"] != 0)
 
@@ -735,8 +737,9 @@ def test_trainer_pid_multiplier():
         (dict(algo="maddpg", delta=(1.0,)), "--delta is only used with --algo rc-maddpg"),
         (dict(algo="rc-maddpg", delta=(1.0,), lambda_max=0.0), "--lambda-max must be > 0"),
         (dict(algo="rc-maddpg", delta=(1.0,), lambda_max=-1.0), "--lambda-max must be > 0"),
-        (dict(algo="rc-maddpg", delta=(1.0,), lambda_max=1.0, lambda_init=2.0), "--lambda-init must be in"),
-        (dict(algo="rc-maddpg", delta=(1.0,), lambda_init=-0.1), "--lambda-init must be in"),
+        (dict(algo="rc-maddpg", delta=(1.0,), lambda_max=1.0, lambda_init=(2.0,)), "--lambda-init must be in"),
+        (dict(algo="rc-maddpg", delta=(1.0,), lambda_init=(-0.1,)), "--lambda-init must be in"),
+        (dict(algo="rc-maddpg", delta=(1.0,), lambda_init=(1.0, 2.0, 3.0)), "--lambda-init needs 1 value or 2"),
         (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=0.0), r"--pid-ema must be in \(0, 1\]"),
         (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=1.5), r"--pid-ema must be in \(0, 1\]"),
         (dict(algo="rc-maddpg", delta=(1.0,), lr_lambda=0.0), "--lr-lambda must be > 0"),
@@ -773,7 +776,7 @@ def test_config_validate_rejects(kwargs, message):
         dict(algo="rc-maddpg", delta=(0.0,)),
         dict(algo="rc-maddpg", delta=(1.0, 2.0)),
         dict(algo="rc-maddpg", adversaries=2, good=1, delta=(1.0, 2.0, 3.0)),
-        dict(algo="rc-maddpg", delta=(1.0,), lambda_init=1.0, lambda_max=1.0, pid_ema=1.0),
+        dict(algo="rc-maddpg", delta=(1.0,), lambda_init=(1.0,), lambda_max=1.0, pid_ema=1.0),
     ],
 )
 def test_config_validate_accepts(kwargs):

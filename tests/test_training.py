@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from riskmarl.experiments.files import read_meta, write_json
-from riskmarl.experiments.run import config_to_dict
+from riskmarl.experiments.run import config_from_dict, config_to_dict
 from riskmarl.cli import main
 from riskmarl.algos import Config, Trainer
 from riskmarl.options import TrainConfig
@@ -319,6 +319,14 @@ def test_a_bug_keeps_its_traceback(tmp_path, monkeypatch):
     monkeypatch.setattr(run, "train", broken)
     with pytest.raises(ValueError, match="a bug"):
         main(["train", "--out", str(tmp_path / "x"), "--quiet"])
+
+
+def test_a_config_json_round_trips_and_an_older_lambda_init_reads_for_every_agent():
+    cfg = Config(algo="rc-maddpg", delta=(0.1, 0.2), lambda_init=(0.0, 30.0))
+    assert config_from_dict(config_to_dict(cfg)) == cfg
+    old = config_to_dict(cfg) | {"lambda_init": 2.5}  # written before it could be one per agent
+    assert config_from_dict(old).lambda_init == (2.5,)
+    assert list(config_from_dict(old).lambda_inits()) == [2.5, 2.5]
 
 
 def test_unknown_option_exits_2(tmp_path):

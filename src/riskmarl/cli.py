@@ -254,6 +254,7 @@ def reproduce(
     multiplier: Override[Literal["gradient", "normalised", "pid", "fixed"]] = None,
     lr_lambda: Override[float] = None,
     variance_ema: Override[float] = None,
+    lambda_init: Override[tuple[float, float]] = None,
     buffer_size: Override[int] = None,
     warmup: Override[int] = None,
     batch_size: Override[int] = None,
@@ -273,7 +274,8 @@ def reproduce(
     Presets: paper = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, constraint both,
     evaluation 1000 episodes and S=24,000 x K=8, the paper's risk mechanism; demo = 1,1 x 3
     seeds x 10,000 episodes, constraint actor with the per-step action variance, the Monte
-    Carlo estimate and the normalised multiplier (docs/algorithm.md), the same evaluation (a few
+    Carlo estimate and the normalised multiplier started at 30 for the adversaries and 0 for
+    the good agents (docs/algorithm.md), the same evaluation (a few
     minutes on a 2-core CPU); tiny = seconds, for tests. Every RC-MADDPG stage gets a
     control with its multiplier held at 0 (--no-control skips it). Every preset bootstraps at the
     time limit (the reference's choice) and keeps the time out of the critics' input.
@@ -298,6 +300,8 @@ def reproduce(
         multiplier: gradient (paper), normalised (demo), pid or fixed (lambda held).
         lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1).
         variance_ema: EMA rate of Lambda_hat(s0) before the multiplier (paper 1 = none, demo 0.05).
+        lambda_init: where the learned multipliers start, ADV GOOD: the adversaries' and the good
+            agents' (paper 0 0; demo 30 0, where the adversaries' own frontier meets their bound).
         buffer_size: replay capacity.
         warmup: frames before the first update.
         batch_size: transitions per update.
@@ -332,6 +336,7 @@ def frontier(
     adversaries: int = 1,
     good: int = 1,
     lambdas: tuple[float, ...] = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0),
+    held_for: Literal["all", "adversaries", "good"] = "all",
     preset: Literal["paper", "demo", "tiny"] = "demo",
     task: Override[Task] = None,
     obstacles: Override[int] = None,
@@ -349,7 +354,8 @@ def frontier(
     """The reward-risk frontier: RC-MADDPG with its multiplier held at each of --lambdas.
 
     Trains MADDPG (its vor gives delta_i = half, for reference), then RC-MADDPG once per
-    lambda, held fixed for every agent, all with the preset's settings; evaluates each and
+    lambda, held fixed (for every agent, or one team with the other's at 0), all with the
+    preset's settings; evaluates each and
     writes OUT/frontier.md, frontier.csv, frontier.json and plots/frontier_<NvM>_<mode>.png
     (per agent: return against vor, 95% CIs over seeds, MADDPG and delta_i marked). It tells
     for each agent the lowest vor the method reaches and what it costs: whether its bound
@@ -359,7 +365,9 @@ def frontier(
         out: the frontier's directory (created, or continued).
         adversaries: N, the number of adversaries.
         good: M, the number of good agents.
-        lambdas: the multiplier values, one training per value (each held for every agent).
+        lambdas: the multiplier values, one training per value.
+        held_for: the agents whose multiplier is held at each value; the other team's is held
+            at 0 (what one team's bound costs it while the other plays unconstrained).
         preset: the base settings (demo: the method of docs/algorithm.md; paper: the paper's).
         task: the environment (default keepaway).
         obstacles: predator-prey's obstacles (default 2).
@@ -375,32 +383,42 @@ def frontier(
         run: how to run it, as for reproduce.
     """
     overrides = {k: v for k, v in locals().items()
-                 if k not in ("out", "adversaries", "good", "lambdas", "preset", "run")}
+                 if k not in ("out", "adversaries", "good", "lambdas", "held_for", "preset", "run")}
     from riskmarl.experiments.files import check_output_dir
     from riskmarl.experiments.reproduce import reproduce as run_protocol
 
     check_output_dir(out)
-    overrides |= {"scenarios": (f"{adversaries},{good}",), "frontier": tuple(lambdas), "control": False}
+    overrides |= {"scenarios": (f"{adversaries},{good}",), "frontier": tuple(lambdas), "held_for": held_for,
+                  "control": False}
     _print_results(run_protocol(out, preset, overrides, **dataclasses.asdict(run)))
 
 
-def report(out: tyro.conf.Positional[Path]) -> None:
+def report(out: tyro.conf.Positional[Path], frontier: tuple[Path, ...] = ()) -> None:
     """Rebuild a reproduction's Table 1 (table1.md, table1.csv) and plots, or a frontier's tables
     and plots, from its saved results alone; or draw a training run's learning curves
     (OUT/plots/learning.png).
 
     Args:
         out: a directory written by riskmarl reproduce or frontier, or by riskmarl train.
+        frontier: frontiers (riskmarl frontier's OUT) to attach to a reproduction: its per-agent
+            table then says, per agent, whether its own team's frontier reaches its bound
+            (recorded in OUT/reachability.json, kept for later reports).
     """
     from riskmarl.experiments.files import check_output_dir
     from riskmarl.experiments.protocol import PROTOCOL_JSON
-    from riskmarl.experiments.report import plot_run
+    from riskmarl.experiments.report import plot_run, read_protocol
     from riskmarl.experiments.reproduce import write_results
     from riskmarl.experiments.run import CONFIG
 
     if not (out / PROTOCOL_JSON).exists() and not (out / CONFIG).exists():
         raise UsageError(f"{out} is neither a reproduction (no {PROTOCOL_JSON}) nor a training run (no {CONFIG})")
     check_output_dir(out, "OUT")
+    if frontier and (not (out / PROTOCOL_JSON).exists() or read_protocol(out)[1].frontier):
+        raise UsageError(f"--frontier attaches frontiers to a reproduction; {out} is not one")
+    if frontier:
+        from riskmarl.experiments.frontier import attach_frontiers
+
+        attach_frontiers(out, list(frontier))
     if (out / PROTOCOL_JSON).exists():
         _print_results(write_results(out))
     else:

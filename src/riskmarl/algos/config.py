@@ -117,8 +117,9 @@ class Config:
     """EMA rate of Lambda_hat(s0) before the ``gradient`` or ``normalised`` multiplier sees it
     (seeded by the first estimate; 1 = none, the paper). A Monte Carlo estimate from a few
     start states is heavy-tailed, and the clipped ``normalised`` error would be biased by it."""
-    lambda_init: float = 0.0
-    """Initial multiplier."""
+    lambda_init: tuple[float, ...] = (0.0,)
+    """Initial multiplier (with ``fixed``, the held one): one value for every agent, or one per
+    agent in world order (adversaries first), as for ``delta``."""
     lambda_max: float = 100.0
     """Upper end of the multiplier's projection interval [0, lambda_max]."""
     multiplier: Literal["gradient", "normalised", "pid", "fixed"] = "gradient"
@@ -176,7 +177,14 @@ class Config:
         return self.constrained and self.risk == "cvar"
 
     def deltas(self) -> np.ndarray:
-        d = np.asarray(self.delta, np.float64)
+        return self._per_agent(self.delta)
+
+    def lambda_inits(self) -> np.ndarray:
+        return self._per_agent(self.lambda_init)
+
+    def _per_agent(self, values: tuple[float, ...]) -> np.ndarray:
+        """One value per agent from one value for every agent or one per agent."""
+        d = np.asarray(values, np.float64)
         return np.broadcast_to(d, (self.n_agents,)) if d.size == 1 else d
 
 
@@ -218,8 +226,11 @@ class Config:
         for name in ("grad_clip", "exploration_std", "logit_reg", "pid_kp", "pid_ki", "pid_kd"):
             need(getattr(self, name) >= 0, f"{_flag(name)} must be >= 0, got {getattr(self, name)}")
         need(self.lambda_max > 0, f"--lambda-max must be > 0, got {self.lambda_max}")
-        need(0 <= self.lambda_init <= self.lambda_max,
-             f"--lambda-init must be in [0, lambda-max={self.lambda_max}], got {self.lambda_init}")
+        lam = np.asarray(self.lambda_init, np.float64)
+        need(lam.size in (1, self.n_agents),
+             f"--lambda-init needs 1 value or {self.n_agents} (one per agent, adversaries first), got {lam.size}")
+        need(bool(np.all((0 <= lam) & (lam <= self.lambda_max))),
+             f"--lambda-init must be in [0, lambda-max={self.lambda_max}], got {list(self.lambda_init)}")
         need(0 < self.pid_ema <= 1, f"--pid-ema must be in (0, 1], got {self.pid_ema}")
         need(0 < self.variance_ema <= 1, f"--variance-ema must be in (0, 1], got {self.variance_ema}")
         if self.constrained:

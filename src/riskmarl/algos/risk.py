@@ -183,10 +183,11 @@ class PIDState:
     count: jax.Array  # () int32, updates so far
 
 
-def pid_init(n_agents: int, delay: int, dtype, lam_init: float = 0.0) -> PIDState:
-    """The integral starts at the initial multiplier (as in Stooke et al.'s code)."""
+def pid_init(n_agents: int, delay: int, dtype, lam_init=0.0) -> PIDState:
+    """The integral starts at the initial multiplier, one per agent or one for all (as in
+    Stooke et al.'s code)."""
     z = jnp.zeros((n_agents,), dtype)
-    return PIDState(jnp.full((n_agents,), lam_init, dtype), z, z, jnp.zeros((delay, n_agents), dtype),
+    return PIDState(jnp.broadcast_to(jnp.asarray(lam_init, dtype), (n_agents,)), z, z, jnp.zeros((delay, n_agents), dtype),
                     jnp.zeros((), jnp.int32))
 
 

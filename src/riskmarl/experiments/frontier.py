@@ -21,10 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
+from riskmarl.errors import UsageError
 from riskmarl.experiments.files import write_text
 from riskmarl.experiments.protocol import DELTA_JSON, Protocol, Stage, scenario_name
 from riskmarl.experiments.report import (
-    PLOTS, ci_text, md_table, pyplot, read_protocol, read_summary, save_figure, task_title,
+    PLOTS, REACHABILITY_JSON, ci_text, md_table, paper_reward_cost, pyplot, read_protocol, read_summary, save_figure,
+    task_title,
 )
 from riskmarl.experiments.stats import bootstrap_ci
 
@@ -44,10 +46,16 @@ class Frontier:
     files: list[Path]
 
 
-def _agent_point(summary: dict, i: int) -> dict:
-    """vor and return (mean, lo, hi over seeds) of agent i, and the seeds' vor <= delta counts."""
-    ci = lambda metric: [float(v) for v in bootstrap_ci(np.asarray(summary["per_seed"][metric], np.float64)[:, i])]  # noqa: E731
-    point = {"vor": ci("vor"), "return": ci("return_mean"), "seeds": len(summary["seeds"])}
+def _agent_point(summary: dict, i: int, n_adversaries: int) -> dict:
+    """vor and return (mean, lo, hi over seeds) of agent i, the good team's summed return, and
+    the seeds' vor <= delta counts."""
+    def ci(per_seed):
+        return [float(v) for v in bootstrap_ci(np.asarray(per_seed, np.float64))]
+
+    per_seed = {k: np.asarray(summary["per_seed"][k], np.float64) for k in ("vor", "return_mean")}
+    point = {"vor": ci(per_seed["vor"][:, i]), "return": ci(per_seed["return_mean"][:, i]),
+             "good_team_return": ci(per_seed["return_mean"][:, n_adversaries:].sum(1)),
+             "seeds": len(summary["seeds"])}
     if "satisfied" in summary:
         point["satisfied"] = int(np.asarray(summary["satisfied"], bool)[:, i].sum())
         point["satisfied_95"] = int(np.asarray(summary["satisfied_95"], bool)[:, i].sum())
@@ -68,13 +76,24 @@ def collect_points(out: Path, protocol: Protocol) -> list[dict]:
                     continue
                 for i, agent in enumerate(summary["agents"]):
                     points.append({"scenario": scenario_name(s), "mode": mode, "lambda": stage.held, "agent": agent,
-                                   "delta": None if delta is None else float(delta[i]), **_agent_point(summary, i)})
+                                   "delta": None if delta is None else float(delta[i]),
+                                   **_agent_point(summary, i, s[0])})
     return points
 
 
-def verdicts(points: list[dict]) -> list[dict]:
+def good_team_cost(base: dict, point: dict) -> float:
+    """The relative cost in the good team's return of a point against MADDPG's, the paper's
+    reading of its reward column: (R_MADDPG - R) / |R_MADDPG|."""
+    r0 = base["good_team_return"][0]
+    return (r0 - point["good_team_return"][0]) / abs(r0)
+
+
+def verdicts(points: list[dict], paper_costs: dict[str, float] | None = None) -> list[dict]:
     """Per (scenario, mode, agent): the lowest mean vor of the held multipliers, its lambda and
-    return cost against MADDPG, and whether it reaches delta (mean vor <= delta)."""
+    return cost against MADDPG, whether it reaches delta (mean vor <= delta), and of the points
+    that reach it the one with the least good-team cost, against the paper's cost for the
+    scenario (``paper_costs``, by scenario name) where there is one."""
+    paper_costs = paper_costs or {}
     out = []
     keys = dict.fromkeys((p["scenario"], p["mode"], p["agent"]) for p in points)
     for scenario, mode, agent in keys:
@@ -90,14 +109,28 @@ def verdicts(points: list[dict]) -> list[dict]:
                     "lowest_vor": best["vor"][0], "lowest_vor_ci": best["vor"][1:], "at_lambda": best["lambda"],
                     "return_there": best["return"][0], "return_cost": base["return"][0] - best["return"][0],
                     "reachable": None if delta is None else bool(best["vor"][0] <= delta)})
+        under = [p for p in held if delta is not None and p["vor"][0] <= delta]
+        cheapest = min(under, key=lambda p: good_team_cost(base, p)) if under else None
+        paper = paper_costs.get(scenario)
+        out[-1] |= {"cheapest_under_delta": None if cheapest is None else {
+                        "lambda": cheapest["lambda"], "vor": cheapest["vor"][0],
+                        "good_team_cost": good_team_cost(base, cheapest)},
+                    "paper_cost": paper,
+                    "within_paper_cost": None if paper is None or delta is None else
+                    bool(cheapest is not None and good_team_cost(base, cheapest) <= paper)}
     return out
+
+
+HELD_FOR = {"all": "for every agent", "adversaries": "for the adversaries (the good agents' at 0)",
+            "good": "for the good agents (the adversaries' at 0)"}
 
 
 def frontier_markdown(protocol: Protocol, points: list[dict], found: list[dict]) -> str:
     lines = [
         "# The reward-risk frontier",
         "",
-        f"RC-MADDPG with its multiplier held fixed at each lambda in {list(protocol.frontier)} for every agent; "
+        f"RC-MADDPG with its multiplier held fixed at each lambda in {list(protocol.frontier)} "
+        f"{HELD_FOR[protocol.held_for]}; "
         f"{protocol.seeds} seeds x {protocol.episodes} episodes per point, first seed {protocol.seed}; evaluation "
         f"S={protocol.eval_start_states} start states x K={protocol.eval_rollouts} rollouts. Mean over seeds "
         "[95% bootstrap CI]; returns are undiscounted episode returns; delta_i = half of MADDPG's mean vor_i; "
@@ -114,8 +147,21 @@ def frontier_markdown(protocol: Protocol, points: list[dict], found: list[dict])
         reach = "n/a" if v["reachable"] is None else ("reachable" if v["reachable"] else "NOT reached")
         lines.append(f"- {v['scenario']} {v['mode']} {v['agent']}: lowest vor {v['lowest_vor']:.4f} at lambda = "
                      f"{v['at_lambda']:g} (MADDPG {v['maddpg_vor']:.4f}, delta {v['delta']:.4f}: {reach}), "
-                     f"return {v['return_there']:.2f} against MADDPG's {v['maddpg_return']:.2f}")
+                     f"return {v['return_there']:.2f} against MADDPG's {v['maddpg_return']:.2f}; "
+                     f"{cheapest_text(v)}")
     return "\n".join(lines) + "\n"
+
+
+def cheapest_text(v: dict) -> str:
+    """Where an agent's frontier meets its bound at the least cost to the good team, and
+    whether that is within the paper's cost."""
+    c = v["cheapest_under_delta"]
+    if c is None:
+        return "no point under delta"
+    text = f"under delta at the least good-team cost: lambda = {c['lambda']:g}, cost {100 * c['good_team_cost']:.1f}%"
+    if v["paper_cost"] is not None:
+        text += f" ({'within' if v['within_paper_cost'] else 'beyond'} the paper's {100 * v['paper_cost']:.1f}%)"
+    return text
 
 
 def frontier_csv(points: list[dict]) -> str:
@@ -162,12 +208,18 @@ def plot_frontier(points: list[dict], title: str, scenario: str, mode: str, path
     return save_figure(fig, path)
 
 
+def points_and_verdicts(out: Path, protocol: Protocol) -> tuple[list[dict], list[dict]]:
+    """A frontier's points and verdicts, from its saved evaluations."""
+    points = collect_points(out, protocol)
+    costs = {scenario_name(s): paper_reward_cost(protocol, s) for s in protocol.scenarios}
+    return points, verdicts(points, {k: v for k, v in costs.items() if v is not None})
+
+
 def write_frontier(out: Path) -> Frontier:
     """Rebuild frontier.md, frontier.csv, frontier.json and the plots of ``out`` from its results."""
     out = Path(out)
     protocol = read_protocol(out)[1]
-    points = collect_points(out, protocol)
-    found = verdicts(points)
+    points, found = points_and_verdicts(out, protocol)
     write_text(out / FRONTIER_MD, frontier_markdown(protocol, points, found))
     write_text(out / FRONTIER_CSV, frontier_csv(points))
     write_text(out / FRONTIER_JSON, json.dumps({"points": points, "verdicts": found}, indent=1))
@@ -179,20 +231,55 @@ def write_frontier(out: Path) -> Frontier:
     return Frontier(out, protocol, points, found, files)
 
 
+def _cost_cell(v: dict) -> str:
+    c = v["cheapest_under_delta"]
+    cost = "none" if c is None else f"{100 * c['good_team_cost']:.0f}%@{c['lambda']:g}"
+    return cost + ("" if v["paper_cost"] is None else f"({100 * v['paper_cost']:.0f}%)")
+
+
+def attach_frontiers(out: Path, frontiers: list[Path]) -> Path:
+    """Record in ``out`` (a reproduction) the verdicts of each frontier, for its Table 1's
+    "own frontier" column; a frontier attached again replaces its earlier record. Raises
+    UsageError, writing nothing, unless each is a frontier of ``out``'s task."""
+    task = read_protocol(out)[1].task
+    records = []
+    for f in frontiers:
+        f = Path(f)
+        if not (f / FRONTIER_JSON).is_file():
+            raise UsageError(f"--frontier {f}: not a frontier (no {FRONTIER_JSON}; riskmarl frontier writes one)")
+        protocol = read_protocol(f)[1]
+        if protocol.task != task:
+            raise UsageError(f"--frontier {f}: a frontier of {protocol.task}, the reproduction is of {task}")
+        points, found = points_and_verdicts(f, protocol)
+        agents = list(dict.fromkeys(p["agent"] for p in points))
+        records.append({"path": str(f.resolve()), "held_for": protocol.held_for, "agents": agents, "verdicts": found})
+    path = out / REACHABILITY_JSON
+    kept = json.loads(path.read_text())["frontiers"] if path.exists() else []
+    given = {r["path"] for r in records}
+    write_text(path, json.dumps({"frontiers": [r for r in kept if r["path"] not in given] + records}, indent=1))
+    return path
+
+
 def print_frontier(frontier: Frontier, console=None) -> None:
-    """The verdict per agent on the terminal, then where the files are."""
+    """The verdict per agent on the terminal (80 columns), then where the files are."""
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
     console = console or Console()
-    table = Table(title="Reward-risk frontier: the lowest vor per agent (held multipliers)", title_justify="left")
-    for h in ("N,M", "mode", "agent", "MADDPG vor", "delta", "lowest vor", "at lambda", "return (MADDPG)", "delta reached"):
-        table.add_column(h, justify="left" if h in ("N,M", "mode", "agent") else "right")
-    for v in frontier.verdicts:
-        reach = "n/a" if v["reachable"] is None else ("reached" if v["reachable"] else "not reached")
-        table.add_row(v["scenario"], v["mode"], v["agent"], f"{v['maddpg_vor']:.4f}", f"{v['delta']:.4f}",
-                      f"{v['lowest_vor']:.4f}", f"{v['at_lambda']:g}",
-                      f"{v['return_there']:.2f} ({v['maddpg_return']:.2f})", reach)
-    console.print(table)
+    for (scenario, mode) in dict.fromkeys((v["scenario"], v["mode"]) for v in frontier.verdicts):
+        table = Table(title=f"Reward-risk frontier per agent, {scenario}, {mode} mode (held multipliers)",
+                      title_justify="left", box=box.SIMPLE, pad_edge=False, caption_justify="left",
+                      caption="lowest: the lowest vor @ its lambda; least cost: of the points under delta, the "
+                              "least relative cost in the good team's return @ its lambda (the paper's cost)")
+        for h in ("agent", "MADDPG\nvor", "delta", "lowest\nvor", "return\nthere", "MADDPG\nreturn",
+                  "least cost\n(paper's)"):
+            table.add_column(h, justify="left" if h == "agent" else "right", no_wrap=True)
+        for v in frontier.verdicts:
+            if (v["scenario"], v["mode"]) == (scenario, mode):
+                table.add_row(v["agent"], f"{v['maddpg_vor']:.3g}", f"{v['delta']:.3g}",
+                              f"{v['lowest_vor']:.3g}@{v['at_lambda']:g}", f"{v['return_there']:.1f}",
+                              f"{v['maddpg_return']:.1f}", _cost_cell(v))
+        console.print(table)
     for f in frontier.files:
         console.print(f"wrote {f}")

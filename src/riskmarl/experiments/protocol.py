@@ -59,7 +59,14 @@ class Protocol:
     the constraint itself changes."""
     frontier: tuple[float, ...] = ()
     """The reward-risk frontier (``riskmarl frontier``): RC-MADDPG once per multiplier value,
-    held fixed for every agent, instead of the learned multiplier and its control."""
+    held fixed, instead of the learned multiplier and its control."""
+    lambda_init: tuple[float, float] = (0.0, 0.0)
+    """Where RC-MADDPG's learned multipliers start, per team: (adversaries, good agents)
+    (Config.lambda_init, one value per agent). The demo starts the adversaries' where their own
+    frontier meets their bound (docs/algorithm.md, "Starting the multipliers")."""
+    held_for: Literal["all", "adversaries", "good"] = "all"
+    """The agents whose multiplier the frontier holds at each value; the others' is held at 0
+    (a frontier per team tells what one team's constraint costs it while the other plays free)."""
 
     @property
     def task(self) -> str:
@@ -74,13 +81,28 @@ class Protocol:
                lam: float | None = None) -> Config:
         """The Config of all seeds of one (scenario, algorithm); ``lam``: the multiplier held there."""
         n, m = scenario
-        held = {} if lam is None else {"multiplier": "fixed", "lambda_init": float(lam),
-                                       "lambda_max": max(float(lam), Config.lambda_max)}
+        held = {"lambda_init": self.team_values(scenario, *self.lambda_init)} if lam is None else {
+            "multiplier": "fixed", "lambda_init": self.held_lambdas(scenario, lam),
+            "lambda_max": max(float(lam), Config.lambda_max)}
         return Config(
             algo=algo, adversaries=n, good=m, episodes=self.episodes, seed=self.seed, seeds=self.seeds,
             bootstrap_at_time_limit=self.bootstrap_at_time_limit, critic_sees_time=self.critic_sees_time,
             constraint=mode, delta=tuple(delta), **{**self.training, **held},
         )
+
+    def held_lambdas(self, scenario: tuple[int, int], lam: float) -> tuple[float, ...]:
+        """The multiplier per agent (adversaries first) of a point held at ``lam``."""
+        if self.held_for == "all":
+            return (float(lam),)
+        return self.team_values(scenario, *((lam, 0.0) if self.held_for == "adversaries" else (0.0, lam)))
+
+    @staticmethod
+    def team_values(scenario: tuple[int, int], adversaries: float, good: float) -> tuple[float, ...]:
+        """One value per agent (adversaries first) from one per team; one for all if they agree."""
+        if adversaries == good:
+            return (float(adversaries),)
+        n, m = scenario
+        return (float(adversaries),) * n + (float(good),) * m
 
     def eval_settings(self) -> dict:
         """Keyword arguments of ``evaluate_runs`` (the fields of EvalSettings)."""
@@ -91,13 +113,15 @@ class Protocol:
         d = dataclasses.asdict(self)
         d["scenarios"] = [list(s) for s in self.scenarios]
         d["frontier"] = list(self.frontier)
+        d["lambda_init"] = list(self.lambda_init)
         return d
 
     @classmethod
     def from_json(cls, d: dict) -> "Protocol":
         # reproductions made before the seed and control settings existed had neither
-        d = {"seed": 0, "control": False, "frontier": (), **d}
-        return cls(**{**d, "scenarios": tuple(tuple(s) for s in d["scenarios"]), "frontier": tuple(d["frontier"])})
+        d = {"seed": 0, "control": False, "frontier": (), "held_for": "all", "lambda_init": (0.0, 0.0), **d}
+        return cls(**{**d, "scenarios": tuple(tuple(s) for s in d["scenarios"]), "frontier": tuple(d["frontier"]),
+                      "lambda_init": tuple(d["lambda_init"])})
 
     def validate(self) -> "Protocol":
         """Raise UsageError for a bad setting, before anything is written."""
@@ -110,6 +134,11 @@ class Protocol:
             raise UsageError(f"--seed must be >= 0, got {self.seed}")
         if any(not lam >= 0 for lam in self.frontier) or len(set(self.frontier)) != len(self.frontier):
             raise UsageError(f"--lambdas must be distinct values >= 0, got {list(self.frontier)}")
+        if len(self.lambda_init) != 2 or not all(0 <= v <= Config.lambda_max for v in self.lambda_init):
+            raise UsageError(f"--lambda-init needs 2 values in [0, {Config.lambda_max:g}] (adversaries, good agents), "
+                             f"got {list(self.lambda_init)}")
+        if self.held_for not in ("all", "adversaries", "good"):
+            raise UsageError(f"--held-for must be all, adversaries or good, got {self.held_for!r}")
         if self.constraint not in CONSTRAINT_MODES + ("both",):
             raise UsageError(f"--constraint must be target, actor or both, got {self.constraint!r}")
         for s in self.scenarios:
@@ -140,7 +169,7 @@ PRESETS: dict[str, Protocol] = {
     "demo": Protocol(
         scenarios=((1, 1),), seeds=3, episodes=10_000, constraint="actor",
         bootstrap_at_time_limit=True, critic_sees_time=False, chunk_episodes=200,
-        training=DEMO_RISK,
+        training=DEMO_RISK, lambda_init=(30.0, 0.0),
     ),
     # For tests and smoke runs: seconds, not learning.
     "tiny": Protocol(

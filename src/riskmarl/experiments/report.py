@@ -116,10 +116,11 @@ def _satisfied(summary: dict | None):
         np.all(np.asarray(summary["satisfied_mean"], bool)[good])), float(confident[:, good].all(axis=1).mean())
 
 
-def per_agent(uncon: dict | None, con: dict | None, delta, seeds: int, ctrl: dict | None = None) -> list[dict]:
+def per_agent(uncon: dict | None, con: dict | None, delta, seeds: int, ctrl: dict | None = None,
+              reach: dict | None = None) -> list[dict]:
     """Every agent's vor and return under MADDPG, RC-MADDPG and its control, its delta and the
     seeds meeting it, by the point value and at 95% confidence (the adversaries are constrained
-    too; Table 1 shows only the good agents)."""
+    too; Table 1 shows only the good agents), and ``reach``'s frontier verdict by agent name."""
     if uncon is None:
         return []
     rows = []
@@ -134,24 +135,62 @@ def per_agent(uncon: dict | None, con: dict | None, delta, seeds: int, ctrl: dic
             "ctrl_return": agent_ci(ctrl, "return_mean", i),
             "satisfied": None if sat is None else f"{int(sat.sum())}/{seeds}",
             "satisfied_95": None if sure is None else f"{int(sure.sum())}/{seeds}",
+            "frontier": (reach or {}).get(agent),
         })
     return rows
 
 
+REACHABILITY_JSON = "reachability.json"
+
+
+def own_frontier_verdicts(out: Path, scenario, mode: str) -> dict[str, dict]:
+    """Per agent of a scenario, the verdict of the frontier attached to ``out`` (riskmarl
+    report --frontier) that holds that agent's own team's multiplier, else one that holds
+    every agent's: whether the agent's own policy can meet its bound (docs/algorithm.md,
+    "Protocol")."""
+    path = out / REACHABILITY_JSON
+    if not path.exists():
+        return {}
+    n = scenario[0]
+    found: dict[str, dict] = {}
+    for held_for in ("all", "adversaries", "good"):  # a team's own frontier overrides "all"
+        for f in json.loads(path.read_text())["frontiers"]:
+            if f["held_for"] != held_for:
+                continue
+            for v in f["verdicts"]:
+                own = held_for == "all" or (held_for == "adversaries") == (f["agents"].index(v["agent"]) < n)
+                if v["scenario"] == scenario_name(scenario) and v["mode"] == mode and own:
+                    found[v["agent"]] = {**v, "held_for": held_for, "source": f["path"]}
+    return found
+
+
+def frontier_text(v: dict | None) -> str:
+    """An agent's reachability on its own frontier, in the frontier's own numbers."""
+    if v is None:
+        return "n/a"
+    held = {"all": "all held", "adversaries": "adversaries held", "good": "good held"}[v["held_for"]]
+    c = v.get("cheapest_under_delta")
+    if c is None:
+        return f"out of reach: lowest {v['lowest_vor']:.4f} > delta {v['delta']:.4f} ({held})"
+    paper = "" if v.get("paper_cost") is None else f", paper {100 * v['paper_cost']:.1f}%"
+    return f"reached at lambda {c['lambda']:g}, good-team cost {100 * c['good_team_cost']:.1f}%{paper} ({held})"
+
+
 def per_agent_cells(row: dict, agent: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
     """N,M, mode, agent, MADDPG vor, delta, RC-MADDPG vor (bold if its mean <= delta), seeds
-    satisfied (point; at 95% confidence), the control's vor, the three returns."""
+    satisfied (point; at 95% confidence), the control's vor, the three returns, the own frontier's verdict."""
     con = agent["con_vor"]
     bold = con is not None and agent["delta"] is not None and con[0] <= agent["delta"]
     sat = "n/a" if agent["satisfied"] is None else f"{agent['satisfied']} ({agent['satisfied_95'] or 'n/a'})"
     return [f"{row['scenario'][0]},{row['scenario'][1]}", row["constraint"], agent["agent"],
             ci_text(agent["uncon_vor"], 4, sep=sep), _num(agent["delta"], 4), ci_text(con, 4, bold, mark, sep), sat,
             ci_text(agent["ctrl_vor"], 4, sep=sep), ci_text(agent["uncon_return"], 2, sep=sep),
-            ci_text(agent["con_return"], 2, sep=sep), ci_text(agent["ctrl_return"], 2, sep=sep)]
+            ci_text(agent["con_return"], 2, sep=sep), ci_text(agent["ctrl_return"], 2, sep=sep),
+            frontier_text(agent["frontier"])]
 
 
 PER_AGENT_HEADER = ["N,M", "mode", "agent", "MADDPG vor", "delta", "RC-MADDPG vor", "satisfied (95%)",
-                    "control vor", "MADDPG return", "RC-MADDPG return", "control return"]
+                    "control vor", "MADDPG return", "RC-MADDPG return", "control return", "own frontier"]
 
 
 def task_title(protocol: Protocol) -> str:
@@ -162,6 +201,13 @@ def task_title(protocol: Protocol) -> str:
 def _paper(protocol: Protocol, scenario) -> dict | None:
     """The paper's Table 1 row of a scenario: Keep-Away's only (the paper has no other table)."""
     return PAPER_TABLE1.get(tuple(scenario)) if protocol.task == "keepaway" else None
+
+
+def paper_reward_cost(protocol: Protocol, scenario) -> float | None:
+    """The relative cost in the good team's reward of the paper's constrained policies,
+    (uncon. Reward - con. Reward) / |uncon. Reward| of its Table 1 (Keep-Away only)."""
+    row = _paper(protocol, scenario)
+    return None if row is None else (row["uncon_reward"] - row["con_reward"]) / abs(row["uncon_reward"])
 
 
 def read_summary(stage_dir: Path) -> dict | None:
@@ -200,7 +246,7 @@ def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
             row["con_vor_critic_good"] = figure(con, "vor_critic", "sum")
             row["vor_critic_compare_with"] = con.get("vor_critic_compare_with") if con else None
             row["paper"] = _paper(protocol, s)
-            row["agents"] = per_agent(uncon, con, delta, protocol.seeds, ctrl)
+            row["agents"] = per_agent(uncon, con, delta, protocol.seeds, ctrl, own_frontier_verdicts(out, s, mode))
             rows.append(row)
     return record["preset"], protocol, rows
 
@@ -306,6 +352,13 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
         "Every agent, adversaries included (vor and undiscounted return per agent; bold = mean vor <= delta):",
         "",
         md_table(PER_AGENT_HEADER, [per_agent_cells(r, a) for r in rows for a in r["agents"]], right_from=3),
+        "",
+        "**own frontier** = whether the agent's bound is reachable at all, from the frontiers attached with "
+        "`riskmarl report OUT --frontier DIR` (in their own numbers: their MADDPG runs give their delta): "
+        "the frontier holding the multiplier of the agent's own team, the other team's at 0, else the one "
+        "holding every agent's. In the game an agent chooses only its own policy, so a bound its own "
+        "frontier never reaches is out of its reach, not a failure of the method (docs/algorithm.md, Protocol). "
+        "Reached: of the points with mean vor <= delta, the least relative cost in the good team's return.",
         "",
         "Other readings of the paper's VOR (good agents; uncon. = MADDPG, con. = RC-MADDPG): "
         "the total variance of the discounted return across episodes, start states included "

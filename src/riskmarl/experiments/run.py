@@ -61,6 +61,7 @@ METRIC_COLUMNS = [
 def config_to_dict(cfg: Config) -> dict:
     d = dataclasses.asdict(cfg)
     d["delta"] = list(cfg.delta)
+    d["lambda_init"] = list(cfg.lambda_init)
     return d
 
 
@@ -71,6 +72,8 @@ def config_from_dict(d: dict) -> Config:
         raise CheckpointError(f"config.json has unknown fields: {', '.join(sorted(unknown))}")
     d = dict(d)
     d["delta"] = tuple(d.get("delta", ()))
+    lam = d.get("lambda_init", (0.0,))  # a number in runs made before it could be one per agent
+    d["lambda_init"] = tuple(lam) if isinstance(lam, list) else (lam,)
     try:
         return Config(**d).validate()
     except ConfigError as e:  # the same checks as a command line's, on what was read back
