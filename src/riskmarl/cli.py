@@ -292,16 +292,13 @@ def reproduce(
         constraint: RC-MADDPG's constraint mode; both trains one of each.
         bootstrap_at_time_limit: bootstrap through the 25-step time limit (both algorithms).
         critic_sees_time: the critics see t/25 (both algorithms).
-        variance_critic: RC-MADDPG's variance critic: second-moment (W - Q^2, the paper's),
-            direct (Sherstan et al. 2018) or to-go (the per-step cost; docs/algorithm.md).
-        actor_variance: the actor-mode variance term (see train --help and docs/algorithm.md):
-            action (the paper's, the paper preset), state or step (demo).
+        variance_critic: RC-MADDPG's variance critic: second-moment (W - Q^2, the paper's), direct (Sherstan et al. 2018) or to-go (the per-step cost; docs/algorithm.md).
+        actor_variance: the actor-mode variance term (see train --help and docs/algorithm.md): action (the paper's, the paper preset), state or step (demo).
         variance_estimate: the multiplier's Lambda_hat(s0): critic (paper) or rollout (demo).
         multiplier: gradient (paper), normalised (demo), pid or fixed (lambda held).
         lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1).
         variance_ema: EMA rate of Lambda_hat(s0) before the multiplier (paper 1 = none, demo 0.05).
-        lambda_init: where the learned multipliers start, ADV GOOD: the adversaries' and the good
-            agents' (paper 0 0; demo 30 0, where the adversaries' own frontier meets their bound).
+        lambda_init: where the learned multipliers start, ADV GOOD: the adversaries' and the good agents' (paper 0 0; demo 30 0, where the adversaries' own frontier meets their bound).
         buffer_size: replay capacity.
         warmup: frames before the first update.
         batch_size: transitions per update.
@@ -366,8 +363,7 @@ def frontier(
         adversaries: N, the number of adversaries.
         good: M, the number of good agents.
         lambdas: the multiplier values, one training per value.
-        held_for: the agents whose multiplier is held at each value; the other team's is held
-            at 0 (what one team's bound costs it while the other plays unconstrained).
+        held_for: the agents whose multiplier is held at each value; the other team's is held at 0 (what one team's bound costs it while the other plays unconstrained).
         preset: the base settings (demo: the method of docs/algorithm.md; paper: the paper's).
         task: the environment (default keepaway).
         obstacles: predator-prey's obstacles (default 2).
@@ -400,9 +396,7 @@ def report(out: tyro.conf.Positional[Path], frontier: tuple[Path, ...] = ()) -> 
 
     Args:
         out: a directory written by riskmarl reproduce or frontier, or by riskmarl train.
-        frontier: frontiers (riskmarl frontier's OUT) to attach to a reproduction: its per-agent
-            table then says, per agent, whether its own team's frontier reaches its bound
-            (recorded in OUT/reachability.json, kept for later reports).
+        frontier: frontiers (riskmarl frontier's OUT) to attach to a reproduction: its per-agent table then says, per agent, whether its own team's frontier reaches its bound (recorded in OUT/reachability.json, kept for later reports).
     """
     from riskmarl.experiments.files import check_output_dir
     from riskmarl.experiments.protocol import PROTOCOL_JSON
