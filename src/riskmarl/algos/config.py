@@ -199,6 +199,11 @@ class Config:
             if not ok:
                 raise ConfigError(msg)
 
+        def need_per_agent(name):  # one value for every agent, or one per agent (_per_agent)
+            size = len(getattr(self, name))
+            need(size in (1, self.n_agents),
+                 f"{_flag(name)} needs 1 value or {self.n_agents} (one per agent, adversaries first), got {size}")
+
         for name in ("adversaries", "good", "episodes", "seeds", "batch_size", "buffer_size",
                      "train_every", "hidden", "start_states", "variance_samples", "pid_delay",
                      "decay_updates", "rollout_states", "rollout_samples"):
@@ -227,16 +232,14 @@ class Config:
             need(getattr(self, name) >= 0, f"{_flag(name)} must be >= 0, got {getattr(self, name)}")
         need(self.lambda_max > 0, f"--lambda-max must be > 0, got {self.lambda_max}")
         lam = np.asarray(self.lambda_init, np.float64)
-        need(lam.size in (1, self.n_agents),
-             f"--lambda-init needs 1 value or {self.n_agents} (one per agent, adversaries first), got {lam.size}")
+        need_per_agent("lambda_init")
         need(bool(np.all((0 <= lam) & (lam <= self.lambda_max))),
              f"--lambda-init must be in [0, lambda-max={self.lambda_max}], got {list(self.lambda_init)}")
         need(0 < self.pid_ema <= 1, f"--pid-ema must be in (0, 1], got {self.pid_ema}")
         need(0 < self.variance_ema <= 1, f"--variance-ema must be in (0, 1], got {self.variance_ema}")
         if self.constrained:
             d = np.asarray(self.delta, np.float64)
-            need(d.size in (1, self.n_agents),
-                 f"--delta needs 1 value or {self.n_agents} (one per agent, adversaries first), got {d.size}")
+            need_per_agent("delta")
             need(bool(np.all(np.isfinite(d))), f"--delta must be finite, got {list(self.delta)}")
             need(self.cvar or bool(np.all(d >= 0)), f"--delta must be >= 0 (a variance's bound), got {list(self.delta)}")
         else:

@@ -88,7 +88,7 @@ def good_team_cost(base: dict, point: dict) -> float:
     return (r0 - point["good_team_return"][0]) / abs(r0)
 
 
-def verdicts(points: list[dict], paper_costs: dict[str, float] | None = None) -> list[dict]:
+def verdicts(points: list[dict], paper_costs: dict[str, float | None] | None = None) -> list[dict]:
     """Per (scenario, mode, agent): the lowest mean vor of the held multipliers, its lambda and
     return cost against MADDPG, whether it reaches delta (mean vor <= delta), and of the points
     that reach it the one with the least good-team cost, against the paper's cost for the
@@ -104,20 +104,19 @@ def verdicts(points: list[dict], paper_costs: dict[str, float] | None = None) ->
             continue
         best = min(held, key=lambda p: p["vor"][0])
         delta = base["delta"]
+        under = [p for p in held if delta is not None and p["vor"][0] <= delta]
+        cheapest = min(under, key=lambda p: good_team_cost(base, p)) if under else None
+        cost = None if cheapest is None else good_team_cost(base, cheapest)
+        paper = paper_costs.get(scenario)
         out.append({"scenario": scenario, "mode": mode, "agent": agent, "delta": delta,
                     "maddpg_vor": base["vor"][0], "maddpg_return": base["return"][0],
                     "lowest_vor": best["vor"][0], "lowest_vor_ci": best["vor"][1:], "at_lambda": best["lambda"],
                     "return_there": best["return"][0], "return_cost": base["return"][0] - best["return"][0],
-                    "reachable": None if delta is None else bool(best["vor"][0] <= delta)})
-        under = [p for p in held if delta is not None and p["vor"][0] <= delta]
-        cheapest = min(under, key=lambda p: good_team_cost(base, p)) if under else None
-        paper = paper_costs.get(scenario)
-        out[-1] |= {"cheapest_under_delta": None if cheapest is None else {
-                        "lambda": cheapest["lambda"], "vor": cheapest["vor"][0],
-                        "good_team_cost": good_team_cost(base, cheapest)},
+                    "reachable": None if delta is None else bool(best["vor"][0] <= delta),
+                    "cheapest_under_delta": None if cheapest is None else {
+                        "lambda": cheapest["lambda"], "vor": cheapest["vor"][0], "good_team_cost": cost},
                     "paper_cost": paper,
-                    "within_paper_cost": None if paper is None or delta is None else
-                    bool(cheapest is not None and good_team_cost(base, cheapest) <= paper)}
+                    "within_paper_cost": None if paper is None or delta is None else bool(cost is not None and cost <= paper)})
     return out
 
 
@@ -211,8 +210,7 @@ def plot_frontier(points: list[dict], title: str, scenario: str, mode: str, path
 def points_and_verdicts(out: Path, protocol: Protocol) -> tuple[list[dict], list[dict]]:
     """A frontier's points and verdicts, from its saved evaluations."""
     points = collect_points(out, protocol)
-    costs = {scenario_name(s): paper_reward_cost(protocol, s) for s in protocol.scenarios}
-    return points, verdicts(points, {k: v for k, v in costs.items() if v is not None})
+    return points, verdicts(points, {scenario_name(s): paper_reward_cost(protocol, s) for s in protocol.scenarios})
 
 
 def write_frontier(out: Path) -> Frontier:

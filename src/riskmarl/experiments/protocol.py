@@ -92,9 +92,8 @@ class Protocol:
 
     def held_lambdas(self, scenario: tuple[int, int], lam: float) -> tuple[float, ...]:
         """The multiplier per agent (adversaries first) of a point held at ``lam``."""
-        if self.held_for == "all":
-            return (float(lam),)
-        return self.team_values(scenario, *((lam, 0.0) if self.held_for == "adversaries" else (0.0, lam)))
+        return self.team_values(scenario, lam if self.held_for != "good" else 0.0,
+                                lam if self.held_for != "adversaries" else 0.0)
 
     @staticmethod
     def team_values(scenario: tuple[int, int], adversaries: float, good: float) -> tuple[float, ...]:

@@ -153,14 +153,12 @@ def own_frontier_verdicts(out: Path, scenario, mode: str) -> dict[str, dict]:
         return {}
     n = scenario[0]
     found: dict[str, dict] = {}
-    for held_for in ("all", "adversaries", "good"):  # a team's own frontier overrides "all"
-        for f in json.loads(path.read_text())["frontiers"]:
-            if f["held_for"] != held_for:
-                continue
-            for v in f["verdicts"]:
-                own = held_for == "all" or (held_for == "adversaries") == (f["agents"].index(v["agent"]) < n)
-                if v["scenario"] == scenario_name(scenario) and v["mode"] == mode and own:
-                    found[v["agent"]] = {**v, "held_for": held_for, "source": f["path"]}
+    # a team's own frontier is read after, and so overrides, one held for every agent
+    for f in sorted(json.loads(path.read_text())["frontiers"], key=lambda f: f["held_for"] != "all"):
+        for v in f["verdicts"]:
+            own = f["held_for"] == "all" or (f["held_for"] == "adversaries") == (f["agents"].index(v["agent"]) < n)
+            if v["scenario"] == scenario_name(scenario) and v["mode"] == mode and own:
+                found[v["agent"]] = {**v, "held_for": f["held_for"], "source": f["path"]}
     return found
 
 
@@ -168,7 +166,7 @@ def frontier_text(v: dict | None) -> str:
     """An agent's reachability on its own frontier, in the frontier's own numbers."""
     if v is None:
         return "n/a"
-    held = {"all": "all held", "adversaries": "adversaries held", "good": "good held"}[v["held_for"]]
+    held = f"{v['held_for']} held"
     c = v.get("cheapest_under_delta")
     if c is None:
         return f"out of reach: lowest {v['lowest_vor']:.4f} > delta {v['delta']:.4f} ({held})"
