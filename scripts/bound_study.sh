@@ -1,17 +1,48 @@
 #!/usr/bin/env bash
-# docs/results.md, "The variance bound for every agent": the demo's method (the adversaries'
-# multipliers started at 30, the good agents' at 0) at 10 seeds x 10,000 episodes on (1,1) and
-# (2,1), with MADDPG and the control (the multiplier held at 0), the default evaluation; the
-# frontiers of scripts/frontiers.sh and scripts/team_frontiers.sh attached to its table.
+# docs/results.md, "The variance bound for every agent": the demo's method (the multipliers
+# started at 30 for the adversaries and 0 for the good agents, aiming 25% under delta, step
+# 0.03) at 10 seeds x 10,000 episodes, with MADDPG and the control (the multiplier held at 0), the default
+# evaluation; the frontiers of scripts/team_frontiers.sh attached to its table.
 # Usage: bash scripts/bound_study.sh [OUT_DIR] [SEEDS] [EPISODES] [N,M ...]   (venv on PATH)
-# The recorded runs: the defaults (1,1 and 2,1), and runs/study/start30-1v2 10 10000 1,2.
+# BASE="DIR ..." copies each scenario's finished MADDPG stage, delta.json and control from an
+# earlier reproduction of the same scenarios, seeds, episodes and evaluation: none of them
+# depends on the multiplier's settings (the control holds it at 0), so they are the same runs.
+# The recorded runs: runs/study/final 10 10000 1,1 2,1 1,2 2,2 with BASE=runs/study/margin,
+# itself made with BASE="runs/study/start30 runs/study/start30-1v2 runs/study/start30-2v2"
+# with LR_LAMBDA=0.1 (the demo's step before it was 0.03).
 set -euo pipefail
-out=${1:-runs/study/start30}
+out=${1:-runs/study/final}
 seeds=${2:-10}
 episodes=${3:-10000}
 shift $(($# < 3 ? $# : 3))
-if [[ $# -gt 0 ]]; then scenarios=("$@"); else scenarios=(1,1 2,1); fi
-riskmarl reproduce --preset demo --scenarios "${scenarios[@]}" --seeds "$seeds" --episodes "$episodes" --out "$out"
+if [[ $# -gt 0 ]]; then scenarios=("$@"); else scenarios=(1,1 2,1 1,2 2,2); fi
+if [[ -n ${BASE:-} && ! -e $out ]]; then
+  # protocol.json first: reproduce continues a directory that has one
+  python - "$out" "$seeds" "$episodes" "${scenarios[@]}" <<'PY'
+import os
+import sys
+from pathlib import Path
+from riskmarl.experiments.protocol import resolve
+from riskmarl.experiments.reproduce import open_dir
+out, seeds, episodes, *scenarios = sys.argv[1:]
+given = {"scenarios": tuple(scenarios), "seeds": int(seeds), "episodes": int(episodes)}
+if os.environ.get("LR_LAMBDA"):
+    given["lr_lambda"] = float(os.environ["LR_LAMBDA"])
+open_dir(Path(out), "demo", resolve("demo", given), given, None)
+PY
+  for s in "${scenarios[@]}"; do
+    name=${s/,/v}
+    for b in $BASE; do
+      [[ -f $b/$name/maddpg/eval.json ]] || continue
+      mkdir -p "$out/$name"
+      cp -r "$b/$name/maddpg" "$b/$name/delta.json" "$out/$name/"
+      [[ -f $b/$name/rc-maddpg-actor-lambda0/eval.json ]] && cp -r "$b/$name/rc-maddpg-actor-lambda0" "$out/$name/"
+      break
+    done
+  done
+fi
+riskmarl reproduce --preset demo --scenarios "${scenarios[@]}" --seeds "$seeds" --episodes "$episodes" \
+  ${LR_LAMBDA:+--lr-lambda "$LR_LAMBDA"} --out "$out"
 frontiers=()
 for f in runs/frontier-step/1v1 runs/frontier-step/1v1-good \
          runs/frontier-step/1v1-adversaries runs/frontier-step/2v1 runs/frontier-step/2v1-good \

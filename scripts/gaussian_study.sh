@@ -6,6 +6,8 @@
 #   bash scripts/gaussian_study.sh [SEEDS] [EPISODES] [OUT] [LAMBDA ...]   (default lambdas 0 30 100)
 #   MODE=target bash scripts/gaussian_study.sh 3 4000 runs/gaussian-target 0 30 300
 # MODE=target penalises the actor's critic target instead (--constraint target, direct critic).
+# STD=learned gives the head a learned std (--gaussian-std learned):
+#   STD=learned bash scripts/gaussian_study.sh 3 4000 runs/gaussian-learned 0 30 100
 # Needs the venv on PATH (`source .venv/bin/activate`).
 set -euo pipefail
 seeds=${1:-3}; episodes=${2:-4000}; out=${3:-runs/gaussian}; shift $(( $# < 3 ? $# : 3 ))
@@ -16,7 +18,7 @@ for lam in "${lambdas[@]}"; do
   run="$out/lambda$lam"
   if [ ! -f "$run/params.npz" ]; then
     rm -rf "$run"
-    riskmarl train --algo rc-maddpg --action-head gaussian --dynamics mpe2 "${term[@]}" \
+    riskmarl train --algo rc-maddpg --action-head gaussian --gaussian-std "${STD:-fixed}" --dynamics mpe2 "${term[@]}" \
       --variance-critic direct --multiplier fixed --lambda-init "$lam" \
       --lambda-max "$(( lam > 100 ? lam : 100 ))" --delta 0 --seeds "$seeds" --episodes "$episodes" --out "$run"
   fi

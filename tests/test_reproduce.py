@@ -244,14 +244,16 @@ def test_a_frontier_held_for_one_team_holds_the_others_at_0():
         resolve("demo", {"frontier": (30.0,), "held_for": "both"})
 
 
-def test_a_protocol_json_from_before_seed_control_and_frontier_keeps_its_meaning():
+def test_a_protocol_json_from_before_seed_control_frontier_and_margin_keeps_its_meaning():
     from riskmarl.experiments.protocol import Protocol
 
-    p = resolve("demo", {"control": False, "lambda_init": (0.0, 0.0)})
+    p = resolve("demo", {"control": False, "lambda_init": (0.0, 0.0), "margin": 0.0})
     old = p.to_json()
+    assert "margin" not in old["training"], "a training setting at Config's default is not recorded"
     for k in ("seed", "control", "frontier", "held_for", "lambda_init"):
         del old[k]
-    assert Protocol.from_json(old) == p
+    assert Protocol.from_json(old).to_json() == p.to_json()
+    assert resolve("demo", {}).to_json()["training"]["margin"] == 0.25
 
 
 def test_job_split_follows_the_memory_budget():

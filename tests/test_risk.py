@@ -672,6 +672,26 @@ def test_trainer_fixed_multiplier_with_variance_to_go_critic():
     assert np.all(np.isfinite(out["risk_s0"])) and np.any(out["risk_s0"] != 0)
 
 
+def test_the_multiplier_aims_a_margin_under_the_bound():
+    """``margin`` m moves the normalised multiplier's target to (1 - m) delta: an estimate at
+    0.9 delta lowers lambda without a margin and raises it with m = 0.25, each by the step times
+    the relative violation."""
+    key = jax.random.PRNGKey(3)
+    base = dict(algo="rc-maddpg", multiplier="normalised", variance_estimate="rollout", rollout_states=8,
+                rollout_samples=4, variance_ema=1.0, lr_lambda=1.0, lambda_init=(5.0,), hidden=16,
+                buffer_size=100, warmup=100)
+    probe = Trainer(Config(**base, delta=(1.0,)))
+    run = probe.init(jnp.int32(0))
+    est = np.asarray(jax.jit(probe.multiplier_step, compiler_options=_FAST_COMPILE)(run, key)[1], np.float64)
+    assert np.all(est > 0)
+    delta = tuple(est / 0.9)
+    for margin, rel in ((0.0, -0.1), (0.25, 0.9 / 0.75 - 1)):
+        tr = Trainer(Config(**base, delta=delta, margin=margin))
+        new, again = jax.jit(tr.multiplier_step, compiler_options=_FAST_COMPILE)(tr.init(jnp.int32(0)), key)
+        np.testing.assert_allclose(np.asarray(again), est, rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(new.lam), 5.0 + rel, rtol=1e-4, err_msg=f"margin {margin}")
+
+
 def test_rollout_estimate_is_the_evaluated_vor():
     """``variance_estimate="rollout"`` measures what ``riskmarl evaluate`` reports as ``vor``:
     two independent estimates of the same policies agree within their sampling error."""
@@ -740,6 +760,8 @@ def test_trainer_pid_multiplier():
         (dict(algo="rc-maddpg", delta=(1.0,), lambda_max=1.0, lambda_init=(2.0,)), "--lambda-init must be in"),
         (dict(algo="rc-maddpg", delta=(1.0,), lambda_init=(-0.1,)), "--lambda-init must be in"),
         (dict(algo="rc-maddpg", delta=(1.0,), lambda_init=(1.0, 2.0, 3.0)), "--lambda-init needs 1 value or 2"),
+        (dict(algo="rc-maddpg", delta=(1.0,), margin=1.0), "--margin must be in"),
+        (dict(algo="rc-maddpg", delta=(1.0,), margin=-0.1), "--margin must be in"),
         (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=0.0), r"--pid-ema must be in \(0, 1\]"),
         (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=1.5), r"--pid-ema must be in \(0, 1\]"),
         (dict(algo="rc-maddpg", delta=(1.0,), lr_lambda=0.0), "--lr-lambda must be > 0"),

@@ -25,11 +25,11 @@ RUN = ("algo", "episodes", "seeds", "seed")
 GROUPS = {
     "environment": ("task", "adversaries", "good", "obstacles", "dynamics"),
     "MADDPG": ("gamma", "lr_critic", "lr_actor", "tau", "batch_size", "buffer_size", "warmup", "train_every",
-               "hidden", "grad_clip", "clip_mode", "logit_reg", "other_actions", "action_head", "exploration_std",
+               "hidden", "grad_clip", "clip_mode", "logit_reg", "other_actions", "action_head", "exploration_std", "gaussian_std",
                "bootstrap_at_time_limit", "critic_sees_time", "schedule", "decay_updates"),
     "risk": ("risk", "delta", "cvar_alpha", "lr_nu", "constraint", "variance_critic", "actor_variance", "variance_samples", "variance_estimate",
              "start_states", "rollout_states", "rollout_samples"),
-    "multiplier": ("multiplier", "lr_lambda", "variance_ema", "lambda_init", "lambda_max", "pid_kp", "pid_ki",
+    "multiplier": ("multiplier", "lr_lambda", "variance_ema", "lambda_init", "margin", "lambda_max", "pid_kp", "pid_ki",
                    "pid_kd", "pid_ema", "pid_delay"),
 }
 GROUP_HELP = {

@@ -86,7 +86,12 @@ class Config:
     critic_sees_time: bool = False
     """Append the normalised step t/25 to the centralised critics' input (actors never see it)."""
     exploration_std: float = 0.1
-    """Std of the Gaussian exploration noise (gaussian head only)."""
+    """Std of the Gaussian exploration noise (gaussian head only); with ``gaussian_std="learned"``
+    the std where each actor's learned std starts (its range is (0, 2 exploration_std))."""
+    gaussian_std: Literal["fixed", "learned"] = "fixed"
+    """The gaussian head's noise: ``fixed`` at exploration_std (DDPG), or ``learned``: each actor
+    also outputs its std per action dimension, so that a variance term can lower its own noise
+    as the gumbel head does by sharpening its logits (docs/algorithm.md, "Continuous actions")."""
     constraint: Literal["target", "actor"] = "target"
     """Where the variance constraint acts (rc-maddpg): ``target`` = Algorithm 1 line 9, penalty in
     the actor's critic target; ``actor`` = mean-variance term in the actor loss (a heuristic)."""
@@ -120,6 +125,12 @@ class Config:
     lambda_init: tuple[float, ...] = (0.0,)
     """Initial multiplier (with ``fixed``, the held one): one value for every agent, or one per
     agent in world order (adversaries first), as for ``delta``."""
+    margin: float = 0.0
+    """The multiplier's safety margin m in [0, 1): it steers its estimate to (1 - m) delta for
+    the variance's bound, or delta + m |delta| for CVaR's bound from below, instead of delta.
+    Its fixed point holds a seed's training estimate at that target, and the final policies of
+    different seeds scatter around it, so at m = 0 about half of them end above delta
+    (docs/algorithm.md, "5. A margin under the bound"). 0: the paper."""
     lambda_max: float = 100.0
     """Upper end of the multiplier's projection interval [0, lambda_max]."""
     multiplier: Literal["gradient", "normalised", "pid", "fixed"] = "gradient"
@@ -216,6 +227,8 @@ class Config:
         need(self.rollout_samples >= 2, f"--rollout-samples must be >= 2 (a variance needs two rollouts), got {self.rollout_samples}")
         need(self.actor_variance == "action" or self.variance_samples >= 2,
              f"--actor-variance {self.actor_variance} needs --variance-samples >= 2, got {self.variance_samples}")
+        need(self.gaussian_std == "fixed" or self.action_head == "gaussian",
+             "--gaussian-std learned needs --action-head gaussian")
         need(self.warmup >= 0, f"--warmup must be >= 0, got {self.warmup}")
         need(self.warmup <= self.buffer_size, f"--warmup ({self.warmup}) cannot exceed --buffer-size ({self.buffer_size})")
         need(self.train_every <= self.buffer_size, f"--buffer-size ({self.buffer_size}) must hold at least one round "
@@ -236,6 +249,7 @@ class Config:
         need(bool(np.all((0 <= lam) & (lam <= self.lambda_max))),
              f"--lambda-init must be in [0, lambda-max={self.lambda_max}], got {list(self.lambda_init)}")
         need(0 < self.pid_ema <= 1, f"--pid-ema must be in (0, 1], got {self.pid_ema}")
+        need(0 <= self.margin < 1, f"--margin must be in [0, 1), got {self.margin}")
         need(0 < self.variance_ema <= 1, f"--variance-ema must be in (0, 1], got {self.variance_ema}")
         if self.constrained:
             d = np.asarray(self.delta, np.float64)

@@ -132,7 +132,8 @@ class Trainer:
         self.own_samples = c.variance_samples if self.actor_term in ("state", "step") else 1
         self.actor_uses_moment = self.actor_term in ("action", "state")
         A = c.n_agents
-        self.actor_sizes = [(d, c.hidden, c.hidden, self.action_dim) for d in self.env.obs_dims]
+        outputs = self.action_dim * (2 if c.gaussian_std == "learned" else 1)  # a learned std: one per dimension
+        self.actor_sizes = [(d, c.hidden, c.hidden, outputs) for d in self.env.obs_dims]
         self.critic_in = sum(self.env.obs_dims) + A * self.action_dim + int(c.critic_sees_time)
         self.critic_names = (("q",) + (("moment",) if c.constrained and not c.cvar else ())
                              + (("penalised",) if self.penalised else ()))
@@ -196,7 +197,8 @@ class Trainer:
 
     @staticmethod
     def actor_outputs(actors, obs) -> list:
-        """Every actor's raw output (logits, or the Gaussian head's pre-tanh mean) on its observation."""
+        """Every actor's raw output (logits, or the Gaussian head's pre-tanh mean and, learned, its
+        pre-sigmoid std) on its observation."""
         return [mlp_apply(p, o) for p, o in zip(actors, obs)]
 
     def heads(self, raw, key, mode):
@@ -222,10 +224,20 @@ class Trainer:
             if mode == "argmax":
                 return jax.nn.one_hot(jnp.argmax(out, axis=-1), self.action_dim, dtype=out.dtype)
             return jax.nn.softmax(out + noise, axis=-1)
-        mean = 0.5 * (jnp.tanh(out) + 1.0)
+        mean, std = self.gaussian(out)
         if mode == "sample":
-            return jnp.clip(mean + self.cfg.exploration_std * noise, 0.0, 1.0)
+            return jnp.clip(mean + std * noise, 0.0, 1.0)
         return mean
+
+    def gaussian(self, out):
+        """The gaussian head's mean in [0, 1] and its noise's std: exploration_std, or learned,
+        exploration_std x 2 sigmoid(output) in (0, 2 exploration_std), exploration_std at 0 (where
+        logit_reg pulls it)."""
+        std = self.cfg.exploration_std
+        if self.cfg.gaussian_std == "learned":
+            out, raw_std = jnp.split(out, 2, axis=-1)
+            std = 2.0 * std * jax.nn.sigmoid(raw_std)
+        return 0.5 * (jnp.tanh(out) + 1.0), std
 
     @property
     def ddpg_mode(self) -> str:
@@ -518,6 +530,7 @@ class Trainer:
             return run, estimate
         # every update below acts on a measure bounded from above: the variance, or the negated CVaR
         measure, bound = (-estimate, -self.delta) if c.cvar else (estimate, self.delta)
+        bound = risk.tightened_bound(bound, c.margin)
         if c.multiplier == "pid":
             lam, pid = risk.pid_lagrange_update(
                 run.pid, measure, bound, c.pid_kp, c.pid_ki, c.pid_kd, c.pid_ema, c.lambda_max

@@ -152,6 +152,12 @@ def lagrange_update(lam, variance_s0, delta, step, lam_max):
     return jnp.clip(lam + step * (variance_s0 - delta), 0.0, lam_max)
 
 
+def tightened_bound(bound, margin):
+    """The multiplier's target under a bound on a measure bounded from above: bound - m |bound|
+    (Config.margin, beyond the paper; m = 0 is the bound itself)."""
+    return bound - margin * jnp.abs(bound)
+
+
 def seeded_ema(average, value, rate, first):
     """Exponential moving average (1 - rate) average + rate value, seeded by the first value
     (``first``), so that no zero start biases it: the multiplier's smoothed estimate and the

@@ -113,6 +113,9 @@ class Protocol:
         d["scenarios"] = [list(s) for s in self.scenarios]
         d["frontier"] = list(self.frontier)
         d["lambda_init"] = list(self.lambda_init)
+        # a training setting at Config's default is the same protocol whether given or not
+        defaults = {f.name: f.default for f in dataclasses.fields(Config)}
+        d["training"] = {k: v for k, v in self.training.items() if v != defaults.get(k)}
         return d
 
     @classmethod
@@ -154,7 +157,7 @@ class Protocol:
 
 # RC-MADDPG's risk part as the demo runs it (each field documented in maddpg.Config)
 DEMO_RISK = {"actor_variance": "step", "variance_estimate": "rollout", "multiplier": "normalised",
-             "lr_lambda": 0.1, "variance_ema": 0.05, "variance_critic": "direct"}
+             "lr_lambda": 0.03, "variance_ema": 0.05, "variance_critic": "direct", "margin": 0.25}
 
 PRESETS: dict[str, Protocol] = {
     # docs/algorithm.md, "Protocol" as written; the reference's time-limit bootstrap (docs/environment.md).
@@ -182,7 +185,7 @@ PRESETS: dict[str, Protocol] = {
 
 # Overrides that go into Protocol.training rather than a Protocol field of their own.
 TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden", "train_every",
-                      "variance_critic", "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema")
+                      "variance_critic", "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema", "margin")
 
 
 def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
