@@ -297,7 +297,7 @@ def reproduce(
         actor_variance: the actor-mode variance term (see train --help and docs/algorithm.md): action (the paper's, the paper preset), state or step (demo).
         variance_estimate: the multiplier's Lambda_hat(s0): critic (paper) or rollout (demo).
         multiplier: gradient (paper), normalised (demo), pid or fixed (lambda held).
-        lr_lambda: the multiplier's step size b (paper 0.001, demo 0.03).
+        lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1).
         variance_ema: EMA rate of Lambda_hat(s0) before the multiplier (paper 1 = none, demo 0.05).
         lambda_init: where the learned multipliers start, ADV GOOD: the adversaries' and the good agents' (paper 0 0; demo 30 0, where the adversaries' own frontier meets their bound).
         margin: the multiplier steers the training estimate to (1 - margin) delta, so that the final policies, which scatter between seeds, fall under delta (paper 0, demo 0.25).

@@ -157,7 +157,7 @@ class Protocol:
 
 # RC-MADDPG's risk part as the demo runs it (each field documented in maddpg.Config)
 DEMO_RISK = {"actor_variance": "step", "variance_estimate": "rollout", "multiplier": "normalised",
-             "lr_lambda": 0.03, "variance_ema": 0.05, "variance_critic": "direct", "margin": 0.25}
+             "lr_lambda": 0.1, "variance_ema": 0.05, "variance_critic": "direct", "margin": 0.25}
 
 PRESETS: dict[str, Protocol] = {
     # docs/algorithm.md, "Protocol" as written; the reference's time-limit bootstrap (docs/environment.md).
