@@ -1,17 +1,18 @@
 #!/usr/bin/env bash
 # docs/results.md, "The variance bound for every agent": the demo's method (the multipliers
-# started at 30 for the adversaries and 0 for the good agents, aiming 25% under delta, step
-# 0.03) at 10 seeds x 10,000 episodes, with MADDPG and the control (the multiplier held at 0), the default
-# evaluation; the frontiers of scripts/team_frontiers.sh attached to its table.
+# started at 30 for the adversaries and 0 for the good agents, aiming 25% under delta) at 10
+# seeds x 10,000 episodes, with MADDPG and the control (the multiplier held at 0), the
+# default evaluation; the frontiers of scripts/team_frontiers.sh attached to its table.
 # Usage: bash scripts/bound_study.sh [OUT_DIR] [SEEDS] [EPISODES] [N,M ...]   (venv on PATH)
 # BASE="DIR ..." copies each scenario's finished MADDPG stage, delta.json and control from an
 # earlier reproduction of the same scenarios, seeds, episodes and evaluation: none of them
 # depends on the multiplier's settings (the control holds it at 0), so they are the same runs.
-# The recorded runs: runs/study/final 10 10000 1,1 2,1 1,2 2,2 with BASE=runs/study/margin,
-# itself made with BASE="runs/study/start30 runs/study/start30-1v2 runs/study/start30-2v2"
-# with LR_LAMBDA=0.1 (the demo's step before it was 0.03).
+# LR_LAMBDA=B sets the multiplier's step (the demo's: 0.1).
+# The recorded runs: runs/study/margin 10 10000 1,1 2,1 1,2 2,2 with
+# BASE="runs/study/start30 runs/study/start30-1v2 runs/study/start30-2v2", and the same into
+# runs/study/final with LR_LAMBDA=0.03 BASE=runs/study/margin.
 set -euo pipefail
-out=${1:-runs/study/final}
+out=${1:-runs/study/margin}
 seeds=${2:-10}
 episodes=${3:-10000}
 shift $(($# < 3 ? $# : 3))

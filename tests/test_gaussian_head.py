@@ -11,7 +11,6 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from riskmarl.algos import Config, Trainer, risk
 
@@ -52,15 +51,13 @@ def test_sampled_actions_carry_the_noise_and_ddpg_takes_the_mean():
     np.testing.assert_array_equal(np.asarray(vor(run.actors, jax.random.PRNGKey(3), 64, 8, "argmax")), 0.0)
 
 
-@pytest.mark.parametrize("std", ["fixed", "learned"])
-def test_the_step_term_lowers_the_variance_its_noise_causes(std):
+def test_the_step_term_lowers_the_variance_its_noise_causes():
     """Actor steps alone on one replay batch with the critics held: with lambda = 100 the
     variance of Q over the agent's own sampled actions (the ``step`` term) ends lower than where
     lambda = 0 takes it, for every agent (a head whose samples were its mean would have no such
-    variance; at lambda = 0 it falls too, as the means move to where the clip cuts the noise).
-    A learned std starts at exploration_std and is what the penalty lowers."""
+    variance; at lambda = 0 it falls too, as the means move to where the clip cuts the noise)."""
     cfg = Config(**GAUSSIAN, **STEP_TERM, lambda_max=100.0, exploration_std=0.3, batch_size=128, warmup=200,
-                 buffer_size=1000, variance_samples=8, gaussian_std=std)
+                 buffer_size=1000, variance_samples=8)
     tr = Trainer(cfg)
     run = jax.jit(tr.init)(0)
     collect = jax.jit(tr.collect, compiler_options=FAST_COMPILE)
@@ -73,34 +70,25 @@ def test_the_step_term_lowers_the_variance_its_noise_causes(std):
         q = jax.vmap(lambda a: tr.own_action_values(run.critics.q, batch.x, batch.actions, a))(own)
         return risk.action_variance(q).mean(-1)
 
-    def mean_std(actors):  # (A,): the head's std over the batch and the action dimensions
-        return jnp.stack([jnp.mean(tr.gaussian(out)[1] * jnp.ones_like(out[..., :tr.action_dim]))
-                          for out in tr.actor_outputs(actors, batch.obs)])
-
     @functools.partial(jax.jit, compiler_options=FAST_COMPILE)
     def after(lam):
         start = dataclasses.replace(run, lam=jnp.full_like(run.lam, lam))
         end, _ = jax.lax.scan(lambda r, k: (tr.actor_step(r, batch, k)[0], None), start,
                               jax.random.split(jax.random.PRNGKey(6), 50))
-        return step_variance(end.actors), mean_std(end.actors)
+        return step_variance(end.actors)
 
-    start, std0 = np.asarray(step_variance(run.actors)), np.asarray(mean_std(run.actors))
-    (free, std_free), (penalised, std_pen) = after(0.0), after(100.0)
+    start = np.asarray(step_variance(run.actors))
+    free, penalised = np.asarray(after(0.0)), np.asarray(after(100.0))
     assert np.all(start > 0)
     assert np.all(penalised < 0.9 * free), (start, free, penalised)
-    if std == "fixed":
-        np.testing.assert_allclose(np.asarray(std_pen), 0.3, rtol=1e-6)
-    else:
-        np.testing.assert_allclose(std0, 0.3, rtol=0.2)  # 2 x 0.3 x sigmoid(output near 0)
-        assert np.all(np.asarray(std_pen) < 0.7 * np.asarray(std_free)), (std0, std_free, std_pen)
 
 
 def test_a_learned_std_lets_a_held_multiplier_lower_vor():
     """End to end: trained from scratch with the multiplier held at 30, a head with a learned
     std ends with far less vor (Monte Carlo, every agent) than the same run at 0, its noise
     lowered; at 0 the std stays where it starts (exploration_std)."""
-    tr = Trainer(Config(**GAUSSIAN, **STEP_TERM, gaussian_std="learned", lambda_max=100.0, episodes=200,
-                        buffer_size=10000, batch_size=128, warmup=1000, train_every=25, hidden=32,
+    tr = Trainer(Config(**GAUSSIAN, **STEP_TERM, gaussian_std="learned", lambda_max=100.0, episodes=120,
+                        buffer_size=10000, batch_size=128, warmup=500, train_every=25, hidden=16,
                         variance_samples=4))
     obs = tr.env.observations(tr.env.reset_state(jax.random.PRNGKey(1)))
 

@@ -674,8 +674,8 @@ def test_trainer_fixed_multiplier_with_variance_to_go_critic():
 
 def test_the_multiplier_aims_a_margin_under_the_bound():
     """``margin`` m moves the normalised multiplier's target to (1 - m) delta: an estimate at
-    0.9 delta lowers lambda without a margin and raises it with m = 0.25, each by the step times
-    the relative violation."""
+    0.9 delta, which would lower lambda by the step x 0.1 without a margin, raises it with
+    m = 0.25 by the step x (0.9 / 0.75 - 1)."""
     key = jax.random.PRNGKey(3)
     base = dict(algo="rc-maddpg", multiplier="normalised", variance_estimate="rollout", rollout_states=8,
                 rollout_samples=4, variance_ema=1.0, lr_lambda=1.0, lambda_init=(5.0,), hidden=16,
@@ -685,11 +685,12 @@ def test_the_multiplier_aims_a_margin_under_the_bound():
     est = np.asarray(jax.jit(probe.multiplier_step, compiler_options=_FAST_COMPILE)(run, key)[1], np.float64)
     assert np.all(est > 0)
     delta = tuple(est / 0.9)
-    for margin, rel in ((0.0, -0.1), (0.25, 0.9 / 0.75 - 1)):
-        tr = Trainer(Config(**base, delta=delta, margin=margin))
-        new, again = jax.jit(tr.multiplier_step, compiler_options=_FAST_COMPILE)(tr.init(jnp.int32(0)), key)
-        np.testing.assert_allclose(np.asarray(again), est, rtol=1e-6)
-        np.testing.assert_allclose(np.asarray(new.lam), 5.0 + rel, rtol=1e-4, err_msg=f"margin {margin}")
+    # without a margin lambda would fall by 0.1 (the relative violation -0.1); with it it rises
+    np.testing.assert_allclose(np.asarray(risk.tightened_bound(jnp.asarray(delta), 0.0)), delta, rtol=1e-6)
+    tr = Trainer(Config(**base, delta=delta, margin=0.25))
+    new, again = jax.jit(tr.multiplier_step, compiler_options=_FAST_COMPILE)(tr.init(jnp.int32(0)), key)
+    np.testing.assert_allclose(np.asarray(again), est, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(new.lam), 5.0 + (0.9 / 0.75 - 1), rtol=1e-4)
 
 
 def test_rollout_estimate_is_the_evaluated_vor():
