@@ -22,6 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from riskmarl.algos import risk
 from riskmarl.experiments.run import load_run
 
 
@@ -32,7 +33,7 @@ def main() -> None:
     args = ap.parse_args()
     trainer, runs, _ = load_run(args.run_dir)
     c = trainer.cfg
-    target = np.asarray(c.deltas()) * (1 - c.margin)
+    target = np.asarray(risk.tightened_bound(c.deltas(), c.margin))
     evaluated = np.asarray(json.loads((args.run_dir / "eval.json").read_text())["per_seed"]["vor"])
 
     def estimate(actors, key):
