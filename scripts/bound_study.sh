@@ -7,10 +7,11 @@
 # BASE="DIR ..." copies each scenario's finished MADDPG stage, delta.json and control from an
 # earlier reproduction of the same scenarios, seeds, episodes and evaluation: none of them
 # depends on the multiplier's settings (the control holds it at 0), so they are the same runs.
-# LR_LAMBDA=B sets the multiplier's step (the demo's: 0.1).
+# OPTIONS="--NAME VALUE ..." adds reproduce's training options, e.g. "--lr-lambda 0.03" (the
+# demo's step: 0.1) or "--schedule multiplier --lambda-max 300".
 # The recorded runs: runs/study/margin 10 10000 1,1 2,1 1,2 2,2 with
 # BASE="runs/study/start30 runs/study/start30-1v2 runs/study/start30-2v2", and the same into
-# runs/study/final with LR_LAMBDA=0.03 BASE=runs/study/margin.
+# runs/study/final with OPTIONS="--lr-lambda 0.03" BASE=runs/study/margin.
 set -euo pipefail
 out=${1:-runs/study/margin}
 seeds=${2:-10}
@@ -24,11 +25,14 @@ import os
 import sys
 from pathlib import Path
 from riskmarl.experiments.protocol import resolve
+from riskmarl.algos.config import Config
 from riskmarl.experiments.reproduce import open_dir
 out, seeds, episodes, *scenarios = sys.argv[1:]
 given = {"scenarios": tuple(scenarios), "seeds": int(seeds), "episodes": int(episodes)}
-if os.environ.get("LR_LAMBDA"):
-    given["lr_lambda"] = float(os.environ["LR_LAMBDA"])
+options = os.environ.get("OPTIONS", "").split()
+for flag, value in zip(options[::2], options[1::2]):
+    name = flag.removeprefix("--").replace("-", "_")
+    given[name] = type(getattr(Config, name))(value)  # the type reproduce's option parses
 open_dir(Path(out), "demo", resolve("demo", given), given, None)
 PY
   for s in "${scenarios[@]}"; do
@@ -43,7 +47,7 @@ PY
   done
 fi
 riskmarl reproduce --preset demo --scenarios "${scenarios[@]}" --seeds "$seeds" --episodes "$episodes" \
-  ${LR_LAMBDA:+--lr-lambda "$LR_LAMBDA"} --out "$out"
+  ${OPTIONS:-} --out "$out"
 frontiers=()
 for f in runs/frontier-step/1v1 runs/frontier-step/1v1-good \
          runs/frontier-step/1v1-adversaries runs/frontier-step/2v1 runs/frontier-step/2v1-good \

@@ -230,6 +230,14 @@ def test_the_learned_multipliers_start_per_team():
     for bad in ((-1.0, 0.0), (0.0, 1e9)):
         with pytest.raises(UsageError, match="--lambda-init needs 2 values in"):
             resolve("demo", {"lambda_init": bad})
+    # the multipliers' range is the protocol's own: 30 is out of [0, 10], 200 inside [0, 300]
+    with pytest.raises(UsageError, match=r"--lambda-init needs 2 values in \[0, 10\]"):
+        resolve("demo", {"lambda_max": 10.0})
+    wide = resolve("demo", {"lambda_max": 300.0, "lambda_init": (200.0, 0.0), "schedule": "multiplier"})
+    cfg = stage_config(wide, (1, 1), stages(wide)[1], (0.1,))
+    assert (cfg.lambda_max, cfg.lambda_init, cfg.schedule) == (300.0, (200.0, 0.0), "multiplier")
+    with pytest.raises(UsageError, match="--lambda-max must be > 0"):
+        resolve("demo", {"lambda_max": -1.0})
 
 
 def test_a_frontier_held_for_one_team_holds_the_others_at_0():
@@ -244,16 +252,18 @@ def test_a_frontier_held_for_one_team_holds_the_others_at_0():
         resolve("demo", {"frontier": (30.0,), "held_for": "both"})
 
 
-def test_a_protocol_json_from_before_seed_control_frontier_and_margin_keeps_its_meaning():
+def test_a_protocol_json_from_before_seed_control_frontier_margin_and_schedule_keeps_its_meaning():
     from riskmarl.experiments.protocol import Protocol
 
-    p = resolve("demo", {"control": False, "lambda_init": (0.0, 0.0), "margin": 0.0})
+    p = resolve("demo", {"control": False, "lambda_init": (0.0, 0.0), "margin": 0.0, "schedule": "constant",
+                         "lambda_max": 100.0})
     old = p.to_json()
-    assert "margin" not in old["training"], "a training setting at Config's default is not recorded"
+    assert not {"margin", "schedule", "lambda_max"} & set(old["training"]), "a setting at Config's default is not recorded"
     for k in ("seed", "control", "frontier", "held_for", "lambda_init"):
         del old[k]
     assert Protocol.from_json(old).to_json() == p.to_json()
-    assert resolve("demo", {}).to_json()["training"]["margin"] == 0.25
+    demo = resolve("demo", {}).to_json()["training"]
+    assert (demo["margin"], demo["schedule"], demo["lambda_max"]) == (0.25, "multiplier", 300.0)
 
 
 def test_job_split_follows_the_memory_budget():

@@ -693,6 +693,29 @@ def test_the_multiplier_aims_a_margin_under_the_bound():
     np.testing.assert_allclose(np.asarray(new.lam), 5.0 + (0.9 / 0.75 - 1), rtol=1e-4)
 
 
+def test_schedule_multiplier_decays_the_multipliers_step_alone():
+    """``schedule="multiplier"``: at update n the multiplier moves by lr_lambda / (1 + n /
+    decay_updates) times the relative violation, while the actors' and critics' steps stay
+    constant (their optimiser carries no schedule, as under ``constant`` and not ``decay``)."""
+    key = jax.random.PRNGKey(3)
+    base = dict(algo="rc-maddpg", multiplier="normalised", variance_estimate="rollout", rollout_states=8,
+                rollout_samples=4, variance_ema=1.0, lr_lambda=1.0, lambda_init=(5.0,), hidden=16,
+                buffer_size=100, warmup=100, decay_updates=10)
+    probe = Trainer(Config(**base, delta=(1.0,)))
+    est = np.asarray(jax.jit(probe.multiplier_step, compiler_options=_FAST_COMPILE)(probe.init(jnp.int32(0)), key)[1])
+    delta = tuple(np.float64(est) / 0.9)  # the relative violation -0.1
+    trainers = {s: Trainer(Config(**base, delta=delta, schedule=s)) for s in ("constant", "decay", "multiplier")}
+    for n, step in ((0, 1.0), (30, 0.25)):
+        for schedule, want in (("constant", 1.0), ("multiplier", step), ("decay", step)):
+            tr = trainers[schedule]
+            run = dataclasses.replace(tr.init(jnp.int32(0)), n_updates=jnp.int32(n))
+            lam = jax.jit(tr.multiplier_step, compiler_options=_FAST_COMPILE)(run, key)[0].lam
+            np.testing.assert_allclose(np.asarray(lam), 5.0 - 0.1 * want, rtol=1e-4, err_msg=f"{schedule} at {n}")
+    structure = {s: jax.tree_util.tree_structure(tr.actor_opt.init(tr.init(jnp.int32(0)).actors))
+                 for s, tr in trainers.items()}
+    assert structure["multiplier"] == structure["constant"] != structure["decay"]
+
+
 def test_rollout_estimate_is_the_evaluated_vor():
     """``variance_estimate="rollout"`` measures what ``riskmarl evaluate`` reports as ``vor``:
     two independent estimates of the same policies agree within their sampling error."""

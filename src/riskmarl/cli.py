@@ -256,6 +256,9 @@ def reproduce(
     variance_ema: Override[float] = None,
     lambda_init: Override[tuple[float, float]] = None,
     margin: Override[float] = None,
+    lambda_max: Override[float] = None,
+    schedule: Override[Literal["constant", "decay", "multiplier"]] = None,
+    decay_updates: Override[int] = None,
     buffer_size: Override[int] = None,
     warmup: Override[int] = None,
     batch_size: Override[int] = None,
@@ -276,7 +279,7 @@ def reproduce(
     evaluation 1000 episodes and S=24,000 x K=8, the paper's risk mechanism; demo = 1,1 x 3
     seeds x 10,000 episodes, constraint actor with the per-step action variance, the Monte
     Carlo estimate and the normalised multiplier started at 30 for the adversaries and 0 for
-    the good agents, aiming 25% under delta (docs/algorithm.md), the same evaluation (a few
+    the good agents, aiming 25% under delta with a decaying step (docs/algorithm.md), the same evaluation (a few
     minutes on a 2-core CPU); tiny = seconds, for tests. Every RC-MADDPG stage gets a
     control with its multiplier held at 0 (--no-control skips it). Every preset bootstraps at the
     time limit (the reference's choice) and keeps the time out of the critics' input.
@@ -297,10 +300,13 @@ def reproduce(
         actor_variance: the actor-mode variance term (see train --help and docs/algorithm.md): action (the paper's, the paper preset), state or step (demo).
         variance_estimate: the multiplier's Lambda_hat(s0): critic (paper) or rollout (demo).
         multiplier: gradient (paper), normalised (demo), pid or fixed (lambda held).
-        lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1).
+        lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1, decaying).
         variance_ema: EMA rate of Lambda_hat(s0) before the multiplier (paper 1 = none, demo 0.05).
         lambda_init: where the learned multipliers start, ADV GOOD: the adversaries' and the good agents' (paper 0 0; demo 30 0, where the adversaries' own frontier meets their bound).
         margin: the multiplier steers the training estimate to (1 - margin) delta, so that the final policies, which scatter between seeds, fall under delta (paper 0, demo 0.25).
+        lambda_max: the upper end of the multipliers' range [0, lambda_max] (default 100).
+        schedule: step sizes: constant (default), decay (every step) or multiplier (only the multiplier's step decays), as in train --help.
+        decay_updates: updates after which a decaying step has halved (the multiplier's; default 1000).
         buffer_size: replay capacity.
         warmup: frames before the first update.
         batch_size: transitions per update.

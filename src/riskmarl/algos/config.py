@@ -162,9 +162,11 @@ class Config:
     """Rollouts per start state in the ``rollout`` estimate of Lambda_hat(s0) (>= 2)."""
     variance_samples: int = 4
     """Sampled joint actions K per state in the variance estimate of a stochastic policy."""
-    schedule: Literal["constant", "decay"] = "constant"
-    """Step sizes: constant (default) or a_n = a_0 / (1 + n / decay_updates)^p with p = 0.6
-    (critic), 0.8 (actor), 1.0 (multiplier), which satisfies the two-timescale conditions."""
+    schedule: Literal["constant", "decay", "multiplier"] = "constant"
+    """Step sizes: constant (default); ``decay``: a_n = a_0 / (1 + n / decay_updates)^p with
+    p = 0.6 (critic), 0.8 (actor), 1.0 (multiplier), which satisfies the two-timescale
+    conditions; ``multiplier``: only the multiplier's step decays (p = 1), so lambda moves fast
+    while the policies change and settles as they do."""
     decay_updates: int = 1000
     """Updates after which a decaying step size has fallen by 2^p."""
 

@@ -140,8 +140,8 @@ class Trainer:
         # CVaR's penalised critic also sees its agent's augmented state s_i and the time t / T
         self.critic_sizes = {name: (self.critic_in + (2 if c.cvar and name == "penalised" else 0),
                                     c.hidden, c.hidden, 1) for name in self.critic_names}
-        self.actor_opt = optax.adam(self._rate(c.actor_lr, 0.8))
-        self.critic_opt = optax.adam(self._rate(c.lr_critic, 0.6))
+        self.actor_opt = optax.adam(self._rate(c.actor_lr, 0.8, c.schedule == "decay"))
+        self.critic_opt = optax.adam(self._rate(c.lr_critic, 0.6, c.schedule == "decay"))
         self.delta = jnp.asarray(c.deltas() if c.constrained else np.zeros(A), self.dtype)
 
     @property
@@ -149,8 +149,9 @@ class Trainer:
         """Target mode: the actor's critic learns the penalised reward (Algorithm 1 line 9)."""
         return self.cfg.constrained and self.cfg.constraint == "target"
 
-    def _rate(self, base: float, power: float):
-        if self.cfg.schedule == "constant":
+    def _rate(self, base: float, power: float, decays: bool):
+        """A step size: base, or when it decays the schedule n -> base / (1 + n / decay_updates)^power."""
+        if not decays:
             return base
         return lambda n: base / (1.0 + n / self.cfg.decay_updates) ** power
 
@@ -536,7 +537,8 @@ class Trainer:
                 run.pid, measure, bound, c.pid_kp, c.pid_ki, c.pid_kd, c.pid_ema, c.lambda_max
             )
             return dataclasses.replace(run, lam=lam, pid=pid), estimate
-        step = c.lr_lambda if c.schedule == "constant" else self._rate(c.lr_lambda, 1.0)(run.n_updates)
+        # the multiplier decays under both "decay" and "multiplier"
+        step = c.lr_lambda if c.schedule == "constant" else self._rate(c.lr_lambda, 1.0, True)(run.n_updates)
         smoothed = risk.seeded_ema(run.variance_ema, measure, c.variance_ema, run.n_updates == 0)
         if c.multiplier == "normalised":  # eq. 4's update on the relative violation
             rel = risk.relative_violation(smoothed, bound)

@@ -83,7 +83,7 @@ class Protocol:
         n, m = scenario
         held = {"lambda_init": self.team_values(scenario, *self.lambda_init)} if lam is None else {
             "multiplier": "fixed", "lambda_init": self.held_lambdas(scenario, lam),
-            "lambda_max": max(float(lam), Config.lambda_max)}
+            "lambda_max": max(float(lam), self.training.get("lambda_max", Config.lambda_max))}
         return Config(
             algo=algo, adversaries=n, good=m, episodes=self.episodes, seed=self.seed, seeds=self.seeds,
             bootstrap_at_time_limit=self.bootstrap_at_time_limit, critic_sees_time=self.critic_sees_time,
@@ -136,8 +136,11 @@ class Protocol:
             raise UsageError(f"--seed must be >= 0, got {self.seed}")
         if any(not lam >= 0 for lam in self.frontier) or len(set(self.frontier)) != len(self.frontier):
             raise UsageError(f"--lambdas must be distinct values >= 0, got {list(self.frontier)}")
-        if len(self.lambda_init) != 2 or not all(0 <= v <= Config.lambda_max for v in self.lambda_init):
-            raise UsageError(f"--lambda-init needs 2 values in [0, {Config.lambda_max:g}] (adversaries, good agents), "
+        lambda_max = self.training.get("lambda_max", Config.lambda_max)
+        if not lambda_max > 0:
+            raise UsageError(f"--lambda-max must be > 0, got {lambda_max}")
+        if len(self.lambda_init) != 2 or not all(0 <= v <= lambda_max for v in self.lambda_init):
+            raise UsageError(f"--lambda-init needs 2 values in [0, {lambda_max:g}] (adversaries, good agents), "
                              f"got {list(self.lambda_init)}")
         if self.held_for not in ("all", "adversaries", "good"):
             raise UsageError(f"--held-for must be all, adversaries or good, got {self.held_for!r}")
@@ -157,7 +160,8 @@ class Protocol:
 
 # RC-MADDPG's risk part as the demo runs it (each field documented in maddpg.Config)
 DEMO_RISK = {"actor_variance": "step", "variance_estimate": "rollout", "multiplier": "normalised",
-             "lr_lambda": 0.1, "variance_ema": 0.05, "variance_critic": "direct", "margin": 0.25}
+             "lr_lambda": 0.1, "variance_ema": 0.05, "variance_critic": "direct", "margin": 0.25,
+             "schedule": "multiplier", "lambda_max": 300.0}
 
 PRESETS: dict[str, Protocol] = {
     # docs/algorithm.md, "Protocol" as written; the reference's time-limit bootstrap (docs/environment.md).
@@ -185,7 +189,8 @@ PRESETS: dict[str, Protocol] = {
 
 # Overrides that go into Protocol.training rather than a Protocol field of their own.
 TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden", "train_every",
-                      "variance_critic", "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema", "margin")
+                      "variance_critic", "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema", "margin",
+                      "lambda_max", "schedule", "decay_updates")
 
 
 def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
