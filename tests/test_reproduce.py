@@ -190,7 +190,7 @@ def test_bad_input_exits_2_before_writing(tmp_path, capsys, monkeypatch):
 def test_risk_overrides_reach_rc_maddpg_and_are_validated():
     demo = resolve("demo", {})
     rc = demo.config((1, 1), "rc-maddpg", "actor", (0.1,))
-    assert (rc.actor_variance, rc.variance_estimate, rc.multiplier) == ("step", "rollout", "normalised")
+    assert (rc.actor_variance, rc.variance_estimate, rc.multiplier) == ("choice", "rollout", "normalised")
     paper = resolve("paper", {})
     assert paper.config((1, 1), "rc-maddpg", "actor", (0.1,)).actor_variance == "action"  # the paper, literally
     changed = resolve("paper", {"actor_variance": "step", "variance_estimate": "rollout", "lr_lambda": 0.2})

@@ -12,6 +12,7 @@ import dataclasses
 import functools
 
 import numpy as np
+import scipy.stats
 import pytest
 
 import jax
@@ -539,6 +540,48 @@ def test_per_action_variance_misses_the_variance_of_the_own_action():
     state = np.asarray(risk.variance_of_return(jnp.asarray(w), jnp.asarray(q)))
     np.testing.assert_allclose(per_action, state - q.var(axis=0), rtol=1e-4, atol=1e-4)
     assert np.all(state - per_action > 0.1)
+
+
+def test_choice_variance_is_the_variance_over_the_gumbel_max_choice():
+    """risk.choice_variance(softmax(l), Q) is Var_j Q_j with j = argmax(l + Gumbel) (the
+    Gumbel-max trick): 1,000,000 draws agree within 4 standard errors of the draws, for random
+    logits and for a sharp policy (its top choice at p = 0.99, whose variance comes from its 1%
+    other choices). The soft samples of a policy that is not sharp average their choices, so
+    the ``step`` term over them sees less (here under 40% at p = 0.5)."""
+    rng = np.random.default_rng(4)
+    q = jnp.asarray(rng.normal(size=(5, 3)))  # choices on axis 0, 3 states
+    for logits in (rng.normal(size=(3, 5)), np.log(np.array([[0.99] + [0.0025] * 4] * 3))):
+        p = jnp.asarray(jax.nn.softmax(jnp.asarray(logits), axis=-1).T)
+        exact = np.asarray(risk.choice_variance(p, q))
+        j = np.concatenate([np.argmax(logits[None] + rng.gumbel(size=(200_000, 3, 5)), axis=-1)
+                            for _ in range(5)])  # (draws, states)
+        drawn = np.asarray(q)[j, np.arange(3)]
+        se = drawn.var(axis=0) * np.sqrt((scipy.stats.kurtosis(drawn, axis=0, fisher=False) - 1) / len(drawn))
+        assert np.all(np.abs(exact - drawn.var(axis=0)) < 4 * se), (exact, drawn.var(axis=0), se)
+    logits = np.log(np.array([[0.5] + [0.125] * 4] * 3))
+    exact = np.asarray(risk.choice_variance(jnp.asarray(jax.nn.softmax(jnp.asarray(logits), axis=-1).T), q))
+    soft = jax.nn.softmax(jnp.asarray(logits)[None, None] + jnp.asarray(rng.gumbel(size=(2000, 4, 3, 5))), axis=-1)
+    step = risk.action_variance(jnp.einsum("dksj,js->kds", soft, q))  # over the 4 samples: (draws, states)
+    assert np.all(np.asarray(step.mean(0)) < 0.4 * exact)
+
+
+def test_trainer_choice_variance_weighs_each_one_hot_own_action():
+    """Trainer.choice_variance: agent i's critic at each one-hot own action (the others' actions
+    kept), weighted by softmax(logits_i), against the critics applied to the rebuilt input."""
+    tr = Trainer(Config(algo="rc-maddpg", constraint="actor", actor_variance="choice", delta=(1.0,), hidden=16,
+                        buffer_size=100, warmup=100))
+    run = tr.init(jnp.int32(0))
+    rng = np.random.default_rng(5)
+    obs = [jnp.asarray(rng.normal(size=(7, d)), jnp.float32) for d in tr.env.obs_dims]
+    actions = jax.nn.softmax(jnp.asarray(rng.normal(size=(7, 2, 5)), jnp.float32), axis=-1)
+    raw = [jnp.asarray(rng.normal(size=(7, 5)) * 2, jnp.float32) for _ in range(2)]
+    got = np.asarray(tr.choice_variance(run.critics.q, tr.critic_input(obs, actions, None), actions, raw))
+    for i in range(2):
+        q = np.stack([np.asarray(tr.critics_apply(run.critics.q, tr.critic_input(obs, actions.at[:, i].set(jnp.eye(5)[j]), None)))[i]
+                      for j in range(5)])
+        p = np.asarray(jax.nn.softmax(raw[i], axis=-1)).T
+        want = (p * q**2).sum(0) - (p * q).sum(0) ** 2
+        np.testing.assert_allclose(got[i], want, rtol=1e-3, atol=1e-6)
 
 
 def _per_step_variance_sum(m: MDP, Q, V):

@@ -249,7 +249,7 @@ def reproduce(
     bootstrap_at_time_limit: Override[bool] = None,
     critic_sees_time: Override[bool] = None,
     variance_critic: Override[Literal["second-moment", "direct", "to-go"]] = None,
-    actor_variance: Override[Literal["action", "state", "step"]] = None,
+    actor_variance: Override[Literal["action", "state", "step", "choice"]] = None,
     variance_estimate: Override[Literal["critic", "rollout"]] = None,
     multiplier: Override[Literal["gradient", "normalised", "pid", "fixed"]] = None,
     lr_lambda: Override[float] = None,
@@ -277,7 +277,7 @@ def reproduce(
     is recorded in OUT/protocol.json; another setting on the same OUT is refused.
     Presets: paper = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, constraint both,
     evaluation 1000 episodes and S=24,000 x K=8, the paper's risk mechanism; demo = 1,1 x 3
-    seeds x 10,000 episodes, constraint actor with the per-step action variance, the Monte
+    seeds x 10,000 episodes, constraint actor with the variance of each agent's own choice, the Monte
     Carlo estimate and the normalised multiplier started at 30 for the adversaries and 0 for
     the good agents, aiming 25% under delta with a decaying step (docs/algorithm.md), the same evaluation (a few
     minutes on a 2-core CPU); tiny = seconds, for tests. Every RC-MADDPG stage gets a
@@ -297,7 +297,7 @@ def reproduce(
         bootstrap_at_time_limit: bootstrap through the 25-step time limit (both algorithms).
         critic_sees_time: the critics see t/25 (both algorithms).
         variance_critic: RC-MADDPG's variance critic: second-moment (W - Q^2, the paper's), direct (Sherstan et al. 2018) or to-go (the per-step cost; docs/algorithm.md).
-        actor_variance: the actor-mode variance term (see train --help and docs/algorithm.md): action (the paper's, the paper preset), state or step (demo).
+        actor_variance: the actor-mode variance term (see train --help and docs/algorithm.md): action (the paper's, the paper preset), state, step or choice (demo).
         variance_estimate: the multiplier's Lambda_hat(s0): critic (paper) or rollout (demo).
         multiplier: gradient (paper), normalised (demo), pid or fixed (lambda held).
         lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1, decaying).
@@ -350,7 +350,7 @@ def frontier(
     episodes: Override[int] = None,
     constraint: Override[Literal["target", "actor", "both"]] = None,
     variance_critic: Override[Literal["second-moment", "direct", "to-go"]] = None,
-    actor_variance: Override[Literal["action", "state", "step"]] = None,
+    actor_variance: Override[Literal["action", "state", "step", "choice"]] = None,
     eval_episodes: Override[int] = None,
     eval_start_states: Override[int] = None,
     eval_rollouts: Override[int] = None,

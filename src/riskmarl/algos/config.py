@@ -104,7 +104,7 @@ class Config:
     paper; needs an environment deterministic given the joint action, as Keep-Away is). With
     ``actor_variance="state"`` the actor then sees how its action changes the variance of the
     future, not only its own next action's."""
-    actor_variance: Literal["action", "state", "step"] = "action"
+    actor_variance: Literal["action", "state", "step", "choice"] = "action"
     """``actor`` mode's variance term: ``action`` = W(x, a) - Q(x, a)^2 at the policy's one sampled
     action (docs/algorithm.md, "RC-MADDPG", literal); ``state`` = Lambda(x) of eq. 1 over ``variance_samples``
     reparameterised samples of the agent's own action; ``step`` = Var_k Q(x, a_k) over those
@@ -112,7 +112,9 @@ class Config:
     given the joint action, these terms sum to the return's variance; no variance critic enters).
     Averaged over the agent's own noise the ``action`` form is Lambda(x) - Var_a Q(x, a): it leaves
     out, and so rewards, the variance the agent's own randomness causes (``state`` and ``step``
-    are beyond the paper)."""
+    are beyond the paper). ``choice`` (gumbel head): the step term over the agent's discrete
+    choice, exactly: the one-hot actions weighted by softmax(logits) (``risk.choice_variance``),
+    which sees the rare other choices of a sharp policy that a few soft samples miss."""
     delta: tuple[float, ...] = ()
     """The bound delta_i: one value for every agent, or one per agent in world order. The
     variance's upper bound (>= 0), or with ``--risk cvar`` CVaR's lower bound (any sign)."""
@@ -227,8 +229,10 @@ class Config:
         need(self.obstacles is None or self.obstacles >= 0,
              f"--obstacles must be an integer >= 0, got {self.obstacles}")
         need(self.rollout_samples >= 2, f"--rollout-samples must be >= 2 (a variance needs two rollouts), got {self.rollout_samples}")
-        need(self.actor_variance == "action" or self.variance_samples >= 2,
+        need(self.actor_variance in ("action", "choice") or self.variance_samples >= 2,
              f"--actor-variance {self.actor_variance} needs --variance-samples >= 2, got {self.variance_samples}")
+        need(self.actor_variance != "choice" or self.action_head == "gumbel",
+             "--actor-variance choice needs --action-head gumbel (a discrete choice)")
         need(self.gaussian_std == "fixed" or self.action_head == "gaussian",
              "--gaussian-std learned needs --action-head gaussian")
         need(self.warmup >= 0, f"--warmup must be >= 0, got {self.warmup}")

@@ -278,6 +278,14 @@ class Trainer:
             out.append(mlp_above(above, base + (own[..., i, :] - actions[..., i, :]) @ w_own)[..., 0])
         return jnp.stack(out)
 
+    def choice_variance(self, critics: tuple, x, actions, raw):
+        """``risk.choice_variance`` of every agent (A, *batch): Q_i at each one-hot own action e_j,
+        weighted by agent i's choice probabilities softmax(logits_i)."""
+        eye = jnp.eye(self.action_dim, dtype=self.dtype)
+        q = jax.vmap(lambda e: self.own_action_values(critics, x, actions, jnp.broadcast_to(e, actions.shape)))(eye)
+        probs = jnp.stack([jax.nn.softmax(out, axis=-1) for out in raw])  # (A, *batch, J)
+        return risk.choice_variance(jnp.moveaxis(probs, -1, 0), q)
+
     def penalised_input(self, x, nu, so_far, t):
         """CVaR: every agent's penalised-critic input [x, s_i, t / T] with its augmented state
         s_i = ``risk.shortfall_state``, a list of one (*batch, critic_in + 2) per agent; else ``x``."""
@@ -496,6 +504,8 @@ class Trainer:
             q = samples[0][0] if self.ddpg_mode == "sample" else values(own_keys[0], self.ddpg_mode)[0]
             if self.actor_term == "step":
                 loss = risk.mean_variance_actor_loss(q, risk.action_variance(samples[0]), run.lam[:, None])
+            elif self.actor_term == "choice":
+                loss = risk.mean_variance_actor_loss(q, self.choice_variance(critics.q, x, others, raw), run.lam[:, None])
             elif self.actor_uses_moment:
                 loss = risk.mean_variance_actor_loss(q, self.moments_variance(samples[1], samples[0]), run.lam[:, None])
             else:

@@ -88,6 +88,16 @@ def action_variance(q):
     return jnp.var(q, axis=0, ddof=VARIANCE_DDOF)
 
 
+def choice_variance(probs, q):
+    """Var_{j ~ Cat(probs)} Q(x, e_j) = sum_j p_j Q_j^2 - (sum_j p_j Q_j)^2, exactly, over the
+    agent's discrete choices j on axis 0 (``probs`` and ``q`` alike): the variance its own
+    choice adds in one step, the Gumbel-max trick's argmax(logits + g) ~ Cat(softmax(logits)).
+    A sharp policy's soft sample is this one-hot choice, and its rare other choices, which a few
+    samples miss, are all in the sum (beyond the paper)."""
+    mean = jnp.sum(probs * q, axis=0)
+    return jnp.maximum(jnp.sum(probs * q**2, axis=0) - mean**2, 0.0)
+
+
 def cvar_rockafellar_uryasev(nu, returns, alpha):
     """CVaR_alpha(R) in the Rockafellar-Uryasev form at nu, reward convention (docs/algorithm.md,
     "CVaR"): nu - E[(nu - R)^+] / alpha over the samples on axis 0. Its maximum over nu, at the

@@ -159,7 +159,7 @@ class Protocol:
 
 
 # RC-MADDPG's risk part as the demo runs it (each field documented in maddpg.Config)
-DEMO_RISK = {"actor_variance": "step", "variance_estimate": "rollout", "multiplier": "normalised",
+DEMO_RISK = {"actor_variance": "choice", "variance_estimate": "rollout", "multiplier": "normalised",
              "lr_lambda": 0.1, "variance_ema": 0.05, "variance_critic": "direct", "margin": 0.25,
              "schedule": "multiplier", "lambda_max": 300.0}
 
