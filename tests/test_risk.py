@@ -715,22 +715,30 @@ def test_trainer_fixed_multiplier_with_variance_to_go_critic():
     assert np.all(np.isfinite(out["risk_s0"])) and np.any(out["risk_s0"] != 0)
 
 
+# one step of the normalised multiplier from lambda = 5 at the full step (lr_lambda = 1), unsmoothed
+MULTIPLIER_PROBE = dict(algo="rc-maddpg", multiplier="normalised", variance_estimate="rollout", rollout_states=8,
+                        rollout_samples=4, variance_ema=1.0, lr_lambda=1.0, lambda_init=(5.0,), hidden=16,
+                        buffer_size=100, warmup=100)
+
+
+def _first_estimate(key) -> np.ndarray:
+    """The rollout estimate Lambda_hat(s0) (A,) that a fresh run's multiplier step sees with ``key``."""
+    probe = Trainer(Config(**MULTIPLIER_PROBE, delta=(1.0,)))
+    run = probe.init(jnp.int32(0))
+    return np.asarray(jax.jit(probe.multiplier_step, compiler_options=_FAST_COMPILE)(run, key)[1], np.float64)
+
+
 def test_the_multiplier_aims_a_margin_under_the_bound():
     """``margin`` m moves the normalised multiplier's target to (1 - m) delta: an estimate at
     0.9 delta, which would lower lambda by the step x 0.1 without a margin, raises it with
     m = 0.25 by the step x (0.9 / 0.75 - 1)."""
     key = jax.random.PRNGKey(3)
-    base = dict(algo="rc-maddpg", multiplier="normalised", variance_estimate="rollout", rollout_states=8,
-                rollout_samples=4, variance_ema=1.0, lr_lambda=1.0, lambda_init=(5.0,), hidden=16,
-                buffer_size=100, warmup=100)
-    probe = Trainer(Config(**base, delta=(1.0,)))
-    run = probe.init(jnp.int32(0))
-    est = np.asarray(jax.jit(probe.multiplier_step, compiler_options=_FAST_COMPILE)(run, key)[1], np.float64)
+    est = _first_estimate(key)
     assert np.all(est > 0)
     delta = tuple(est / 0.9)
     # without a margin lambda would fall by 0.1 (the relative violation -0.1); with it it rises
     np.testing.assert_allclose(np.asarray(risk.tightened_bound(jnp.asarray(delta), 0.0)), delta, rtol=1e-6)
-    tr = Trainer(Config(**base, delta=delta, margin=0.25))
+    tr = Trainer(Config(**MULTIPLIER_PROBE, delta=delta, margin=0.25))
     new, again = jax.jit(tr.multiplier_step, compiler_options=_FAST_COMPILE)(tr.init(jnp.int32(0)), key)
     np.testing.assert_allclose(np.asarray(again), est, rtol=1e-6)
     np.testing.assert_allclose(np.asarray(new.lam), 5.0 + (0.9 / 0.75 - 1), rtol=1e-4)
@@ -741,13 +749,9 @@ def test_schedule_multiplier_decays_the_multipliers_step_alone():
     decay_updates) times the relative violation, while the actors' and critics' steps stay
     constant (their optimiser carries no schedule, as under ``constant`` and not ``decay``)."""
     key = jax.random.PRNGKey(3)
-    base = dict(algo="rc-maddpg", multiplier="normalised", variance_estimate="rollout", rollout_states=8,
-                rollout_samples=4, variance_ema=1.0, lr_lambda=1.0, lambda_init=(5.0,), hidden=16,
-                buffer_size=100, warmup=100, decay_updates=10)
-    probe = Trainer(Config(**base, delta=(1.0,)))
-    est = np.asarray(jax.jit(probe.multiplier_step, compiler_options=_FAST_COMPILE)(probe.init(jnp.int32(0)), key)[1])
-    delta = tuple(np.float64(est) / 0.9)  # the relative violation -0.1
-    trainers = {s: Trainer(Config(**base, delta=delta, schedule=s)) for s in ("constant", "decay", "multiplier")}
+    delta = tuple(_first_estimate(key) / 0.9)  # the relative violation -0.1
+    trainers = {s: Trainer(Config(**MULTIPLIER_PROBE, delta=delta, schedule=s, decay_updates=10))
+                for s in ("constant", "decay", "multiplier")}
     for n, step in ((0, 1.0), (30, 0.25)):
         for schedule, want in (("constant", 1.0), ("multiplier", step), ("decay", step)):
             tr = trainers[schedule]

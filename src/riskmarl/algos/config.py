@@ -114,7 +114,7 @@ class Config:
     out, and so rewards, the variance the agent's own randomness causes (``state`` and ``step``
     are beyond the paper). ``choice`` (gumbel head): the step term over the agent's discrete
     choice, exactly: the one-hot actions weighted by softmax(logits) (``risk.choice_variance``),
-    which sees the rare other choices of a sharp policy that a few soft samples miss."""
+    where soft samples average a policy's choices and so reward spreading them."""
     delta: tuple[float, ...] = ()
     """The bound delta_i: one value for every agent, or one per agent in world order. The
     variance's upper bound (>= 0), or with ``--risk cvar`` CVaR's lower bound (any sign)."""

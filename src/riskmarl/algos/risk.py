@@ -92,8 +92,9 @@ def choice_variance(probs, q):
     """Var_{j ~ Cat(probs)} Q(x, e_j) = sum_j p_j Q_j^2 - (sum_j p_j Q_j)^2, exactly, over the
     agent's discrete choices j on axis 0 (``probs`` and ``q`` alike): the variance its own
     choice adds in one step, the Gumbel-max trick's argmax(logits + g) ~ Cat(softmax(logits)).
-    A sharp policy's soft sample is this one-hot choice, and its rare other choices, which a few
-    samples miss, are all in the sum (beyond the paper)."""
+    Soft samples of a policy that spreads its probability average its choices, so their
+    variance (``action_variance``) is lower and rewards that hedge; this one does not (beyond
+    the paper)."""
     mean = jnp.sum(probs * q, axis=0)
     return jnp.maximum(jnp.sum(probs * q**2, axis=0) - mean**2, 0.0)
 

@@ -74,6 +74,11 @@ class Protocol:
         return self.training.get("task", "keepaway")
 
     @property
+    def lambda_max(self) -> float:
+        """The learned multipliers' ceiling (Config.lambda_max, a training setting)."""
+        return self.training.get("lambda_max", Config.lambda_max)
+
+    @property
     def modes(self) -> tuple[str, ...]:
         return CONSTRAINT_MODES if self.constraint == "both" else (self.constraint,)
 
@@ -83,7 +88,7 @@ class Protocol:
         n, m = scenario
         held = {"lambda_init": self.team_values(scenario, *self.lambda_init)} if lam is None else {
             "multiplier": "fixed", "lambda_init": self.held_lambdas(scenario, lam),
-            "lambda_max": max(float(lam), self.training.get("lambda_max", Config.lambda_max))}
+            "lambda_max": max(float(lam), self.lambda_max)}
         return Config(
             algo=algo, adversaries=n, good=m, episodes=self.episodes, seed=self.seed, seeds=self.seeds,
             bootstrap_at_time_limit=self.bootstrap_at_time_limit, critic_sees_time=self.critic_sees_time,
@@ -136,11 +141,10 @@ class Protocol:
             raise UsageError(f"--seed must be >= 0, got {self.seed}")
         if any(not lam >= 0 for lam in self.frontier) or len(set(self.frontier)) != len(self.frontier):
             raise UsageError(f"--lambdas must be distinct values >= 0, got {list(self.frontier)}")
-        lambda_max = self.training.get("lambda_max", Config.lambda_max)
-        if not lambda_max > 0:
-            raise UsageError(f"--lambda-max must be > 0, got {lambda_max}")
-        if len(self.lambda_init) != 2 or not all(0 <= v <= lambda_max for v in self.lambda_init):
-            raise UsageError(f"--lambda-init needs 2 values in [0, {lambda_max:g}] (adversaries, good agents), "
+        if not self.lambda_max > 0:
+            raise UsageError(f"--lambda-max must be > 0, got {self.lambda_max}")
+        if len(self.lambda_init) != 2 or not all(0 <= v <= self.lambda_max for v in self.lambda_init):
+            raise UsageError(f"--lambda-init needs 2 values in [0, {self.lambda_max:g}] (adversaries, good agents), "
                              f"got {list(self.lambda_init)}")
         if self.held_for not in ("all", "adversaries", "good"):
             raise UsageError(f"--held-for must be all, adversaries or good, got {self.held_for!r}")
