@@ -2,13 +2,13 @@
 # docs/results.md, "The variance bound for every agent": the demo's method (the multipliers
 # started at 30 for the adversaries and 0 for the good agents, aiming 25% under delta) at 10
 # seeds x 10,000 episodes, with MADDPG and the control (the multiplier held at 0), the
-# default evaluation; the frontiers of scripts/team_frontiers.sh attached to its table.
+# default evaluation.
 # Usage: bash scripts/bound_study.sh [OUT_DIR] [SEEDS] [EPISODES] [N,M ...]   (venv on PATH)
 # BASE="DIR ..." copies each scenario's finished MADDPG stage, delta.json and control from an
 # earlier reproduction of the same scenarios, seeds, episodes and evaluation: none of them
 # depends on the multiplier's settings (the control holds it at 0), so they are the same runs.
 # OPTIONS="--NAME VALUE ..." adds reproduce's training options, e.g. "--lr-lambda 0.03" (the
-# demo's step: 0.1) or "--schedule multiplier --lambda-max 300".
+# demo's step: 0.1), "--schedule multiplier --lambda-max 300" or "--lambda-init 30 10".
 # The recorded runs: runs/study/margin 10 10000 1,1 2,1 1,2 2,2 with
 # BASE="runs/study/start30 runs/study/start30-1v2 runs/study/start30-2v2", and the same into
 # runs/study/final with OPTIONS="--lr-lambda 0.03" BASE=runs/study/margin.
@@ -30,9 +30,11 @@ from riskmarl.experiments.reproduce import open_dir
 out, seeds, episodes, *scenarios = sys.argv[1:]
 given = {"scenarios": tuple(scenarios), "seeds": int(seeds), "episodes": int(episodes)}
 options = os.environ.get("OPTIONS", "").split()
-for flag, value in zip(options[::2], options[1::2]):
-    name = flag.removeprefix("--").replace("-", "_")
-    given[name] = type(getattr(Config, name))(value)  # the type reproduce's option parses
+starts = [i for i, o in enumerate(options) if o.startswith("--")] + [len(options)]
+for i, j in zip(starts, starts[1:]):  # a flag and its values, e.g. --lambda-init 30 10
+    name, values = options[i].removeprefix("--").replace("-", "_"), options[i + 1:j]
+    default = getattr(Config, name)  # the type reproduce's option parses
+    given[name] = tuple(type(default[0])(v) for v in values) if isinstance(default, tuple) else type(default)(*values)
 open_dir(Path(out), "demo", resolve("demo", given), given, None)
 PY
   for s in "${scenarios[@]}"; do
@@ -48,10 +50,4 @@ PY
 fi
 riskmarl reproduce --preset demo --scenarios "${scenarios[@]}" --seeds "$seeds" --episodes "$episodes" \
   ${OPTIONS:-} --out "$out"
-frontiers=()
-for f in runs/frontier-step/1v1 runs/frontier-step/1v1-good \
-         runs/frontier-step/1v1-adversaries runs/frontier-step/2v1 runs/frontier-step/2v1-good \
-         runs/frontier-step/2v1-adversaries; do
-  [[ -f $f/frontier.json ]] && frontiers+=("$f")
-done
-riskmarl report "$out" --frontier "${frontiers[@]}"
+riskmarl report "$out"

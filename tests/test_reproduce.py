@@ -233,11 +233,14 @@ def test_the_learned_multipliers_start_per_team():
     # the multipliers' range is the protocol's own: 30 is out of [0, 10], 200 inside [0, 300]
     with pytest.raises(UsageError, match=r"--lambda-init needs 2 values in \[0, 10\]"):
         resolve("demo", {"lambda_max": 10.0})
-    wide = resolve("demo", {"lambda_max": 300.0, "lambda_init": (200.0, 0.0), "schedule": "multiplier"})
+    wide = resolve("demo", {"lambda_max": 300.0, "lambda_init": (200.0, 0.0), "schedule": "multiplier",
+                            "multiplier_delay": 150})
     cfg = stage_config(wide, (1, 1), stages(wide)[1], (0.1,))
-    assert (cfg.lambda_max, cfg.lambda_init, cfg.schedule) == (300.0, (200.0, 0.0), "multiplier")
+    assert (cfg.lambda_max, cfg.lambda_init, cfg.schedule, cfg.multiplier_delay) == (300.0, (200.0, 0.0), "multiplier", 150)
     with pytest.raises(UsageError, match="--lambda-max must be > 0"):
         resolve("demo", {"lambda_max": -1.0})
+    with pytest.raises(UsageError, match="--multiplier-delay must be >= 0"):
+        resolve("demo", {"multiplier_delay": -1})
 
 
 def test_a_frontier_held_for_one_team_holds_the_others_at_0():
@@ -263,7 +266,7 @@ def test_a_protocol_json_from_before_seed_control_frontier_margin_and_schedule_k
         del old[k]
     assert Protocol.from_json(old).to_json() == p.to_json()
     demo = resolve("demo", {}).to_json()["training"]
-    assert (demo["margin"], demo["schedule"], demo["lambda_max"]) == (0.25, "multiplier", 300.0)
+    assert (demo["margin"], demo["schedule"], demo["multiplier_delay"], demo["lambda_max"]) == (0.25, "decay", 150, 300.0)
 
 
 def test_job_split_follows_the_memory_budget():

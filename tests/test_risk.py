@@ -763,6 +763,29 @@ def test_schedule_multiplier_decays_the_multipliers_step_alone():
     assert structure["multiplier"] == structure["constant"] != structure["decay"]
 
 
+@pytest.mark.parametrize("multiplier", ["normalised", "pid"])
+def test_multiplier_delay_holds_lambda_while_the_estimate_runs(multiplier):
+    """``multiplier_delay``: for the first updates lambda (and the PID's state) stays at
+    lambda_init while the estimate's EMA follows the estimates; from then on it moves as
+    without the delay."""
+    key = jax.random.PRNGKey(3)
+    delta = tuple(_first_estimate(key) / 0.9)  # the relative violation -0.1
+    common = dict(MULTIPLIER_PROBE, delta=delta, multiplier=multiplier, variance_ema=0.5)
+    free, held = (Trainer(Config(**common, multiplier_delay=d)) for d in (0, 10))
+    step = jax.jit(lambda tr, run: tr.multiplier_step(run, key)[0], static_argnums=0, compiler_options=_FAST_COMPILE)
+    for n in (1, 9, 10, 11):
+        run = dataclasses.replace(free.init(jnp.int32(0)), n_updates=jnp.int32(n), variance_ema=jnp.full(1, 7.0))
+        want, got = step(free, run), step(held, run)
+        np.testing.assert_allclose(np.asarray(got.variance_ema), np.asarray(want.variance_ema), rtol=1e-6)
+        assert not np.allclose(np.asarray(want.lam), 5.0), "the free multiplier must move for the test to see a hold"
+        if n < 10:
+            np.testing.assert_array_equal(np.asarray(got.lam), np.asarray(run.lam), err_msg=f"update {n}")
+            jax.tree_util.tree_map(np.testing.assert_array_equal, got.pid, run.pid)
+        else:
+            np.testing.assert_allclose(np.asarray(got.lam), np.asarray(want.lam), rtol=1e-6, err_msg=f"update {n}")
+            jax.tree_util.tree_map(np.testing.assert_array_equal, got.pid, want.pid)
+
+
 def test_rollout_estimate_is_the_evaluated_vor():
     """``variance_estimate="rollout"`` measures what ``riskmarl evaluate`` reports as ``vor``:
     two independent estimates of the same policies agree within their sampling error."""
@@ -835,6 +858,7 @@ def test_trainer_pid_multiplier():
         (dict(algo="rc-maddpg", delta=(1.0,), lambda_init=(-0.1,)), "--lambda-init must be in"),
         (dict(algo="rc-maddpg", delta=(1.0,), lambda_init=(1.0, 2.0, 3.0)), "--lambda-init needs 1 value or 2"),
         (dict(algo="rc-maddpg", delta=(1.0,), margin=1.0), "--margin must be in"),
+        (dict(algo="rc-maddpg", delta=(1.0,), multiplier_delay=-1), "--multiplier-delay must be >= 0"),
         (dict(algo="rc-maddpg", delta=(1.0,), margin=-0.1), "--margin must be in"),
         (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=0.0), r"--pid-ema must be in \(0, 1\]"),
         (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=1.5), r"--pid-ema must be in \(0, 1\]"),

@@ -259,6 +259,7 @@ def reproduce(
     lambda_max: Override[float] = None,
     schedule: Override[Literal["constant", "decay", "multiplier"]] = None,
     decay_updates: Override[int] = None,
+    multiplier_delay: Override[int] = None,
     buffer_size: Override[int] = None,
     warmup: Override[int] = None,
     batch_size: Override[int] = None,
@@ -279,7 +280,7 @@ def reproduce(
     evaluation 1000 episodes and S=24,000 x K=8, the paper's risk mechanism; demo = 1,1 x 3
     seeds x 10,000 episodes, constraint actor with the variance of each agent's own choice, the Monte
     Carlo estimate and the normalised multiplier started at 30 for the adversaries and 0 for
-    the good agents, aiming 25% under delta with a decaying step (docs/algorithm.md), the same evaluation (a few
+    the good agents, moving after 150 updates and aiming 25% under delta, every step decaying (docs/algorithm.md), the same evaluation (a few
     minutes on a 2-core CPU); tiny = seconds, for tests. Every RC-MADDPG stage gets a
     control with its multiplier held at 0 (--no-control skips it). Every preset bootstraps at the
     time limit (the reference's choice) and keeps the time out of the critics' input.
@@ -305,8 +306,9 @@ def reproduce(
         lambda_init: where the learned multipliers start, ADV GOOD: the adversaries' and the good agents' (paper 0 0; demo 30 0, where the adversaries' own frontier meets their bound).
         margin: the multiplier steers the training estimate to (1 - margin) delta, so that the final policies, which scatter between seeds, fall under delta (paper 0, demo 0.25).
         lambda_max: the upper end of the multipliers' range [0, lambda_max] (default 100).
-        schedule: step sizes: constant (default), decay (every step) or multiplier (only the multiplier's step decays), as in train --help.
+        schedule: step sizes: constant (default), decay (every step; demo) or multiplier (only the multiplier's step decays), as in train --help.
         decay_updates: updates after which a decaying step has halved (the multiplier's; default 1000).
+        multiplier_delay: updates during which the multipliers stay at lambda_init, so the policies learn to play first (paper 0, demo 150).
         buffer_size: replay capacity.
         warmup: frames before the first update.
         batch_size: transitions per update.

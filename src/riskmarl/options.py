@@ -30,7 +30,7 @@ GROUPS = {
     "risk": ("risk", "delta", "cvar_alpha", "lr_nu", "constraint", "variance_critic", "actor_variance", "variance_samples", "variance_estimate",
              "start_states", "rollout_states", "rollout_samples"),
     "multiplier": ("multiplier", "lr_lambda", "variance_ema", "lambda_init", "margin", "lambda_max", "pid_kp", "pid_ki",
-                   "pid_kd", "pid_ema", "pid_delay"),
+                   "pid_kd", "pid_ema", "pid_delay", "multiplier_delay"),
 }
 GROUP_HELP = {
     "environment": "the task and its agents",

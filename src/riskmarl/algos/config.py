@@ -171,6 +171,11 @@ class Config:
     while the policies change and settles as they do."""
     decay_updates: int = 1000
     """Updates after which a decaying step size has fallen by 2^p."""
+    multiplier_delay: int = 0
+    """Updates during which the multipliers stay at lambda_init while their estimate (and its
+    EMA) runs, so that the policies learn to play before the constraint moves: a multiplier
+    that rises while an agent is still learning can freeze it in a policy that has given up
+    (docs/algorithm.md, "8. A multiplier that waits"). 0: the paper."""
 
     @property
     def actor_lr(self) -> float:
@@ -236,6 +241,7 @@ class Config:
         need(self.gaussian_std == "fixed" or self.action_head == "gaussian",
              "--gaussian-std learned needs --action-head gaussian")
         need(self.warmup >= 0, f"--warmup must be >= 0, got {self.warmup}")
+        need(self.multiplier_delay >= 0, f"--multiplier-delay must be >= 0, got {self.multiplier_delay}")
         need(self.warmup <= self.buffer_size, f"--warmup ({self.warmup}) cannot exceed --buffer-size ({self.buffer_size})")
         need(self.train_every <= self.buffer_size, f"--buffer-size ({self.buffer_size}) must hold at least one round "
              f"of --train-every ({self.train_every}) frames: a round stores all its frames at once")

@@ -165,7 +165,7 @@ class Protocol:
 # RC-MADDPG's risk part as the demo runs it (each field documented in maddpg.Config)
 DEMO_RISK = {"actor_variance": "choice", "variance_estimate": "rollout", "multiplier": "normalised",
              "lr_lambda": 0.1, "variance_ema": 0.05, "variance_critic": "direct", "margin": 0.25,
-             "schedule": "multiplier", "lambda_max": 300.0}
+             "schedule": "decay", "multiplier_delay": 150, "lambda_max": 300.0}
 
 PRESETS: dict[str, Protocol] = {
     # docs/algorithm.md, "Protocol" as written; the reference's time-limit bootstrap (docs/environment.md).
@@ -194,7 +194,7 @@ PRESETS: dict[str, Protocol] = {
 # Overrides that go into Protocol.training rather than a Protocol field of their own.
 TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden", "train_every",
                       "variance_critic", "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema", "margin",
-                      "lambda_max", "schedule", "decay_updates")
+                      "lambda_max", "schedule", "decay_updates", "multiplier_delay")
 
 
 def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
