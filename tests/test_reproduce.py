@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from riskmarl.algos import Config
 from riskmarl.cli import main
 from riskmarl.experiments.evaluate import read_eval
 from riskmarl.experiments.files import read_meta
@@ -241,6 +242,17 @@ def test_the_learned_multipliers_start_per_team():
         resolve("demo", {"lambda_max": -1.0})
     with pytest.raises(UsageError, match="--multiplier-delay must be >= 0"):
         resolve("demo", {"multiplier_delay": -1})
+
+
+def test_maddpg_keeps_the_references_constant_steps_under_a_decaying_schedule():
+    """MADDPG, the bound's reference, trains with constant steps whatever the protocol's
+    schedule; RC-MADDPG and its control take the schedule."""
+    p = resolve("demo", {"schedule": "decay", "decay_updates": 500})
+    maddpg = stage_config(p, (1, 1), stages(p)[0])
+    rc, control = (stage_config(p, (1, 1), st, (0.1,)) for st in stages(p)[1:])
+    assert (maddpg.schedule, maddpg.decay_updates) == ("constant", Config.decay_updates)
+    assert (rc.schedule, rc.decay_updates) == (control.schedule, control.decay_updates) == ("decay", 500)
+    assert control.multiplier == "fixed" and rc.multiplier == "normalised"
 
 
 def test_a_frontier_held_for_one_team_holds_the_others_at_0():

@@ -306,7 +306,7 @@ def reproduce(
         lambda_init: where the learned multipliers start, ADV GOOD: the adversaries' and the good agents' (paper 0 0; demo 30 0, where the adversaries' own frontier meets their bound).
         margin: the multiplier steers the training estimate to (1 - margin) delta, so that the final policies, which scatter between seeds, fall under delta (paper 0, demo 0.25).
         lambda_max: the upper end of the multipliers' range [0, lambda_max] (default 100).
-        schedule: step sizes: constant (default), decay (every step; demo) or multiplier (only the multiplier's step decays), as in train --help.
+        schedule: RC-MADDPG's (and its control's) step sizes: constant (default), decay (every step; demo) or multiplier (only the multiplier's step decays), as in train --help; MADDPG keeps the reference's constant steps.
         decay_updates: updates after which a decaying step has halved (the multiplier's; default 1000).
         multiplier_delay: updates during which the multipliers stay at lambda_init, so the policies learn to play first (paper 0, demo 150).
         buffer_size: replay capacity.

@@ -89,10 +89,13 @@ class Protocol:
         held = {"lambda_init": self.team_values(scenario, *self.lambda_init)} if lam is None else {
             "multiplier": "fixed", "lambda_init": self.held_lambdas(scenario, lam),
             "lambda_max": max(float(lam), self.lambda_max)}
+        # MADDPG is the bound's reference, the literature's, with its constant steps; the step
+        # schedule is RC-MADDPG's and its control's
+        training = {k: v for k, v in self.training.items() if algo != "maddpg" or k not in RC_SCHEDULE}
         return Config(
             algo=algo, adversaries=n, good=m, episodes=self.episodes, seed=self.seed, seeds=self.seeds,
             bootstrap_at_time_limit=self.bootstrap_at_time_limit, critic_sees_time=self.critic_sees_time,
-            constraint=mode, delta=tuple(delta), **{**self.training, **held},
+            constraint=mode, delta=tuple(delta), **{**training, **held},
         )
 
     def held_lambdas(self, scenario: tuple[int, int], lam: float) -> tuple[float, ...]:
@@ -190,6 +193,9 @@ PRESETS: dict[str, Protocol] = {
         control=False,
     ),
 }
+
+# Training settings that RC-MADDPG's stages take and MADDPG's does not.
+RC_SCHEDULE = ("schedule", "decay_updates")
 
 # Overrides that go into Protocol.training rather than a Protocol field of their own.
 TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden", "train_every",
