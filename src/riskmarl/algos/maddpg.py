@@ -542,22 +542,24 @@ class Trainer:
         # every update below acts on a measure bounded from above: the variance, or the negated CVaR
         measure, bound = (-estimate, -self.delta) if c.cvar else (estimate, self.delta)
         bound = risk.tightened_bound(bound, c.margin)
-        waiting = run.n_updates < c.multiplier_delay
+        pid, smoothed = run.pid, run.variance_ema
         if c.multiplier == "pid":
             lam, pid = risk.pid_lagrange_update(
                 run.pid, measure, bound, c.pid_kp, c.pid_ki, c.pid_kd, c.pid_ema, c.lambda_max
             )
-            pid = jax.tree_util.tree_map(lambda old, new: jnp.where(waiting, old, new), run.pid, pid)
-            return dataclasses.replace(run, lam=jnp.where(waiting, run.lam, lam), pid=pid), estimate
-        # the multiplier decays under both "decay" and "multiplier"
-        step = c.lr_lambda if c.schedule == "constant" else self._rate(c.lr_lambda, 1.0, True)(run.n_updates)
-        smoothed = risk.seeded_ema(run.variance_ema, measure, c.variance_ema, run.n_updates == 0)
-        if c.multiplier == "normalised":  # eq. 4's update on the relative violation
-            rel = risk.relative_violation(smoothed, bound)
-            lam = risk.lagrange_update(run.lam, rel, jnp.zeros_like(rel), step, c.lambda_max)
         else:
-            lam = risk.lagrange_update(run.lam, smoothed, bound, step, c.lambda_max)
-        return dataclasses.replace(run, lam=jnp.where(waiting, run.lam, lam), variance_ema=smoothed), estimate
+            # the multiplier decays under both "decay" and "multiplier"
+            step = c.lr_lambda if c.schedule == "constant" else self._rate(c.lr_lambda, 1.0, True)(run.n_updates)
+            smoothed = risk.seeded_ema(run.variance_ema, measure, c.variance_ema, run.n_updates == 0)
+            if c.multiplier == "normalised":  # eq. 4's update on the relative violation
+                rel = risk.relative_violation(smoothed, bound)
+                lam = risk.lagrange_update(run.lam, rel, jnp.zeros_like(rel), step, c.lambda_max)
+            else:
+                lam = risk.lagrange_update(run.lam, smoothed, bound, step, c.lambda_max)
+        # multiplier_delay: the multiplier (and the PID's state) waits while the estimate's EMA runs
+        held = lambda old, new: jnp.where(run.n_updates < c.multiplier_delay, old, new)  # noqa: E731
+        return dataclasses.replace(run, lam=held(run.lam, lam), pid=jax.tree_util.tree_map(held, run.pid, pid),
+                                   variance_ema=smoothed), estimate
 
     def soft_target_update(self, run: RunState) -> RunState:
         """target <- (1 - tau) target + tau online, for every actor and critic."""
