@@ -7,8 +7,10 @@ and shared. Its processes compile with JAX's most expensive optimisations off
 one persistent compilation cache, so equal programs compile once.
 """
 
+import csv
 import dataclasses
 import hashlib
+import io
 import json
 import os
 import signal
@@ -178,6 +180,73 @@ def test_other_settings_on_the_same_dir_are_refused(local_run, capsys):
     assert _snapshot(out) == before
 
 
+@pytest.fixture(scope="module")
+def actor_run(local_run, jax_env, tmp_path_factory):
+    """The actor mode against local_run's MADDPG (--maddpg-from), and its stderr."""
+    ref, _, _ = local_run
+    before = _snapshot(ref)
+    out = tmp_path_factory.mktemp("actor") / "repro"
+    r = subprocess.run([sys.executable, "-m", "riskmarl.cli", *TINY, "--out", str(out), "--constraint", "actor",
+                        "--maddpg-from", str(ref)], env={**os.environ, **jax_env}, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert _snapshot(ref) == before
+    return out, r.stderr
+
+
+def test_maddpg_from_copies_the_reference_and_refuses_other_runs(local_run, actor_run, tmp_path, capsys):
+    """--maddpg-from: another method against the same MADDPG runs, copied, never retrained."""
+    ref, _, _ = local_run
+    before = _snapshot(ref)
+    out, stderr = actor_run
+    assert "copied from" in stderr and "1v1/maddpg/seeds_0-0] training" not in stderr
+    for job in ("seeds_0-0", "seeds_1-1"):
+        assert _snapshot(out / "1v1/maddpg" / job) == _snapshot(ref / "1v1/maddpg" / job)
+    assert json.loads((out / "1v1/delta.json").read_text())["delta"] == json.loads(
+        (ref / "1v1/delta.json").read_text())["delta"]
+    assert (out / "1v1/rc-maddpg-actor/eval.json").is_file()
+    # other MADDPG runs or another evaluation are refused, naming the difference
+    for extra, says in ((["--episodes", "40"], "episodes: saved 60"), (["--eval-episodes", "4"], "episodes: saved 8"),
+                        (["--seed", "1"], "seeds_2-2 is not a finished MADDPG job")):
+        assert main([*TINY, "--out", str(tmp_path / "other" / extra[0]), *extra, "--maddpg-from", str(ref)]) == 2
+        err = capsys.readouterr().err
+        assert "--maddpg-from" in err and says in err, err
+    assert main([*TINY, "--out", str(tmp_path / "none"), "--maddpg-from", str(tmp_path / "missing")]) == 2
+    assert "not a reproduction" in capsys.readouterr().err
+    assert not (tmp_path / "other/--seed/1v1").exists()  # nothing copied unless every job can be
+    assert _snapshot(ref) == before
+
+
+def test_a_folder_of_reproductions_reports_them_in_one_table(local_run, actor_run, tmp_path, capsys):
+    """riskmarl report on a folder of reproductions against the same MADDPG: one Table 1, from
+    the kept results alone (eval.json, delta.json, config.json and metrics.csv; no raw returns,
+    parameters or checkpoints)."""
+    import shutil
+
+    results = tmp_path / "results"
+    for name, src in (("literal", local_run[0]), ("method", actor_run[0])):
+        shutil.copytree(src, results / name, ignore=shutil.ignore_patterns("*.npz", ".jax_cache"))
+    assert main(["report", str(results)]) == 0
+    table = (results / "table1.md").read_text()
+    for mode in ("literal: target", "method: actor"):
+        assert f"| 1,1 | {mode} |" in table
+        for agent in ("adversary_0", "agent_0"):
+            assert f"| 1,1 | {mode} | {agent} |" in table
+    assert "`method`: preset `tiny` (overrides: constraint=actor)" in table
+    rows = list(csv.DictReader(io.StringIO((results / "table1.csv").read_text())))
+    assert [(r["reproduction"], r["constraint"]) for r in rows] == [("literal", "target"), ("method", "actor")]
+    ours = list(csv.DictReader(io.StringIO((local_run[0] / "table1.csv").read_text())))[0]
+    assert {k: v for k, v in rows[0].items() if k != "reproduction"} == {k: v for k, v in ours.items() if k != "reproduction"}
+    assert (results / "method/plots/learning_1v1.png").is_file() and (results / "method/table1.md").is_file()
+    # another MADDPG (other deltas) is refused
+    delta = results / "method/1v1/delta.json"
+    delta.write_text(delta.read_text().replace('"delta": [', '"delta": [1.0, '))
+    saved = (results / "table1.md").read_text()
+    assert main(["report", str(results)]) == 2
+    assert "other deltas for 1v1" in capsys.readouterr().err
+    assert (results / "table1.md").read_text() == saved
+    assert main(["report", str(tmp_path / "empty")]) == 2
+
+
 def test_bad_input_exits_2_before_writing(tmp_path, capsys, monkeypatch):
     out = tmp_path / "x"
     assert main([*TINY, "--out", str(out), "--scenarios", "1"]) == 2
@@ -253,6 +322,16 @@ def test_maddpg_keeps_the_references_constant_steps_under_a_decaying_schedule():
     assert (maddpg.schedule, maddpg.decay_updates) == ("constant", Config.decay_updates)
     assert (rc.schedule, rc.decay_updates) == (control.schedule, control.decay_updates) == ("decay", 500)
     assert control.multiplier == "fixed" and rc.multiplier == "normalised"
+
+
+def test_maddpg_is_the_same_reference_under_every_risk_setting():
+    """Every protocol of the same scenarios, seeds, episodes and training trains the same MADDPG,
+    whatever RC-MADDPG's settings: so one reproduction's MADDPG can serve another (--maddpg-from)."""
+    scale = {"scenarios": ("2,1",), "seeds": 4, "episodes": 2000}
+    demo, paper = resolve("demo", scale), resolve("paper", {**scale, "constraint": "target"})
+    assert demo.training and demo.lambda_init != paper.lambda_init
+    assert stage_config(demo, (2, 1), Stage("maddpg")) == stage_config(paper, (2, 1), Stage("maddpg")) == Config(
+        adversaries=2, good=1, seeds=4, episodes=2000)
 
 
 def test_a_frontier_held_for_one_team_holds_the_others_at_0():

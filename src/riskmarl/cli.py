@@ -229,6 +229,11 @@ class HowToRun:
     """Minimum time between two checkpoints of a training job."""
     quiet: bool = False
     """No progress output (the table is still printed)."""
+    maddpg_from: Annotated[Optional[Path], tyro.conf.DisallowNone] = None
+    """A reproduction whose finished MADDPG stages (and so deltas) to copy instead of training
+    them: MADDPG does not depend on RC-MADDPG's settings, so another method can be compared with
+    the same MADDPG runs. Its scenarios' MADDPG must have this command's seeds, episodes,
+    training settings and evaluation (checked)."""
 
 
 # An option of ``reproduce`` that replaces the preset's value only when given.
@@ -402,20 +407,23 @@ def frontier(
 def report(out: tyro.conf.Positional[Path], frontier: tuple[Path, ...] = ()) -> None:
     """Rebuild a reproduction's Table 1 (table1.md, table1.csv) and plots, or a frontier's tables
     and plots, from its saved results alone; or draw a training run's learning curves
-    (OUT/plots/learning.png).
+    (OUT/plots/learning.png). A folder of reproductions (methods run against the same MADDPG
+    with reproduce --maddpg-from) gets each one's report and one Table 1 of them all.
 
     Args:
-        out: a directory written by riskmarl reproduce or frontier, or by riskmarl train.
+        out: a directory written by riskmarl reproduce or frontier, a folder of reproductions, or a directory written by riskmarl train.
         frontier: frontiers (riskmarl frontier's OUT) to attach to a reproduction: its per-agent table then says, per agent, whether its own team's frontier reaches its bound (recorded in OUT/reachability.json, kept for later reports).
     """
     from riskmarl.experiments.files import check_output_dir
     from riskmarl.experiments.protocol import PROTOCOL_JSON
-    from riskmarl.experiments.report import plot_run, read_protocol
+    from riskmarl.experiments.report import plot_run, read_protocol, reproductions_in, write_combined_report
     from riskmarl.experiments.reproduce import write_results
     from riskmarl.experiments.run import CONFIG
 
-    if not (out / PROTOCOL_JSON).exists() and not (out / CONFIG).exists():
-        raise UsageError(f"{out} is neither a reproduction (no {PROTOCOL_JSON}) nor a training run (no {CONFIG})")
+    combined = not (out / PROTOCOL_JSON).exists() and not (out / CONFIG).exists() and bool(reproductions_in(out))
+    if not (out / PROTOCOL_JSON).exists() and not (out / CONFIG).exists() and not combined:
+        raise UsageError(f"{out} is neither a reproduction (no {PROTOCOL_JSON}), nor a folder of reproductions, "
+                         f"nor a training run (no {CONFIG})")
     check_output_dir(out, "OUT")
     if frontier and (not (out / PROTOCOL_JSON).exists() or read_protocol(out)[1].frontier):
         raise UsageError(f"--frontier attaches frontiers to a reproduction; {out} is not one")
@@ -423,7 +431,9 @@ def report(out: tyro.conf.Positional[Path], frontier: tuple[Path, ...] = ()) -> 
         from riskmarl.experiments.frontier import attach_frontiers
 
         attach_frontiers(out, list(frontier))
-    if (out / PROTOCOL_JSON).exists():
+    if combined:
+        _print_results(write_combined_report(out))
+    elif (out / PROTOCOL_JSON).exists():
         _print_results(write_results(out))
     else:
         print(f"wrote {plot_run(out)}")

@@ -86,12 +86,15 @@ class Protocol:
                lam: float | None = None) -> Config:
         """The Config of all seeds of one (scenario, algorithm); ``lam``: the multiplier held there."""
         n, m = scenario
-        held = {"lambda_init": self.team_values(scenario, *self.lambda_init)} if lam is None else {
-            "multiplier": "fixed", "lambda_init": self.held_lambdas(scenario, lam),
-            "lambda_max": max(float(lam), self.lambda_max)}
-        # MADDPG is the bound's reference, the literature's, with its constant steps; the step
-        # schedule is RC-MADDPG's and its control's
-        training = {k: v for k, v in self.training.items() if algo != "maddpg" or k not in RC_SCHEDULE}
+        if algo == "maddpg":
+            # the bound's reference, the literature's MADDPG, whatever RC-MADDPG's settings: so
+            # every protocol of the same scenarios, seeds and training trains the same MADDPG
+            held, training = {}, {k: v for k, v in self.training.items() if k not in RC_ONLY}
+        else:
+            training = self.training
+            held = {"lambda_init": self.team_values(scenario, *self.lambda_init)} if lam is None else {
+                "multiplier": "fixed", "lambda_init": self.held_lambdas(scenario, lam),
+                "lambda_max": max(float(lam), self.lambda_max)}
         return Config(
             algo=algo, adversaries=n, good=m, episodes=self.episodes, seed=self.seed, seeds=self.seeds,
             bootstrap_at_time_limit=self.bootstrap_at_time_limit, critic_sees_time=self.critic_sees_time,
@@ -194,13 +197,13 @@ PRESETS: dict[str, Protocol] = {
     ),
 }
 
-# Training settings that RC-MADDPG's stages take and MADDPG's does not.
-RC_SCHEDULE = ("schedule", "decay_updates")
+# Training settings that are RC-MADDPG's (and its control's): MADDPG's stage, the reference,
+# leaves them at Config's defaults.
+RC_ONLY = ("variance_critic", "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema",
+           "margin", "lambda_max", "schedule", "decay_updates", "multiplier_delay")
 
 # Overrides that go into Protocol.training rather than a Protocol field of their own.
-TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden", "train_every",
-                      "variance_critic", "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema", "margin",
-                      "lambda_max", "schedule", "decay_updates", "multiplier_delay")
+TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden", "train_every") + RC_ONLY
 
 
 def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:

@@ -30,7 +30,7 @@ import numpy as np
 
 from riskmarl.envs import TASKS
 from riskmarl.errors import UsageError
-from riskmarl.experiments.evaluate import evaluated, read_eval
+from riskmarl.experiments.evaluate import EVAL_JSON
 from riskmarl.experiments.files import write_text
 from riskmarl.experiments.protocol import DELTA_JSON, PROTOCOL_JSON, Protocol, Stage, scenario_name, stages
 from riskmarl.experiments.run import METRICS, read_run_config
@@ -180,7 +180,7 @@ def per_agent_cells(row: dict, agent: dict, mark=("**", "**"), sep: str = " ") -
     con = agent["con_vor"]
     bold = con is not None and agent["delta"] is not None and con[0] <= agent["delta"]
     sat = "n/a" if agent["satisfied"] is None else f"{agent['satisfied']} ({agent['satisfied_95'] or 'n/a'})"
-    return [f"{row['scenario'][0]},{row['scenario'][1]}", row["constraint"], agent["agent"],
+    return [f"{row['scenario'][0]},{row['scenario'][1]}", row["method"], agent["agent"],
             ci_text(agent["uncon_vor"], 4, sep=sep), _num(agent["delta"], 4), ci_text(con, 4, bold, mark, sep), sat,
             ci_text(agent["ctrl_vor"], 4, sep=sep), ci_text(agent["uncon_return"], 2, sep=sep),
             ci_text(agent["con_return"], 2, sep=sep), ci_text(agent["ctrl_return"], 2, sep=sep),
@@ -209,7 +209,10 @@ def paper_reward_cost(protocol: Protocol, scenario) -> float | None:
 
 
 def read_summary(stage_dir: Path) -> dict | None:
-    return read_eval(stage_dir)[0] if evaluated(stage_dir) else None
+    """A stage's eval.json, None before its evaluation: the report needs no raw returns, so
+    results kept without them (eval_returns.npz) rebuild it."""
+    path = stage_dir / EVAL_JSON
+    return json.loads(path.read_text()) if path.exists() else None
 
 
 def read_protocol(out: Path) -> tuple[dict, Protocol]:
@@ -233,7 +236,8 @@ def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
         for mode in protocol.modes:
             con = read_summary(scn / Stage("rc-maddpg", mode).name)
             ctrl = read_summary(scn / Stage("rc-maddpg", mode, 0.0).name) if protocol.control else None
-            row = {"scenario": s, "constraint": mode, "seeds": protocol.seeds, "episodes": protocol.episodes}
+            row = {"scenario": s, "constraint": mode, "method": mode, "reproduction": None,
+                   "seeds": protocol.seeds, "episodes": protocol.episodes}
             for prefix, summary in (("uncon", uncon), ("con", con), ("ctrl", ctrl)):
                 for name, metric, how in FIGURES:
                     row[f"{prefix}_{name}"] = figure(summary, metric, how)
@@ -247,6 +251,49 @@ def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
             row["agents"] = per_agent(uncon, con, delta, protocol.seeds, ctrl, own_frontier_verdicts(out, s, mode))
             rows.append(row)
     return record["preset"], protocol, rows
+
+
+def reproductions_in(out: Path) -> list[Path]:
+    """The reproductions a folder of several holds: its subfolders with a protocol.json, by name."""
+    return sorted(p.parent for p in Path(out).glob(f"*/{PROTOCOL_JSON}"))
+
+
+def collect_combined(out: Path) -> tuple[str, str, Protocol, list[dict]]:
+    """The rows of every reproduction in ``out`` (:func:`reproductions_in`), each labelled with its
+    folder, per scenario in one table: methods compared against the same MADDPG runs
+    (``reproduce --maddpg-from``): (their presets, their description, the shared protocol, rows).
+    Refused unless they share the seeds, training length and evaluation, and every delta they
+    both have."""
+    subs = reproductions_in(out)
+    if not subs:
+        raise UsageError(f"{out} holds no reproduction (no {PROTOCOL_JSON} in it or in a folder in it)")
+    first, rows, deltas, described, presets = None, [], {}, [], []
+    for sub in subs:
+        record = read_protocol(sub)[0]
+        _, protocol, sub_rows = collect(sub)
+        shared = {k: v for k, v in protocol.to_json().items()
+                  if k in ("seeds", "seed", "episodes", "eval_episodes", "eval_start_states", "eval_rollouts",
+                           "eval_continuing_steps", "eval_seed")}
+        if first is None:
+            first = (sub, protocol, shared)
+        elif shared != first[2]:
+            diffs = [f"{k}: {first[2][k]!r} in {first[0].name}, {v!r} in {sub.name}" for k, v in shared.items()
+                     if first[2][k] != v]
+            raise UsageError(f"{out}: its reproductions are not comparable:\n  " + "\n  ".join(diffs))
+        for r in sub_rows:
+            s = tuple(r["scenario"])
+            if r["delta"] is not None and deltas.setdefault(s, (sub, r["delta"]))[1] != r["delta"]:
+                raise UsageError(f"{out}: {sub.name} and {deltas[s][0].name} have other deltas for "
+                                 f"{scenario_name(s)}: their MADDPG runs differ (use reproduce --maddpg-from)")
+            rows.append({**r, "reproduction": sub.name, "method": f"{sub.name}: {r['constraint']}"})
+        presets.append(record["preset"])
+        overrides = ", ".join(f"{k}={v}" for k, v in record["overrides"].items()) or "none"
+        described.append(f"- `{sub.name}`: preset `{record['preset']}` (overrides: {overrides}); "
+                         f"{training_text(protocol)}. Its own report: {sub.name}/{TABLE_MD}, {sub.name}/{PLOTS}/.")
+    scenarios = list(dict.fromkeys(tuple(r["scenario"]) for r in rows))
+    rows.sort(key=lambda r: scenarios.index(tuple(r["scenario"])))  # stable: the reproductions' order within
+    methods = "\n".join(["mode = reproduction: constraint mode, one row each:", "", *described])
+    return ", ".join(dict.fromkeys(presets)), methods, dataclasses.replace(first[1], scenarios=tuple(scenarios)), rows
 
 
 # ---------------------------------------------------------------------- tables
@@ -287,7 +334,7 @@ def table1_cells(row: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
     ci = lambda key, digits=3, bold=False: ci_text(row[key], digits, bold, mark, sep)  # noqa: E731
     num = lambda key, digits=3, bold=False: _num(p.get(key), digits, bold, mark)  # noqa: E731
     return [
-        f"{row['scenario'][0]},{row['scenario'][1]}", row["constraint"],
+        f"{row['scenario'][0]},{row['scenario'][1]}", row["method"],
         ci("uncon_vor_good"), num("uncon_vor"),
         ci("uncon_reward_good", 2), num("uncon_reward", 2),
         _num(row["delta_good"]), num("delta"),
@@ -305,27 +352,36 @@ def md_table(header: list[str], rows: list[list[str]], right_from: int = 2) -> s
     return "\n".join(lines)
 
 
-def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
+def training_text(protocol: Protocol) -> str:
+    """How a protocol trains, in words: the time limit, the critics' input, other settings."""
+    boot = "bootstrap through the time limit" if protocol.bootstrap_at_time_limit else "no bootstrap at the time limit"
+    sees = ", critics see t/25" if protocol.critic_sees_time else ""
+    extra = ", ".join(f"{k_}={v}" for k_, v in protocol.training.items())
+    lam = "" if protocol.lambda_init == (0.0, 0.0) else f"; multipliers start at {list(protocol.lambda_init)}"
+    return f"{boot}{sees}" + (f"; other training settings: {extra}" if extra else "") + lam
+
+
+def table1_markdown(preset: str, protocol: Protocol, rows: list[dict], methods: str | None = None) -> str:
+    """Table 1 of ``rows`` as markdown. ``methods`` describes the reproductions of a combined
+    report (:func:`collect_combined`); else the one protocol's training is described."""
     s0, k = protocol.eval_start_states, protocol.eval_rollouts
-    other = [[f"{r['scenario'][0]},{r['scenario'][1]}", r["constraint"]]
+    other = [[f"{r['scenario'][0]},{r['scenario'][1]}", r["method"]]
              + [ci_text(r[f"{p}_{n}"]) for p in ("uncon", "con") for n in
                 ("return_var_total_good", "return_var_total_undiscounted_good", "vor_good_team")]
              for r in rows]
     monte_carlo = lambda r: r["con_vor_continuing_good" if r["vor_critic_compare_with"] == "vor_continuing"  # noqa: E731
                               else "con_vor_good"]
-    critic = [[f"{r['scenario'][0]},{r['scenario'][1]}", r["constraint"], r["vor_critic_compare_with"] or "n/a",
+    critic = [[f"{r['scenario'][0]},{r['scenario'][1]}", r["method"], r["vor_critic_compare_with"] or "n/a",
                ci_text(r["con_vor_critic_good"]), ci_text(monte_carlo(r))] for r in rows]
-    boot = "bootstrap through the time limit" if protocol.bootstrap_at_time_limit else "no bootstrap at the time limit"
-    sees = ", critics see t/25" if protocol.critic_sees_time else ""
-    extra = ", ".join(f"{k_}={v}" for k_, v in protocol.training.items())
+    how = f"; {training_text(protocol)}. " if methods is None else ". "
     return "\n".join([
         f"# Table 1: MADDPG and RC-MADDPG on {task_title(protocol)} (preset `{preset}`)",
         "",
-        f"{protocol.seeds} seeds x {protocol.episodes} training episodes per scenario and algorithm; "
-        f"{boot}{sees}" + (f"; other training settings: {extra}" if extra else "") + ". "
+        f"{protocol.seeds} seeds x {protocol.episodes} training episodes per scenario and algorithm{how}"
         f"Evaluation: {protocol.eval_episodes} episodes per seed for the reward, "
         f"S={s0} start states x K={k} rollouts for vor. "
         "Ours: mean over seeds [95% bootstrap CI across seeds]; paper: its Table 1 (docs/algorithm.md, Protocol).",
+        *([] if methods is None else ["", methods]),
         "",
         md_table(TABLE1_HEADER, [table1_cells(r) for r in rows]),
         "",
@@ -376,7 +432,7 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict]) -> str:
 
 
 def table1_csv(rows: list[dict]) -> str:
-    header = ["scenario", "N", "M", "constraint", "seeds", "episodes"]
+    header = ["scenario", "N", "M", "constraint", "reproduction", "seeds", "episodes"]
     for prefix in ("uncon", "con", "ctrl"):
         for name, _, _ in FIGURES:
             header += [f"{prefix}_{name}", f"{prefix}_{name}_ci_lo", f"{prefix}_{name}_ci_hi"]
@@ -388,7 +444,8 @@ def table1_csv(rows: list[dict]) -> str:
     w.writerow(header)
     blank = lambda x, n: list(x) if x is not None else [""] * n  # noqa: E731
     for r in rows:
-        line = [scenario_name(r["scenario"]), *r["scenario"], r["constraint"], r["seeds"], r["episodes"]]
+        line = [scenario_name(r["scenario"]), *r["scenario"], r["constraint"], r["reproduction"] or "", r["seeds"],
+                r["episodes"]]
         for prefix in ("uncon", "con", "ctrl"):
             for name, _, _ in FIGURES:
                 line += blank(r[f"{prefix}_{name}"], 3)
@@ -597,6 +654,17 @@ def write_report(out: Path) -> Report:
         files.append(plot_learning(out, protocol, s, out / PLOTS / f"learning_{scenario_name(s)}.png"))
     files.append(plot_scatter(out, protocol, out / PLOTS / "reward_vs_vor.png"))
     return Report(out, protocol, preset, rows, files)
+
+
+def write_combined_report(out: Path) -> Report:
+    """Every reproduction's own report in ``out`` (:func:`reproductions_in`), then their rows in
+    one table1.md and table1.csv in ``out``."""
+    out = Path(out)
+    preset, methods, protocol, rows = collect_combined(out)
+    files = [f for sub in reproductions_in(out) for f in write_report(sub).files]
+    write_text(out / TABLE_MD, table1_markdown(preset, protocol, rows, methods))
+    write_text(out / TABLE_CSV, table1_csv(rows))
+    return Report(out, protocol, preset, rows, [out / TABLE_MD, out / TABLE_CSV, *files])
 
 
 def print_report(report: Report, console=None) -> None:

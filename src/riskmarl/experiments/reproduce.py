@@ -46,6 +46,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import sys
 from pathlib import Path
 from typing import Any, Literal
@@ -67,7 +68,9 @@ from riskmarl.experiments.protocol import (
 )
 from riskmarl.experiments.frontier import write_frontier
 from riskmarl.experiments.report import read_protocol, write_report
-from riskmarl.experiments.run import config_from_dict, config_to_dict, load_run, run_template, train, trained_frame
+from riskmarl.experiments.run import (
+    CHECKPOINT, config_from_dict, config_to_dict, load_run, read_run_config, run_template, train, trained_frame,
+)
 
 CACHE_DIR = ".jax_cache"
 
@@ -283,6 +286,35 @@ def stage_jobs(out: Path, record: dict, protocol: Protocol, checkpoint_seconds: 
     ]
 
 
+def adopt_maddpg(reference: Path, out: Path, jobs: list[Job], protocol: Protocol, quiet: bool) -> None:
+    """Copy the finished MADDPG jobs of the reproduction ``reference`` (--maddpg-from) into
+    ``jobs``' folders in ``out`` instead of training them. They must be the same runs: each job's
+    config.json equal to the one this protocol gives (Protocol.config: MADDPG's does not depend
+    on RC-MADDPG's settings) and the same evaluation, so every figure is the one training here
+    would give. Checkpoints are not copied; a job already here is left as it is."""
+    ref_protocol = read_protocol(reference)[1]
+    ours = {**protocol.eval_settings(), "eval_seed": protocol.eval_seed}
+    theirs = {**ref_protocol.eval_settings(), "eval_seed": ref_protocol.eval_seed}
+    if ours != theirs:
+        raise UsageError(f"--maddpg-from {reference}: its evaluation differs:\n  " + "\n  ".join(_diff(theirs, ours)))
+    todo = [job for job in jobs if not Path(job.run_dir).exists()]
+    sources = [reference / Path(job.run_dir).relative_to(out) for job in todo]
+    for job, src in zip(todo, sources):  # every job checked before any is copied
+        saved = config_to_dict(read_run_config(src)[0]) if src.exists() else None
+        if saved is not None and saved != job.config:
+            raise UsageError(f"--maddpg-from {reference}: {src} was trained with other settings:\n  "
+                             + "\n  ".join(_diff(saved, job.config)))
+        if not _job_done(dataclasses.replace(job, run_dir=str(src))):
+            raise UsageError(f"--maddpg-from {reference}: {src} is not a finished MADDPG job (trained and "
+                             "evaluated, with the same seed split): finish that reproduction first")
+    for job, src in zip(todo, sources):
+        tmp = Path(f"{job.run_dir}.tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(src, tmp, ignore=shutil.ignore_patterns(CHECKPOINT))
+        os.replace(tmp, job.run_dir)  # whole or not at all
+        _say(quiet, f"[{job.label}] copied from {src}")
+
+
 def merge_evaluations(stage_dir: Path, jobs: list[Job], protocol: Protocol) -> dict:
     """The stage's eval.json over all its seeds, from its jobs' raw returns (written once)."""
     if evaluated(stage_dir):
@@ -335,12 +367,14 @@ def reproduce(
     memory_gb: float | None = None,
     checkpoint_minutes: float = 5.0,
     quiet: bool = False,
+    maddpg_from: Path | None = None,
 ):
     """Run (or continue) the protocol into ``out``, then write the report; returns the Report
     (a Frontier for a protocol with held multipliers).
 
     ``overrides`` are Protocol fields (and TRAINING_OVERRIDES) to change in the preset;
-    None means the preset's value. The other arguments say how to run, not what.
+    None means the preset's value. The other arguments say how to run, not what;
+    ``maddpg_from`` takes the MADDPG stages from another reproduction (:func:`adopt_maddpg`).
     """
     out = Path(out)
     overrides = dict(overrides or {})
@@ -368,6 +402,10 @@ def reproduce(
         return merged
 
     maddpg, *rc = stages(protocol)
+    if maddpg_from is not None:
+        adopt_maddpg(Path(maddpg_from), out, [j for s in protocol.scenarios
+                                         for j in stage_jobs(out, record, protocol, checkpoint_minutes * 60, s, maddpg)],
+                     protocol, quiet)
     firsts = run_stage([(s, maddpg) for s in protocol.scenarios])
     deltas = {s: write_deltas(out / scenario_name(s), firsts[(s, maddpg)]) for s in protocol.scenarios}
     run_stage([(s, st, tuple(deltas[s])) for s in protocol.scenarios for st in rc])

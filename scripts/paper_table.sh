@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Table 1 at the paper's scale: scenarios 1,1 1,2 2,1 2,2, 60,000 training episodes per seed,
+# evaluation 1000 episodes and vor over S=200 start states x K=32 rollouts, into
+#   OUT/method   MADDPG, the method that holds the bound (preset demo's settings) and its control;
+#   OUT/literal  the paper's mechanism as written (preset paper, target mode), against the same
+#                MADDPG runs (--maddpg-from OUT/method), so the same deltas;
+# then one Table 1 of both: riskmarl report OUT.
+#   bash scripts/paper_table.sh OUT [SEEDS=10] [FIRST_SEED=0]
+# MADDPG_FROM=DIR takes MADDPG from an earlier reproduction at this scale. Resumable: rerun the
+# same command after a stop. The recorded run (docs/results.md): OUT=runs/paper-table 10 0 with
+# MADDPG_FROM=runs/paper (riskmarl reproduce --preset paper --seeds 10 --eval-start-states 200
+# --eval-rollouts 32 --out runs/paper, stopped after its MADDPG stages).
+set -euo pipefail
+out=${1:?usage: paper_table.sh OUT [SEEDS] [FIRST_SEED]}
+seeds=${2:-10}
+first=${3:-0}
+scale=(--scenarios 1,1 1,2 2,1 2,2 --seeds "$seeds" --seed "$first" --episodes 60000
+       --eval-episodes 1000 --eval-start-states 200 --eval-rollouts 32)
+riskmarl reproduce --preset demo "${scale[@]}" ${MADDPG_FROM:+--maddpg-from "$MADDPG_FROM"} --out "$out/method"
+riskmarl reproduce --preset paper --constraint target --no-control "${scale[@]}" --maddpg-from "$out/method" \
+  --out "$out/literal"
+riskmarl report "$out"
