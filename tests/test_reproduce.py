@@ -77,6 +77,15 @@ def test_writes_table_plots_and_protocol(local_run):
             assert not (out / "1v1" / stage / job / "checkpoint.npz").exists()  # the replay buffer goes
     table = (out / "table1.md").read_text()
     assert "| 1,1 | target |" in table and "0.653" in table  # ours beside the paper's
+    # the wall time of each stage, its jobs' summed, and the machine
+    for stage in ("maddpg", "rc-maddpg-target"):
+        walls = [read_eval(out / "1v1" / stage / job)[0]["wall"] for job in ("seeds_0-0", "seeds_1-1")]
+        wall = read_eval(out / "1v1" / stage)[0]["wall"]
+        assert all(w["train_seconds"] > 0 and w["eval_seconds"] > 0 for w in walls)
+        assert wall["train_seconds"] == sum(w["train_seconds"] for w in walls) and wall["machine"] == walls[0]["machine"]
+        assert "cores; jax" in wall["machine"]
+        name = "MADDPG" if stage == "maddpg" else "RC-MADDPG target"
+        assert f"| 1,1 | {name} | {wall['train_seconds'] / 3600:.2f} h | {wall['eval_seconds'] / 60:.1f} min |" in table
     for agent in ("adversary_0", "agent_0"):  # every agent's vor against its delta, adversaries too
         assert f"| 1,1 | target | {agent} |" in table
         assert agent in stdout

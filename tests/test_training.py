@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from riskmarl.experiments.files import read_meta, write_json
-from riskmarl.experiments.run import config_from_dict, config_to_dict
+from riskmarl.experiments.run import config_from_dict, config_to_dict, train_seconds
 from riskmarl.cli import main
 from riskmarl.algos import Config, Trainer
 from riskmarl.options import TrainConfig
@@ -140,6 +140,7 @@ def test_signals_and_sigkill_then_resume_equal_uninterrupted(tmp_path):
     assert read_meta(cut / "checkpoint.npz")["replay_size"] == min(stopped_at, 6000)  # the filled part alone
     assert max(x.shape[1] for x in _leaves(cut / "checkpoint.npz") if x.ndim > 1) == min(stopped_at, 6000)
     assert 0 < stopped_at < TOTAL_FRAMES and not (cut / "params.npz").exists()
+    seconds = [read_meta(cut / "checkpoint.npz")["train_seconds"]]  # the wall time kept over resumptions
 
     proc = _start(cut, env, "--quiet", "--resume")
     _wait(proc, lambda: _checkpoint_frame(cut) > stopped_at, "a checkpoint after resuming")
@@ -148,12 +149,15 @@ def test_signals_and_sigkill_then_resume_equal_uninterrupted(tmp_path):
     assert f"resuming from episode {stopped_at // 25:,} of 800" in err
     killed_at = _checkpoint_frame(cut)
     assert killed_at < TOTAL_FRAMES
+    seconds.append(read_meta(cut / "checkpoint.npz")["train_seconds"])
     (cut / ".checkpoint.npz.k1ll3d.tmp").write_bytes(b"PK\x03\x04 half a checkpoint")
     r = subprocess.run(_cli(*SIGNAL_ARGS, "--out", cut, "--quiet", "--resume"), env=env, capture_output=True,
                        text=True)
     assert r.returncode == 0, r.stderr
     assert f"resuming from episode {killed_at // 25:,} of 800" in r.stderr
     assert not list(cut.glob(".*.tmp"))
+    seconds.append(train_seconds(cut))
+    assert 0 < seconds[0] < seconds[1] < seconds[2], seconds
     for name in ("checkpoint.npz", "params.npz"):
         a, b = _leaves(full / name), _leaves(cut / name)
         assert len(a) == len(b)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import sys
+import time
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, TypeVar, Union
 
@@ -88,7 +89,7 @@ def evaluate(
     from riskmarl.experiments.evaluate import evaluate_runs, write_eval
     from riskmarl.experiments.files import check_output_dir
     from riskmarl.experiments.progress import Progress
-    from riskmarl.experiments.run import load_run
+    from riskmarl.experiments.run import load_run, wall_record
 
     for name, v in (("episodes", episodes), ("start-states", start_states), ("rollouts", rollouts),
                     ("continuing-steps", continuing_steps)):
@@ -100,11 +101,13 @@ def evaluate(
         raise UsageError(f"{run_dir / 'eval.json'} exists; pass --force to overwrite it")
     trainer, runs, frame = load_run(run_dir)
     check_output_dir(run_dir, "RUN_DIR")
+    clock = time.monotonic()
     with Progress("evaluate") as progress:
         summary, raw = evaluate_runs(trainer, runs, jax.random.PRNGKey(seed), progress=progress, episodes=episodes,
                                      start_states=start_states, rollouts=rollouts,
                                      continuing_steps=continuing_steps, actions=actions)
     summary["trained_frames"] = frame
+    summary["wall"] = wall_record(run_dir, time.monotonic() - clock)
     write_eval(run_dir, summary, raw)
     _print_eval(summary)
     print(f"wrote {run_dir / 'eval.json'} and {run_dir / 'eval_returns.npz'}")

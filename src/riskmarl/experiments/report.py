@@ -248,6 +248,8 @@ def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
             row["con_vor_critic_good"] = figure(con, "vor_critic", "sum")
             row["vor_critic_compare_with"] = con.get("vor_critic_compare_with") if con else None
             row["paper"] = _paper(protocol, s)
+            unknown = {"train_seconds": None, "eval_seconds": None, "machine": None}  # eval.json from before it was kept
+            row["wall"] = {k: v and v.get("wall", unknown) for k, v in (("maddpg", uncon), ("con", con), ("ctrl", ctrl))}
             row["agents"] = per_agent(uncon, con, delta, protocol.seeds, ctrl, own_frontier_verdicts(out, s, mode))
             rows.append(row)
     return record["preset"], protocol, rows
@@ -345,6 +347,25 @@ def table1_cells(row: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
     ]
 
 
+def wall_rows(rows: list[dict]) -> list[list[str]]:
+    """Per stage (MADDPG once per scenario): its training and evaluation wall time, summed over
+    its jobs, and the machine, from eval.json's ``wall``."""
+    def cells(scenario, stage, wall):
+        if wall is None:
+            return None
+        train, ev = wall["train_seconds"], wall["eval_seconds"]
+        return [f"{scenario[0]},{scenario[1]}", stage, "n/a" if train is None else f"{train / 3600:.2f} h",
+                "n/a" if ev is None else f"{ev / 60:.1f} min", wall["machine"] or "n/a"]
+    out, seen = [], set()
+    for r in rows:
+        s = tuple(r["scenario"])
+        todo = [] if s in seen else [("MADDPG", r["wall"]["maddpg"])]
+        seen.add(s)
+        todo += [(f"RC-MADDPG {r['method']}", r["wall"]["con"]), (f"control {r['method']}", r["wall"]["ctrl"])]
+        out += [c for c in (cells(s, name, w) for name, w in todo) if c]
+    return out
+
+
 def md_table(header: list[str], rows: list[list[str]], right_from: int = 2) -> str:
     align = ["---" if i < right_from else "---:" for i in range(len(header))]
     lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(align) + " |"]
@@ -427,6 +448,11 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict], methods: 
         "(`vor_continuing` when they bootstrap through the time limit, else `vor`):",
         "",
         md_table(["N,M", "mode", "compared with", "vor_critic", "Monte Carlo"], critic),
+        "",
+        "Wall time of each stage, all its seeds (training over every resumption; n/a: not recorded "
+        "by the riskmarl that ran it), and the machine:",
+        "",
+        md_table(["N,M", "stage", "training", "evaluation", "machine"], wall_rows(rows)),
         "",
     ])
 

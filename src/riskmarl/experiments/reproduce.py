@@ -48,6 +48,7 @@ import json
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 from typing import Any, Literal
 
@@ -70,6 +71,7 @@ from riskmarl.experiments.frontier import write_frontier
 from riskmarl.experiments.report import read_protocol, write_report
 from riskmarl.experiments.run import (
     CHECKPOINT, config_from_dict, config_to_dict, load_run, read_run_config, run_template, train, trained_frame,
+    wall_record,
 )
 
 CACHE_DIR = ".jax_cache"
@@ -164,10 +166,12 @@ def run_job(job: Job, quiet: bool = False) -> str:
         stop.check(f"evaluating {job.label}")
         _say(quiet, f"[{job.label}] evaluating")
         trainer, runs, frame = load_run(run_dir)
+        clock = time.monotonic()
         with Progress("evaluate", quiet=quiet) as progress:
             summary, raw = evaluate_runs(trainer, runs, jax.random.PRNGKey(job.eval_seed), progress=progress,
                                          **job.eval_settings)
         summary["trained_frames"] = frame
+        summary["wall"] = wall_record(run_dir, time.monotonic() - clock)
         write_eval(run_dir, summary, raw)
     return job.run_dir
 
@@ -325,9 +329,18 @@ def merge_evaluations(stage_dir: Path, jobs: list[Job], protocol: Protocol) -> d
     settings = EvalSettings(**protocol.eval_settings())
     summary = summarise_returns(Trainer(cfg), raw, settings, jax.random.PRNGKey(protocol.eval_seed))
     summary["trained_frames"] = parts[0][0]["trained_frames"]
+    summary["wall"] = merged_wall([p[0].get("wall") for p in parts])
     summary["jobs"] = [Path(j.run_dir).name for j in jobs]
     write_eval(stage_dir, summary, raw)
     return summary
+
+
+def merged_wall(walls: list[dict | None]) -> dict:
+    """A stage's ``wall`` from its jobs': the seconds summed (None unless every job kept its own,
+    as runs made before they were kept did not), and every machine they ran on."""
+    total = lambda k: None if any(w is None or w[k] is None for w in walls) else sum(w[k] for w in walls)  # noqa: E731
+    return {"train_seconds": total("train_seconds"), "eval_seconds": total("eval_seconds"),
+            "machine": "; ".join(dict.fromkeys(w["machine"] for w in walls if w)) or None}
 
 
 def deltas_from(maddpg_summary: dict) -> list[float]:

@@ -27,6 +27,8 @@ import fnmatch
 import io
 import json
 import math
+import os
+import platform
 import signal
 import sys
 import time
@@ -108,10 +110,11 @@ def _replay_prefix(runs: RunState, n: int) -> RunState:
     return dataclasses.replace(runs, replay=replay_map_slots(runs.replay, lambda x: x[:, :n]))
 
 
-def _save_checkpoint(out: Path, runs: RunState, frame: int) -> None:
+def _save_checkpoint(out: Path, runs: RunState, frame: int, train_seconds: float = 0.0) -> None:
     host = jax.tree_util.tree_map(np.asarray, runs)
     n = int(host.replay.size.max())
-    save_pytree(out / CHECKPOINT, (_replay_prefix(host, n), np.int32(frame)), {"frame": frame, "replay_size": n})
+    save_pytree(out / CHECKPOINT, (_replay_prefix(host, n), np.int32(frame)),
+                {"frame": frame, "replay_size": n, "train_seconds": train_seconds})
 
 
 def load_checkpoint(out: Path, trainer: Trainer) -> tuple[RunState, int]:
@@ -131,6 +134,30 @@ def load_checkpoint(out: Path, trainer: Trainer) -> tuple[RunState, int]:
 def _without_replay(tree):
     runs, frame = tree
     return dataclasses.replace(runs, replay=None), frame
+
+
+def train_seconds(out: Path) -> float | None:
+    """The wall-clock seconds a run has trained (to its params.npz, else its last checkpoint),
+    over all its resumptions, the work a stop lost after a checkpoint not counted; None for a
+    run made before they were kept."""
+    path = next((p for p in (Path(out) / PARAMS, Path(out) / CHECKPOINT) if p.exists()), None)
+    return None if path is None else read_meta(path).get("train_seconds")
+
+
+def machine() -> str:
+    """This machine in words, as the results record where they were made: CPU model, cores, JAX's device."""
+    cpu = platform.processor() or platform.machine()
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines() if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    device = jax.devices()[0]
+    return f"{cpu}, {os.cpu_count()} cores; jax {jax.__version__} on {device.platform} ({device.device_kind})"
+
+
+def wall_record(run_dir: Path, eval_seconds: float) -> dict:
+    """eval.json's ``wall``: how long a run took to train and to evaluate, and on what."""
+    return {"train_seconds": train_seconds(run_dir), "eval_seconds": eval_seconds, "machine": machine()}
 
 
 def trained_frame(out: Path) -> int | None:
@@ -273,6 +300,7 @@ def train(
     if how == "resume":
         chunk_episodes = int(read_run_config(out)[1]["chunk_episodes"])
         runs, frame = load_checkpoint(out, trainer)
+        before = float(read_meta(out / CHECKPOINT).get("train_seconds", 0.0))
         remove_temp_files(out)
         _note(f"resuming from episode {frame // T:,} of {cfg.episodes:,}")
     else:
@@ -283,7 +311,7 @@ def train(
                 (out / name).unlink(missing_ok=True)
             remove_temp_files(out)
         runs = jax.jit(jax.vmap(trainer.init))(jnp.arange(cfg.seeds) + cfg.seed)
-        frame = 0
+        frame, before = 0, 0.0
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / CONFIG, {
             "config": config_to_dict(cfg), "run": {"chunk_episodes": chunk_episodes},
@@ -303,6 +331,8 @@ def train(
             return f"{out} holds no checkpoint yet"
         return f"the checkpoint in {out} is at episode {ckpt_frame // T:,} of {cfg.episodes:,}"
 
+    clock = time.monotonic()
+    spent = lambda: before + time.monotonic() - clock  # noqa: E731
     stopped = None
     with stop.armed(), Progress("train", cfg.episodes, frame // T, cfg.seeds, T, quiet=quiet) as progress:
         try:
@@ -329,13 +359,13 @@ def train(
                 _write_metrics(metrics_path, rows)
                 due = ckpt_time is None or time.monotonic() - ckpt_time >= checkpoint_seconds  # the first soon
                 if frame < total_frames and (due or stop.requested()):
-                    _save_checkpoint(out, runs, frame)
+                    _save_checkpoint(out, runs, frame, spent())
                     ckpt_time, ckpt_frame = time.monotonic(), frame
                 if stop.requested() and frame < total_frames:
                     stopped = stop.requested()
                     break
             else:
-                _finish(out, runs, frame, keep_checkpoint or start_frame == total_frames)
+                _finish(out, runs, frame, keep_checkpoint or start_frame == total_frames, spent())
         except Interrupted as e:  # a second signal: at once
             raise Interrupted(e.signum, f"{e}; {saved()}") from None
     if stopped is not None:
@@ -343,11 +373,11 @@ def train(
     return out
 
 
-def _finish(out: Path, runs: RunState, frame: int, keep_checkpoint: bool) -> None:
+def _finish(out: Path, runs: RunState, frame: int, keep_checkpoint: bool, seconds: float) -> None:
     """params.npz, then the checkpoint goes unless kept (params.npz marks the run finished)."""
     if keep_checkpoint:
-        _save_checkpoint(out, runs, frame)
-    save_pytree(out / PARAMS, _without_replay((runs, np.int32(frame))), {"frame": frame})
+        _save_checkpoint(out, runs, frame, seconds)
+    save_pytree(out / PARAMS, _without_replay((runs, np.int32(frame))), {"frame": frame, "train_seconds": seconds})
     if not keep_checkpoint:
         (out / CHECKPOINT).unlink(missing_ok=True)
 
