@@ -85,7 +85,7 @@ def test_writes_table_plots_and_protocol(local_run):
         assert wall["train_seconds"] == sum(w["train_seconds"] for w in walls) and wall["machine"] == walls[0]["machine"]
         assert "cores; jax" in wall["machine"]
         name = "MADDPG" if stage == "maddpg" else "RC-MADDPG target"
-        assert f"| 1,1 | {name} | {wall['train_seconds'] / 3600:.2f} h | {wall['eval_seconds'] / 60:.1f} min |" in table
+        assert f"| 1,1 | {name} | {wall['train_seconds'] / 60:.1f} min | {wall['eval_seconds'] / 60:.1f} min |" in table
     for agent in ("adversary_0", "agent_0"):  # every agent's vor against its delta, adversaries too
         assert f"| 1,1 | target | {agent} |" in table
         assert agent in stdout

@@ -347,15 +347,20 @@ def table1_cells(row: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
     ]
 
 
+def duration_text(seconds: float | None) -> str:
+    if seconds is None:
+        return "n/a"
+    return f"{seconds / 60:.1f} min" if seconds < 3600 else f"{seconds / 3600:.2f} h"
+
+
 def wall_rows(rows: list[dict]) -> list[list[str]]:
     """Per stage (MADDPG once per scenario): its training and evaluation wall time, summed over
     its jobs, and the machine, from eval.json's ``wall``."""
     def cells(scenario, stage, wall):
         if wall is None:
             return None
-        train, ev = wall["train_seconds"], wall["eval_seconds"]
-        return [f"{scenario[0]},{scenario[1]}", stage, "n/a" if train is None else f"{train / 3600:.2f} h",
-                "n/a" if ev is None else f"{ev / 60:.1f} min", wall["machine"] or "n/a"]
+        return [f"{scenario[0]},{scenario[1]}", stage, duration_text(wall["train_seconds"]),
+                duration_text(wall["eval_seconds"]), wall["machine"] or "n/a"]
     out, seen = [], set()
     for r in rows:
         s = tuple(r["scenario"])

@@ -152,7 +152,8 @@ def machine() -> str:
         names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines() if line.startswith("model name")]
         cpu = names[0] if names else cpu
     device = jax.devices()[0]
-    return f"{cpu}, {os.cpu_count()} cores; jax {jax.__version__} on {device.platform} ({device.device_kind})"
+    kind = "" if device.device_kind.lower() == device.platform else f" ({device.device_kind})"
+    return f"{cpu}, {os.cpu_count()} cores; jax {jax.__version__} on {device.platform}{kind}"
 
 
 def wall_record(run_dir: Path, eval_seconds: float) -> dict:
