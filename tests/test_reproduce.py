@@ -403,4 +403,5 @@ def test_ray_backend_equals_local_bit_for_bit(local_run, jax_env, tmp_path, monk
                 np.testing.assert_array_equal(x, y)
             assert read_eval(a)[0]["per_seed"] == read_eval(b)[0]["per_seed"]
         assert read_eval(out / "1v1" / stage)[0]["mean_ci"] == read_eval(ray_out / "1v1" / stage)[0]["mean_ci"]
-    assert (ray_out / "table1.md").read_text() == (out / "table1.md").read_text()
+    results = lambda path: path.read_text().split("Wall time of each stage")[0]  # noqa: E731  (times differ)
+    assert results(ray_out / "table1.md") == results(out / "table1.md")

@@ -230,7 +230,7 @@ def test_bad_values_exit_2_with_a_message(tmp_path, capsys, extra, message):
         (["train", "--out", "/proc/riskmarl/run"], "cannot write in /proc"),
         (["reproduce", "--preset", "tiny", "--out", "{run}/metrics.csv/repro"], "{run}/metrics.csv is not a folder"),
         (["demo", "--out", "/proc/demo"], "cannot write in /proc"),
-        (["report", "{tmp}"], "is neither a reproduction (no protocol.json) nor a training run (no config.json)"),
+        (["report", "{tmp}"], "is neither a reproduction (no protocol.json), nor a folder of reproductions, nor a training run"),
     ],
 )
 def test_unwritable_outputs_exit_2_before_the_work(trained_run, tmp_path, capsys, command, message):
