@@ -6,8 +6,11 @@
 #                MADDPG runs (--maddpg-from OUT/method), so the same deltas;
 # then one Table 1 of both: riskmarl report OUT.
 #   bash scripts/paper_table.sh OUT [SEEDS=10] [FIRST_SEED=0]
-# MADDPG_FROM=DIR takes MADDPG from an earlier reproduction at this scale. Resumable: rerun the
-# same command after a stop. The recorded run (docs/results.md): OUT=runs/paper-table 10 0 with
+# MADDPG_FROM=DIR takes MADDPG from an earlier reproduction at this scale. DELTA_FROM=OUT0 adds
+# seeds to an earlier OUT0 of this script: its deltas (--delta-from), so that `riskmarl report`
+# on a folder holding both (scripts/keep_results.py) joins the seeds, e.g. seeds 10-29 after 0-9:
+#   DELTA_FROM=runs/paper-table bash scripts/paper_table.sh runs/paper-table-10-29 20 10
+# Resumable: rerun the same command after a stop. The recorded run (docs/results.md): OUT=runs/paper-table 10 0 with
 # MADDPG_FROM=runs/paper (riskmarl reproduce --preset paper --seeds 10 --eval-start-states 200
 # --eval-rollouts 32 --out runs/paper, stopped after its MADDPG stages).
 set -euo pipefail
@@ -16,7 +19,8 @@ seeds=${2:-10}
 first=${3:-0}
 scale=(--scenarios 1,1 1,2 2,1 2,2 --seeds "$seeds" --seed "$first" --episodes 60000
        --eval-episodes 1000 --eval-start-states 200 --eval-rollouts 32)
-riskmarl reproduce --preset demo "${scale[@]}" ${MADDPG_FROM:+--maddpg-from "$MADDPG_FROM"} --out "$out/method"
+riskmarl reproduce --preset demo "${scale[@]}" ${MADDPG_FROM:+--maddpg-from "$MADDPG_FROM"} \
+  ${DELTA_FROM:+--delta-from "$DELTA_FROM/method"} --out "$out/method"
 riskmarl reproduce --preset paper --constraint target --no-control "${scale[@]}" --maddpg-from "$out/method" \
-  --out "$out/literal"
+  ${DELTA_FROM:+--delta-from "$DELTA_FROM/literal"} --out "$out/literal"
 riskmarl report "$out"

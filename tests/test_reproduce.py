@@ -103,6 +103,23 @@ def test_merged_evaluation_is_the_jobs_evaluations(local_run):
     np.testing.assert_array_equal(raw["vor_returns"], np.concatenate([p[1]["vor_returns"] for p in parts]))
 
 
+def test_summaries_merged_over_seeds_equal_the_summary_of_all_seeds(local_run):
+    """merge_summaries (the report joining reproductions of other seeds) gives what summarising
+    all the seeds' raw returns together gives: here the two one-seed jobs against their stage."""
+    from riskmarl.experiments.evaluate import merge_summaries
+
+    out, _, _ = local_run
+    for stage in ("maddpg", "rc-maddpg-target"):
+        whole = read_eval(out / "1v1" / stage)[0]
+        merged = merge_summaries([read_eval(out / "1v1" / stage / job)[0] for job in ("seeds_0-0", "seeds_1-1")])
+        keys = ["seeds", "per_seed", "per_seed_team", "mean_ci", "agents", "team_members"]
+        keys += ["delta", "satisfied", "satisfied_95", "satisfied_mean"] if stage != "maddpg" else []
+        for k in keys:
+            assert merged[k] == whole[k], k
+        assert merged["settings"]["n_seeds"] == 2
+        assert merged["wall"]["train_seconds"] == whole["wall"]["train_seconds"]
+
+
 def test_deltas_are_half_the_maddpg_vor(local_run):
     out, _, _ = local_run
     maddpg, _ = read_eval(out / "1v1" / "maddpg")
@@ -254,6 +271,42 @@ def test_a_folder_of_reproductions_reports_them_in_one_table(local_run, actor_ru
     assert "other deltas for 1v1" in capsys.readouterr().err
     assert (results / "table1.md").read_text() == saved
     assert main(["report", str(tmp_path / "empty")]) == 2
+
+
+def test_other_seeds_take_the_first_seeds_deltas_and_the_report_joins_them(local_run, jax_env, tmp_path, capsys):
+    """--delta-from: the same protocol at seed 2 with seeds 0-1's deltas; the report on a folder
+    of both gives one row over the three seeds."""
+    import shutil
+
+    ref, _, _ = local_run
+    more = tmp_path / "more"
+    r = subprocess.run([sys.executable, "-m", "riskmarl.cli", *TINY, "--out", str(more), "--seed", "2", "--seeds", "1",
+                        "--delta-from", str(ref)], env={**os.environ, **jax_env}, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    saved = json.loads((more / "1v1/delta.json").read_text())
+    assert saved["delta"] == json.loads((ref / "1v1/delta.json").read_text())["delta"]
+    assert saved["source"] == str(ref / "1v1/delta.json")
+    assert read_eval(more / "1v1/maddpg")[0]["seeds"] == [2]  # its own MADDPG, for the table
+    # a rerun must name the same source; another protocol or overlapping seeds are refused
+    assert main([*TINY, "--out", str(more), "--seed", "2", "--seeds", "1"]) == 2
+    assert "delta_from" in capsys.readouterr().err
+    for extra, says in ((["--seed", "1"], "overlap"), (["--seed", "2", "--constraint", "actor"], "another protocol")):
+        assert main([*TINY, "--out", str(tmp_path / "x"), *extra, "--delta-from", str(ref)]) == 2
+        assert says in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+    results = tmp_path / "results"
+    for name, src in (("paper", ref), ("paper-seed2", more)):
+        shutil.copytree(src, results / name, ignore=shutil.ignore_patterns("*.npz", ".jax_cache"))
+    assert main(["report", str(results)]) == 0
+    rows = list(csv.DictReader(io.StringIO((results / "table1.csv").read_text())))
+    assert [(r["reproduction"], r["seeds"]) for r in rows] == [("paper", "3")]
+    vor = [read_eval(p / "1v1/rc-maddpg-target")[0]["per_seed"]["vor"] for p in (ref, more)]
+    good = np.asarray(vor[0] + vor[1])[:, 1]
+    assert float(rows[0]["con_vor_good"]) == pytest.approx(good.mean(), rel=1e-12)
+    table = (results / "table1.md").read_text()
+    assert "seeds 0-2 from `paper`, `paper-seed2`" in table and "| 1,1 | paper: target | agent_0 |" in table
+    assert "/3 (" in table.split("| 1,1 | paper: target | agent_0 |")[1].split("\n")[0]
 
 
 def test_bad_input_exits_2_before_writing(tmp_path, capsys, monkeypatch):

@@ -278,6 +278,7 @@ def reproduce(
     eval_rollouts: Override[int] = None,
     eval_continuing_steps: Override[int] = None,
     control: Override[bool] = None,
+    delta_from: Annotated[Optional[Path], tyro.conf.DisallowNone] = None,
     run: Annotated[HowToRun, tyro.conf.arg(name="")] = HowToRun(),
 ) -> None:
     """The paper's protocol end to end (docs/algorithm.md, "Protocol"): MADDPG, delta, RC-MADDPG, Table 1.
@@ -327,16 +328,17 @@ def reproduce(
         eval_rollouts: rollouts K per start state of vor.
         eval_continuing_steps: length of the vor_continuing rollouts.
         control: also train each RC-MADDPG mode with its multiplier held at 0 (default true).
+        delta_from: a reproduction of this same protocol at other seeds whose deltas to use, so that this one adds seeds to it (e.g. --seed 10 --seeds 20 after 10 seeds): riskmarl report on a folder holding both joins their seeds. Its MADDPG is still trained here, for the table.
         run: how to run it (backend, memory, checkpoints, progress), not what.
     """
     # every protocol setting given on the command line (None = the preset's); first, so locals() = the arguments
     overrides = {k: v for k, v in locals().items()
-                 if k not in ("preset", "out", "run")}
+                 if k not in ("preset", "out", "run", "delta_from")}
     from riskmarl.experiments.files import check_output_dir
     from riskmarl.experiments.reproduce import reproduce as run_protocol
 
     check_output_dir(out)
-    _print_results(run_protocol(out, preset, overrides, **dataclasses.asdict(run)))
+    _print_results(run_protocol(out, preset, overrides, delta_from=delta_from, **dataclasses.asdict(run)))
 
 
 def _print_results(results) -> None:

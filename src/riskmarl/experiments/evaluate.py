@@ -454,6 +454,38 @@ def summarise_returns(trainer: Trainer, raw: dict[str, np.ndarray], settings: Ev
     return summary
 
 
+def merge_summaries(parts: list[dict]) -> dict:
+    """One summary over the seeds of several of one configuration (its seeds split between
+    reproductions), as summarise_returns gives from their raw returns together: the per-seed
+    figures and verdicts joined in order, the means and CIs taken over all the seeds."""
+    first = parts[0]
+    joined = lambda key: {k: [row for p in parts for row in p[key][k]] for k in first[key]}  # noqa: E731
+    per_seed, per_team = joined("per_seed"), joined("per_seed_team")
+    seeds = [s for p in parts for s in p["seeds"]]
+    merged = {**first, "seeds": seeds, "settings": {**first["settings"], "n_seeds": len(seeds)},
+              "per_seed": per_seed, "per_seed_team": per_team, "mean_ci": {
+                  k: {"agents": _mean_ci(np.asarray(a, np.float64))}
+                  | ({"teams": _mean_ci(np.asarray(per_team[k], np.float64))} if k in per_team else {})
+                  for k, a in per_seed.items()},
+              "wall": merged_wall([p.get("wall") for p in parts])}
+    if "jobs" in first:
+        merged["jobs"] = [j for p in parts for j in p["jobs"]]
+    if "delta" in first:
+        above = first["settings"]["risk"] == "cvar"
+        values = np.asarray(per_seed["cvar_total" if above else "vor"], np.float64)
+        merged |= {k: [row for p in parts for row in p[k]] for k in ("satisfied", "satisfied_95")}
+        merged["satisfied_mean"] = _nested(satisfied(values.mean(axis=0), first["delta"], above))
+    return merged
+
+
+def merged_wall(walls: list[dict | None]) -> dict:
+    """The ``wall`` of several runs' evaluations together: the seconds summed (None unless every
+    one kept its own, as runs made before they were kept did not), and every machine."""
+    total = lambda k: None if any(w is None or w[k] is None for w in walls) else sum(w[k] for w in walls)  # noqa: E731
+    return {"train_seconds": total("train_seconds"), "eval_seconds": total("eval_seconds"),
+            "machine": "; ".join(dict.fromkeys(w["machine"] for w in walls if w and w["machine"])) or None}
+
+
 def evaluate_runs(trainer: Trainer, runs: RunState, key, progress: Progress | None = None,
                   **settings) -> tuple[dict, dict[str, np.ndarray]]:
     """Evaluate S stacked runs: ``(summary, raw)`` as described in the module docstring.

@@ -30,7 +30,7 @@ import numpy as np
 
 from riskmarl.envs import TASKS
 from riskmarl.errors import UsageError
-from riskmarl.experiments.evaluate import EVAL_JSON
+from riskmarl.experiments.evaluate import EVAL_JSON, merge_summaries
 from riskmarl.experiments.files import write_text
 from riskmarl.experiments.protocol import DELTA_JSON, PROTOCOL_JSON, Protocol, Stage, scenario_name, stages
 from riskmarl.experiments.run import METRICS, read_run_config
@@ -224,18 +224,31 @@ def read_protocol(out: Path) -> tuple[dict, Protocol]:
     return record, Protocol.from_json(record["settings"])
 
 
-def collect(out: Path) -> tuple[str, Protocol, list[dict]]:
-    """(preset, protocol, one row per (scenario, constraint mode)) from ``out``'s saved results."""
+def collect(out: Path, more: tuple[Path, ...] = ()) -> tuple[str, Protocol, list[dict]]:
+    """(preset, protocol, one row per (scenario, constraint mode)) from ``out``'s saved results,
+    joined with those of ``more``: reproductions of the same protocol at other seeds, with
+    ``out``'s deltas (``reproduce --delta-from``)."""
     record, protocol = read_protocol(out)
+    parts = (out, *more)
+    protocol = dataclasses.replace(protocol, seeds=sum(read_protocol(p)[1].seeds for p in parts))
+
+    def summary(rel: str) -> dict | None:  # a stage over every part's seeds, None until all have it
+        found = [read_summary(p / rel) for p in parts]
+        return None if None in found else found[0] if len(found) == 1 else merge_summaries(found)
+
     rows = []
     for s in protocol.scenarios:
-        scn = out / scenario_name(s)
-        uncon = read_summary(scn / Stage("maddpg").name)
-        delta_path = scn / DELTA_JSON
-        delta = json.loads(delta_path.read_text())["delta"] if delta_path.exists() else None
+        scn = scenario_name(s)
+        uncon = summary(f"{scn}/{Stage('maddpg').name}")
+        deltas = [json.loads((p / scn / DELTA_JSON).read_text())["delta"] if (p / scn / DELTA_JSON).exists() else None
+                  for p in parts]
+        delta = deltas[0]
+        if any(d is not None and d != delta for d in deltas[1:]):
+            raise UsageError(f"{', '.join(p.name for p in parts)} have other deltas for {scn}: a reproduction "
+                             f"of other seeds takes the first one's (reproduce --delta-from {out})")
         for mode in protocol.modes:
-            con = read_summary(scn / Stage("rc-maddpg", mode).name)
-            ctrl = read_summary(scn / Stage("rc-maddpg", mode, 0.0).name) if protocol.control else None
+            con = summary(f"{scn}/{Stage('rc-maddpg', mode).name}")
+            ctrl = summary(f"{scn}/{Stage('rc-maddpg', mode, 0.0).name}") if protocol.control else None
             row = {"scenario": s, "constraint": mode, "method": mode, "reproduction": None,
                    "seeds": protocol.seeds, "episodes": protocol.episodes}
             for prefix, summary in (("uncon", uncon), ("con", con), ("ctrl", ctrl)):
@@ -260,22 +273,41 @@ def reproductions_in(out: Path) -> list[Path]:
     return sorted(p.parent for p in Path(out).glob(f"*/{PROTOCOL_JSON}"))
 
 
+def same_protocols(out: Path) -> list[list[Path]]:
+    """The reproductions in ``out`` grouped by protocol: each group one method, its members the
+    same preset and settings at other seeds, the first seeds' first (whose deltas the others
+    take: reproduce --delta-from). Refused where seeds overlap."""
+    groups: dict[str, list[tuple[Protocol, Path]]] = {}
+    for sub in reproductions_in(out):
+        record, protocol = read_protocol(sub)
+        key = {"preset": record["preset"], **{k: v for k, v in protocol.to_json().items() if k not in ("seed", "seeds")}}
+        groups.setdefault(json.dumps(key, sort_keys=True), []).append((protocol, sub))
+    found = []
+    for members in groups.values():
+        members.sort(key=lambda m: m[0].seed)
+        for (a, pa), (b, pb) in zip(members, members[1:]):
+            if b.seed < a.seed + a.seeds:
+                raise UsageError(f"{out}: {pa.name} and {pb.name} are the same protocol with overlapping seeds")
+        found.append([p for _, p in members])
+    return found
+
+
 def collect_combined(out: Path) -> tuple[str, str, Protocol, list[dict]]:
-    """The rows of every reproduction in ``out`` (:func:`reproductions_in`), each labelled with its
-    folder, per scenario in one table: methods compared against the same MADDPG runs
-    (``reproduce --maddpg-from``): (their presets, their description, the shared protocol, rows).
-    Refused unless they share the seeds, training length and evaluation, and every delta they
-    both have."""
-    subs = reproductions_in(out)
-    if not subs:
+    """The rows of every method in ``out`` (:func:`same_protocols`: its reproductions of other
+    seeds joined), each labelled with its first folder, per scenario in one table: methods
+    compared against the same MADDPG runs (``reproduce --maddpg-from``): (their presets, their
+    description, the shared protocol, rows). Refused unless they share the training length and
+    evaluation, and every delta they both have; their seeds may differ (each row says its own)."""
+    methods = same_protocols(out)
+    if not methods:
         raise UsageError(f"{out} holds no reproduction (no {PROTOCOL_JSON} in it or in a folder in it)")
     first, rows, deltas, described, presets = None, [], {}, [], []
-    for sub in subs:
-        record = read_protocol(sub)[0]
-        _, protocol, sub_rows = collect(sub)
+    for parts in methods:
+        sub, record = parts[0], read_protocol(parts[0])[0]
+        _, protocol, sub_rows = collect(sub, tuple(parts[1:]))
         shared = {k: v for k, v in protocol.to_json().items()
-                  if k in ("seeds", "seed", "episodes", "eval_episodes", "eval_start_states", "eval_rollouts",
-                           "eval_continuing_steps", "eval_seed")}
+                  if k in ("episodes", "eval_episodes", "eval_start_states", "eval_rollouts", "eval_continuing_steps",
+                           "eval_seed")}
         if first is None:
             first = (sub, protocol, shared)
         elif shared != first[2]:
@@ -289,13 +321,15 @@ def collect_combined(out: Path) -> tuple[str, str, Protocol, list[dict]]:
                                  f"{scenario_name(s)}: their MADDPG runs differ (use reproduce --maddpg-from)")
             rows.append({**r, "reproduction": sub.name, "method": f"{sub.name}: {r['constraint']}"})
         presets.append(record["preset"])
-        overrides = ", ".join(f"{k}={v}" for k, v in record["overrides"].items()) or "none"
-        described.append(f"- `{sub.name}`: preset `{record['preset']}` (overrides: {overrides}); "
+        overrides = ", ".join(f"{k}={v}" for k, v in record["overrides"].items() if k not in ("seed", "seeds"))
+        joined = "" if len(parts) == 1 else f", seeds {protocol.seed}-{protocol.seed + protocol.seeds - 1} from " + \
+            ", ".join(f"`{p.name}`" for p in parts)
+        described.append(f"- `{sub.name}`: preset `{record['preset']}` (overrides: {overrides or 'none'}){joined}; "
                          f"{training_text(protocol)}. Its own report: {sub.name}/{TABLE_MD}, {sub.name}/{PLOTS}/.")
     scenarios = list(dict.fromkeys(tuple(r["scenario"]) for r in rows))
     rows.sort(key=lambda r: scenarios.index(tuple(r["scenario"])))  # stable: the reproductions' order within
-    methods = "\n".join(["mode = reproduction: constraint mode, one row each:", "", *described])
-    return ", ".join(dict.fromkeys(presets)), methods, dataclasses.replace(first[1], scenarios=tuple(scenarios)), rows
+    text = "\n".join(["mode = reproduction: constraint mode, one row each:", "", *described])
+    return ", ".join(dict.fromkeys(presets)), text, dataclasses.replace(first[1], scenarios=tuple(scenarios)), rows
 
 
 # ---------------------------------------------------------------------- tables
@@ -400,10 +434,11 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict], methods: 
     critic = [[f"{r['scenario'][0]},{r['scenario'][1]}", r["method"], r["vor_critic_compare_with"] or "n/a",
                ci_text(r["con_vor_critic_good"]), ci_text(monte_carlo(r))] for r in rows]
     how = f"; {training_text(protocol)}. " if methods is None else ". "
+    seeds = " or ".join(dict.fromkeys(str(r["seeds"]) for r in rows)) or str(protocol.seeds)
     return "\n".join([
         f"# Table 1: MADDPG and RC-MADDPG on {task_title(protocol)} (preset `{preset}`)",
         "",
-        f"{protocol.seeds} seeds x {protocol.episodes} training episodes per scenario and algorithm{how}"
+        f"{seeds} seeds x {protocol.episodes} training episodes per scenario and algorithm{how}"
         f"Evaluation: {protocol.eval_episodes} episodes per seed for the reward, "
         f"S={s0} start states x K={k} rollouts for vor. "
         "Ours: mean over seeds [95% bootstrap CI across seeds]; paper: its Table 1 (docs/algorithm.md, Protocol).",
@@ -707,7 +742,8 @@ def print_report(report: Report, console=None) -> None:
         console = Console()
         if not console.is_terminal:  # logs: wide enough that the CIs are not folded
             console = Console(width=160)
-    table = Table(title=f"Table 1 (preset {report.preset}): ours = mean [95% CI] over {report.protocol.seeds} seeds, "
+    seeds = " or ".join(dict.fromkeys(str(r["seeds"]) for r in report.rows)) or report.protocol.seeds
+    table = Table(title=f"Table 1 (preset {report.preset}): ours = mean [95% CI] over {seeds} seeds, "
                         "paper's below; bold = vor <= delta", title_justify="left")
     ours = [i for i, h in enumerate(TABLE1_HEADER) if h != "paper"]  # each "paper" column goes under ours
     has_paper = [TABLE1_HEADER[i + 1:i + 2] == ["paper"] for i in ours]

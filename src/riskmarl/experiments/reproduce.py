@@ -60,7 +60,7 @@ from riskmarl.algos import Config, Trainer
 from riskmarl.errors import UsageError
 from riskmarl.experiments import stop
 from riskmarl.experiments.evaluate import (
-    EVAL_JSON, EvalSettings, evaluate_runs, evaluated, read_eval, summarise_returns, write_eval,
+    EVAL_JSON, EvalSettings, evaluate_runs, evaluated, merged_wall, read_eval, summarise_returns, write_eval,
 )
 from riskmarl.experiments.files import write_json
 from riskmarl.experiments.progress import Progress
@@ -219,7 +219,7 @@ def _job_done(job: Job) -> bool:
 
 # ---------------------------------------------------------------------- the protocol
 def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory_gb: float | None,
-             quiet: bool = False) -> dict:
+             quiet: bool = False, delta_from: Path | None = None) -> dict:
     """protocol.json of ``out``: written for a new ``out``, checked against this command otherwise.
 
     The job split is made once, for the memory budget of the first run; later runs keep it
@@ -231,6 +231,9 @@ def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory
         diffs = []
         if saved["preset"] != preset:
             diffs.append(f"preset: {out} was made with {saved['preset']!r}, this command gives {preset!r}")
+        given = None if delta_from is None else str(delta_from)
+        if saved.get("delta_from") != given:
+            diffs.append(f"delta_from: {out} was made with {saved.get('delta_from')!r}, this command gives {given!r}")
         # read through Protocol, so that a setting added since the file was written takes its old meaning
         diffs += _diff(Protocol.from_json(saved["settings"]).to_json(), protocol.to_json())
         if diffs:
@@ -244,6 +247,7 @@ def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory
     memory_gb = default_memory_gb() if memory_gb is None else memory_gb
     record = {
         "preset": preset,
+        "delta_from": None if delta_from is None else str(delta_from),
         "overrides": {k: v for k, v in overrides.items() if v is not None},
         "settings": protocol.to_json(),
         "memory_gb": memory_gb,
@@ -335,14 +339,6 @@ def merge_evaluations(stage_dir: Path, jobs: list[Job], protocol: Protocol) -> d
     return summary
 
 
-def merged_wall(walls: list[dict | None]) -> dict:
-    """A stage's ``wall`` from its jobs': the seconds summed (None unless every job kept its own,
-    as runs made before they were kept did not), and every machine they ran on."""
-    total = lambda k: None if any(w is None or w[k] is None for w in walls) else sum(w[k] for w in walls)  # noqa: E731
-    return {"train_seconds": total("train_seconds"), "eval_seconds": total("eval_seconds"),
-            "machine": "; ".join(dict.fromkeys(w["machine"] for w in walls if w)) or None}
-
-
 def deltas_from(maddpg_summary: dict) -> list[float]:
     """docs/algorithm.md, "Protocol" step 2: delta_i = 0.5 * (vor of agent i, mean over seeds)."""
     vor = [a["mean"] for a in maddpg_summary["mean_ci"]["vor"]["agents"]]
@@ -351,24 +347,48 @@ def deltas_from(maddpg_summary: dict) -> list[float]:
     return [0.5 * v for v in vor]
 
 
-def write_deltas(scenario_dir: Path, maddpg_summary: dict) -> list[float]:
-    """delta.json (written once; a rerun must derive the same deltas)."""
-    delta = deltas_from(maddpg_summary)
+def write_deltas(scenario_dir: Path, maddpg_summary: dict, taken: Path | None = None) -> list[float]:
+    """delta.json (written once; a rerun must derive the same deltas): from this reproduction's
+    MADDPG, or ``taken`` from another's delta.json (--delta-from)."""
+    delta = deltas_from(maddpg_summary) if taken is None else json.loads(taken.read_text())["delta"]
+    source = f"{scenario_dir.name}/maddpg/{EVAL_JSON}" if taken is None else str(taken)
     path = scenario_dir / DELTA_JSON
     if path.exists():
         saved = json.loads(path.read_text())["delta"]
         if saved != delta:
-            raise UsageError(f"{path} holds deltas {saved} but maddpg/eval.json gives {delta}; "
+            raise UsageError(f"{path} holds deltas {saved} but {source} gives {delta}; "
                              "it was changed by hand: remove the RC-MADDPG folders and delta.json to redo them")
         return saved
+    rule = "delta_i = 0.5 * mean over seeds of MADDPG's vor_i (docs/algorithm.md, Protocol)"
     write_json(path, {
-        "rule": "delta_i = 0.5 * mean over seeds of MADDPG's vor_i (docs/algorithm.md, Protocol)",
+        "rule": rule if taken is None else f"the deltas of the same protocol at its first seeds ({rule})",
         "agents": maddpg_summary["agents"],
         "maddpg_vor_mean": [a["mean"] for a in maddpg_summary["mean_ci"]["vor"]["agents"]],
         "delta": delta,
-        "source": f"{scenario_dir.name}/maddpg/{EVAL_JSON}",
+        "source": source,
     })
     return delta
+
+
+def delta_sources(reference: Path, preset: str, protocol: Protocol) -> dict[tuple[int, int], Path]:
+    """Each scenario's delta.json in ``reference`` (--delta-from): the same preset and settings
+    as ``protocol`` at other seeds, whose seeds the report then joins with this one's."""
+    record, theirs = read_protocol(reference)
+    strip = lambda p: {k: v for k, v in p.to_json().items() if k not in ("seed", "seeds")}  # noqa: E731
+    diffs = ([f"preset: {record['preset']!r} there, {preset!r} here"] if record["preset"] != preset else [])
+    diffs += _diff(strip(theirs), strip(protocol))
+    if diffs:
+        raise UsageError(f"--delta-from {reference}: it is another protocol, not the same at other seeds:\n  "
+                         + "\n  ".join(diffs))
+    a, b = sorted([theirs, protocol], key=lambda p: p.seed)
+    if b.seed < a.seed + a.seeds:
+        raise UsageError(f"--delta-from {reference}: its seeds {theirs.seed}-{theirs.seed + theirs.seeds - 1} overlap "
+                         f"this command's {protocol.seed}-{protocol.seed + protocol.seeds - 1}")
+    paths = {s: reference / scenario_name(s) / DELTA_JSON for s in protocol.scenarios}
+    missing = [str(p) for p in paths.values() if not p.exists()]
+    if missing:
+        raise UsageError(f"--delta-from {reference}: no deltas yet in {', '.join(missing)}: run its MADDPG first")
+    return paths
 
 
 def reproduce(
@@ -381,6 +401,7 @@ def reproduce(
     checkpoint_minutes: float = 5.0,
     quiet: bool = False,
     maddpg_from: Path | None = None,
+    delta_from: Path | None = None,
 ):
     """Run (or continue) the protocol into ``out``, then write the report; returns the Report
     (a Frontier for a protocol with held multipliers).
@@ -388,6 +409,8 @@ def reproduce(
     ``overrides`` are Protocol fields (and TRAINING_OVERRIDES) to change in the preset;
     None means the preset's value. The other arguments say how to run, not what;
     ``maddpg_from`` takes the MADDPG stages from another reproduction (:func:`adopt_maddpg`).
+    ``delta_from`` takes the deltas of the same protocol at other seeds (:func:`delta_sources`),
+    a setting recorded in protocol.json as the preset is.
     """
     out = Path(out)
     overrides = dict(overrides or {})
@@ -400,7 +423,8 @@ def reproduce(
         raise UsageError(f"--memory-gb must be > 0, got {memory_gb}")
     if checkpoint_minutes < 0:
         raise UsageError(f"--checkpoint-minutes must be >= 0, got {checkpoint_minutes}")
-    record = open_dir(out, preset, protocol, overrides, memory_gb, quiet)
+    taken = {} if delta_from is None else delta_sources(Path(delta_from), preset, protocol)
+    record = open_dir(out, preset, protocol, overrides, memory_gb, quiet, delta_from)
 
     def run_stage(specs):
         """The jobs of these (scenario, stage, delta), then each stage's merge: on Ray all in one
@@ -420,7 +444,7 @@ def reproduce(
                                          for j in stage_jobs(out, record, protocol, checkpoint_minutes * 60, s, maddpg)],
                      protocol, quiet)
     firsts = run_stage([(s, maddpg) for s in protocol.scenarios])
-    deltas = {s: write_deltas(out / scenario_name(s), firsts[(s, maddpg)]) for s in protocol.scenarios}
+    deltas = {s: write_deltas(out / scenario_name(s), firsts[(s, maddpg)], taken.get(s)) for s in protocol.scenarios}
     run_stage([(s, st, tuple(deltas[s])) for s in protocol.scenarios for st in rc])
     return write_results(out)
 
