@@ -309,6 +309,22 @@ def test_other_seeds_take_the_first_seeds_deltas_and_the_report_joins_them(local
     assert "/3 (" in table.split("| 1,1 | paper: target | agent_0 |")[1].split("\n")[0]
 
 
+def test_the_report_reads_every_scenario(local_run, tmp_path):
+    """Every scenario's rows, here one scenario listed twice (a tiny reproduction has one)."""
+    import shutil
+
+    from riskmarl.experiments.report import collect
+
+    out = tmp_path / "twice"
+    shutil.copytree(local_run[0], out, ignore=shutil.ignore_patterns("*.npz", ".jax_cache"))
+    record = json.loads((out / "protocol.json").read_text())
+    record["settings"]["scenarios"] = [[1, 1], [1, 1]]
+    (out / "protocol.json").write_text(json.dumps(record))
+    for more in ((), (out,)):  # alone, and joined (the path --delta-from's reproductions take)
+        rows = collect(out, more)[2]
+        assert len(rows) == 2 and rows[0]["con_vor_good"] == rows[1]["con_vor_good"] is not None
+
+
 def test_bad_input_exits_2_before_writing(tmp_path, capsys, monkeypatch):
     out = tmp_path / "x"
     assert main([*TINY, "--out", str(out), "--scenarios", "1"]) == 2

@@ -232,14 +232,14 @@ def collect(out: Path, more: tuple[Path, ...] = ()) -> tuple[str, Protocol, list
     parts = (out, *more)
     protocol = dataclasses.replace(protocol, seeds=sum(read_protocol(p)[1].seeds for p in parts))
 
-    def summary(rel: str) -> dict | None:  # a stage over every part's seeds, None until all have it
+    def stage_summary(rel: str) -> dict | None:  # a stage over every part's seeds, None until all have it
         found = [read_summary(p / rel) for p in parts]
         return None if None in found else found[0] if len(found) == 1 else merge_summaries(found)
 
     rows = []
     for s in protocol.scenarios:
         scn = scenario_name(s)
-        uncon = summary(f"{scn}/{Stage('maddpg').name}")
+        uncon = stage_summary(f"{scn}/{Stage('maddpg').name}")
         deltas = [json.loads((p / scn / DELTA_JSON).read_text())["delta"] if (p / scn / DELTA_JSON).exists() else None
                   for p in parts]
         delta = deltas[0]
@@ -247,8 +247,8 @@ def collect(out: Path, more: tuple[Path, ...] = ()) -> tuple[str, Protocol, list
             raise UsageError(f"{', '.join(p.name for p in parts)} have other deltas for {scn}: a reproduction "
                              f"of other seeds takes the first one's (reproduce --delta-from {out})")
         for mode in protocol.modes:
-            con = summary(f"{scn}/{Stage('rc-maddpg', mode).name}")
-            ctrl = summary(f"{scn}/{Stage('rc-maddpg', mode, 0.0).name}") if protocol.control else None
+            con = stage_summary(f"{scn}/{Stage('rc-maddpg', mode).name}")
+            ctrl = stage_summary(f"{scn}/{Stage('rc-maddpg', mode, 0.0).name}") if protocol.control else None
             row = {"scenario": s, "constraint": mode, "method": mode, "reproduction": None,
                    "seeds": protocol.seeds, "episodes": protocol.episodes}
             for prefix, summary in (("uncon", uncon), ("con", con), ("ctrl", ctrl)):
