@@ -425,8 +425,9 @@ def report(out: tyro.conf.Positional[Path], frontier: tuple[Path, ...] = ()) -> 
     from riskmarl.experiments.reproduce import write_results
     from riskmarl.experiments.run import CONFIG
 
-    combined = not (out / PROTOCOL_JSON).exists() and not (out / CONFIG).exists() and bool(reproductions_in(out))
-    if not (out / PROTOCOL_JSON).exists() and not (out / CONFIG).exists() and not combined:
+    single = (out / PROTOCOL_JSON).exists() or (out / CONFIG).exists()
+    combined = not single and bool(reproductions_in(out))
+    if not single and not combined:
         raise UsageError(f"{out} is neither a reproduction (no {PROTOCOL_JSON}), nor a folder of reproductions, "
                          f"nor a training run (no {CONFIG})")
     check_output_dir(out, "OUT")

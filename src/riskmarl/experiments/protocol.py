@@ -114,6 +114,17 @@ class Protocol:
         n, m = scenario
         return (float(adversaries),) * n + (float(good),) * m
 
+    def but_seeds(self) -> dict:
+        """Every setting (to_json) but which seeds: equal for the same protocol at other seeds."""
+        return {k: v for k, v in self.to_json().items() if k not in ("seed", "seeds")}
+
+    def seeds_overlap(self, other: "Protocol") -> bool:
+        return self.seed < other.seed + other.seeds and other.seed < self.seed + self.seeds
+
+    def evaluation(self) -> dict:
+        """What an evaluation's figures depend on: its settings and its key's seed."""
+        return {**self.eval_settings(), "eval_seed": self.eval_seed}
+
     def eval_settings(self) -> dict:
         """Keyword arguments of ``evaluate_runs`` (the fields of EvalSettings)."""
         return {"episodes": self.eval_episodes, "start_states": self.eval_start_states,

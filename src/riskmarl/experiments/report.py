@@ -280,13 +280,13 @@ def same_protocols(out: Path) -> list[list[Path]]:
     groups: dict[str, list[tuple[Protocol, Path]]] = {}
     for sub in reproductions_in(out):
         record, protocol = read_protocol(sub)
-        key = {"preset": record["preset"], **{k: v for k, v in protocol.to_json().items() if k not in ("seed", "seeds")}}
+        key = {"preset": record["preset"], **protocol.but_seeds()}
         groups.setdefault(json.dumps(key, sort_keys=True), []).append((protocol, sub))
     found = []
     for members in groups.values():
         members.sort(key=lambda m: m[0].seed)
         for (a, pa), (b, pb) in zip(members, members[1:]):
-            if b.seed < a.seed + a.seeds:
+            if a.seeds_overlap(b):
                 raise UsageError(f"{out}: {pa.name} and {pb.name} are the same protocol with overlapping seeds")
         found.append([p for _, p in members])
     return found
@@ -305,9 +305,7 @@ def collect_combined(out: Path) -> tuple[str, str, Protocol, list[dict]]:
     for parts in methods:
         sub, record = parts[0], read_protocol(parts[0])[0]
         _, protocol, sub_rows = collect(sub, tuple(parts[1:]))
-        shared = {k: v for k, v in protocol.to_json().items()
-                  if k in ("episodes", "eval_episodes", "eval_start_states", "eval_rollouts", "eval_continuing_steps",
-                           "eval_seed")}
+        shared = {"training_episodes": protocol.episodes, **protocol.evaluation()}
         if first is None:
             first = (sub, protocol, shared)
         elif shared != first[2]:

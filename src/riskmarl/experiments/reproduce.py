@@ -300,9 +300,7 @@ def adopt_maddpg(reference: Path, out: Path, jobs: list[Job], protocol: Protocol
     config.json equal to the one this protocol gives (Protocol.config: MADDPG's does not depend
     on RC-MADDPG's settings) and the same evaluation, so every figure is the one training here
     would give. Checkpoints are not copied; a job already here is left as it is."""
-    ref_protocol = read_protocol(reference)[1]
-    ours = {**protocol.eval_settings(), "eval_seed": protocol.eval_seed}
-    theirs = {**ref_protocol.eval_settings(), "eval_seed": ref_protocol.eval_seed}
+    ours, theirs = protocol.evaluation(), read_protocol(reference)[1].evaluation()
     if ours != theirs:
         raise UsageError(f"--maddpg-from {reference}: its evaluation differs:\n  " + "\n  ".join(_diff(theirs, ours)))
     todo = [job for job in jobs if not Path(job.run_dir).exists()]
@@ -374,14 +372,12 @@ def delta_sources(reference: Path, preset: str, protocol: Protocol) -> dict[tupl
     """Each scenario's delta.json in ``reference`` (--delta-from): the same preset and settings
     as ``protocol`` at other seeds, whose seeds the report then joins with this one's."""
     record, theirs = read_protocol(reference)
-    strip = lambda p: {k: v for k, v in p.to_json().items() if k not in ("seed", "seeds")}  # noqa: E731
     diffs = ([f"preset: {record['preset']!r} there, {preset!r} here"] if record["preset"] != preset else [])
-    diffs += _diff(strip(theirs), strip(protocol))
+    diffs += _diff(theirs.but_seeds(), protocol.but_seeds())
     if diffs:
         raise UsageError(f"--delta-from {reference}: it is another protocol, not the same at other seeds:\n  "
                          + "\n  ".join(diffs))
-    a, b = sorted([theirs, protocol], key=lambda p: p.seed)
-    if b.seed < a.seed + a.seeds:
+    if theirs.seeds_overlap(protocol):
         raise UsageError(f"--delta-from {reference}: its seeds {theirs.seed}-{theirs.seed + theirs.seeds - 1} overlap "
                          f"this command's {protocol.seed}-{protocol.seed + protocol.seeds - 1}")
     paths = {s: reference / scenario_name(s) / DELTA_JSON for s in protocol.scenarios}
