@@ -242,6 +242,29 @@ def test_maddpg_from_copies_the_reference_and_refuses_other_runs(local_run, acto
     assert _snapshot(ref) == before
 
 
+def test_a_reproduction_continues_from_its_kept_results(local_run, actor_run, jax_env, tmp_path, capsys):
+    """Results kept without parameters or raw returns (scripts/keep_results.py) are finished work:
+    the same command on them retrains and changes nothing, and --maddpg-from takes MADDPG from them."""
+    kept = tmp_path / "kept"
+    script = Path(__file__).parents[1] / "scripts" / "keep_results.py"
+    subprocess.run([sys.executable, str(script), str(local_run[0]), str(kept)], check=True, capture_output=True)
+    assert not list(kept.rglob("*.npz"))
+    before = _snapshot(kept)
+    assert main([*TINY, "--out", str(kept)]) == 0
+    err = capsys.readouterr().err
+    assert "] training" not in err and "] evaluating" not in err and err.count("done, skipped") == len(list(kept.glob("*/*/seeds_*"))) == 4, err
+    assert _snapshot(kept) == before
+    out = tmp_path / "actor"
+    r = subprocess.run([sys.executable, "-m", "riskmarl.cli", *TINY, "--out", str(out), "--constraint", "actor",
+                        "--maddpg-from", str(kept)], env={**os.environ, **jax_env}, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "copied from" in r.stderr and "maddpg/seeds_0-0] training" not in r.stderr
+    for stage in ("1v1/maddpg", "1v1/rc-maddpg-actor"):  # the same figures as against the full reference
+        ours, theirs = (json.loads((d / stage / "eval.json").read_text()) for d in (out, actor_run[0]))
+        assert {**ours, "wall": None} == {**theirs, "wall": None}
+    assert _snapshot(kept) == before
+
+
 def test_a_folder_of_reproductions_reports_them_in_one_table(local_run, actor_run, tmp_path, capsys):
     """riskmarl report on a folder of reproductions against the same MADDPG: one Table 1, from
     the kept results alone (eval.json, delta.json, config.json and metrics.csv; no raw returns,

@@ -60,7 +60,7 @@ from riskmarl.algos import Config, Trainer
 from riskmarl.errors import UsageError
 from riskmarl.experiments import stop
 from riskmarl.experiments.evaluate import (
-    EVAL_JSON, EvalSettings, evaluate_runs, evaluated, merged_wall, read_eval, summarise_returns, write_eval,
+    EVAL_JSON, EVAL_NPZ, EvalSettings, evaluate_runs, evaluated, merged_wall, read_eval, summarise_returns, write_eval,
 )
 from riskmarl.experiments.files import write_json
 from riskmarl.experiments.progress import Progress
@@ -68,7 +68,7 @@ from riskmarl.experiments.protocol import (
     DELTA_JSON, PROTOCOL_JSON, Protocol, Stage, group_name, resolve, scenario_name, stages,
 )
 from riskmarl.experiments.frontier import write_frontier
-from riskmarl.experiments.report import read_protocol, write_report
+from riskmarl.experiments.report import read_protocol, read_summary, write_report
 from riskmarl.experiments.run import (
     CHECKPOINT, config_from_dict, config_to_dict, load_run, read_run_config, run_template, train, trained_frame,
     wall_record,
@@ -214,7 +214,11 @@ def run_jobs(jobs: list[Job], backend: str, ray_address: str | None, quiet: bool
 
 
 def _job_done(job: Job) -> bool:
-    return evaluated(job.run_dir) and trained_frame(job.run_dir) == job.final_frame
+    """Trained and evaluated: its eval.json (written last) records the final frame. Results kept
+    without parameters or raw returns (scripts/keep_results.py) count, so a reproduction
+    continues from them without retraining."""
+    summary = read_summary(Path(job.run_dir))
+    return summary is not None and summary.get("trained_frames") == job.final_frame
 
 
 # ---------------------------------------------------------------------- the protocol
@@ -319,12 +323,20 @@ def adopt_maddpg(reference: Path, out: Path, jobs: list[Job], protocol: Protocol
         shutil.copytree(src, tmp, ignore=shutil.ignore_patterns(CHECKPOINT))
         os.replace(tmp, job.run_dir)  # whole or not at all
         _say(quiet, f"[{job.label}] copied from {src}")
+    # with each stage's merged evaluation: results kept without raw returns cannot be merged again
+    for stage in {Path(job.run_dir).parent for job in todo}:
+        theirs = reference / stage.relative_to(out)
+        for name in (EVAL_NPZ, EVAL_JSON):  # eval.json last: it marks the merge done
+            if (theirs / name).exists() and not (stage / EVAL_JSON).exists():
+                shutil.copy2(theirs / name, stage / f"{name}.tmp")
+                os.replace(stage / f"{name}.tmp", stage / name)
 
 
 def merge_evaluations(stage_dir: Path, jobs: list[Job], protocol: Protocol) -> dict:
     """The stage's eval.json over all its seeds, from its jobs' raw returns (written once)."""
-    if evaluated(stage_dir):
-        return read_eval(stage_dir)[0]
+    summary = read_summary(stage_dir)
+    if summary is not None:
+        return summary
     parts = [read_eval(j.run_dir) for j in jobs]
     raw = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
     cfg = dataclasses.replace(config_from_dict(jobs[0].config), seeds=protocol.seeds)
