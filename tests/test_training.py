@@ -339,6 +339,14 @@ def test_unknown_option_exits_2(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_help_into_a_closed_pipe_exits_without_a_traceback():
+    """`riskmarl reproduce --help | head -1`: the reader leaves before the help is written."""
+    p = subprocess.Popen(_cli("reproduce", "--help"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p.stdout.close()  # long before the process has imported its modules and printed
+    err = p.stderr.read()
+    assert p.wait() == 1 and "Traceback" not in err and err == "", err
+
+
 def test_a_parse_error_points_to_the_commands_help(tmp_path, capsys):
     for argv in (["--seeds", "x"], ["--bogus", "1"], ["--algo", "dqn"]):
         with pytest.raises(SystemExit) as e:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import os
 import sys
 import time
 from pathlib import Path
@@ -490,6 +491,9 @@ def main(argv: list[str] | None = None) -> int:
     except TrainingDiverged as e:
         print(f"riskmarl: {e}", file=sys.stderr)
         return EXIT_DIVERGED
+    except BrokenPipeError:  # the reader of the output left (`riskmarl reproduce --help | head`)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit's flush is quiet too
+        return 1
     except KeyboardInterrupt:  # outside training: nothing half-written is kept
         print("riskmarl: interrupted; rerun the same command to start again", file=sys.stderr)
         return 130
