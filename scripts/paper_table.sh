@@ -10,7 +10,8 @@
 # seeds to an earlier OUT0 of this script: its deltas (--delta-from), so that `riskmarl report`
 # on a folder holding both (scripts/keep_results.py) joins the seeds, e.g. seeds 10-29 after 0-9:
 #   DELTA_FROM=runs/paper-table bash scripts/paper_table.sh runs/paper-table-10-29 20 10
-# Resumable: rerun the same command after a stop. The recorded run (docs/results.md): OUT=runs/paper-table 10 0 with
+# Resumable: rerun the same command after a stop; in a fresh checkout, first `mkdir -p runs && cp -r results/paper OUT`
+# (the kept results count as finished work, docs/usage.md). The recorded run (docs/results.md): OUT=runs/paper-table 10 0 with
 # MADDPG_FROM=runs/paper (riskmarl reproduce --preset paper --seeds 10 --eval-start-states 200
 # --eval-rollouts 32 --out runs/paper, stopped after its MADDPG stages).
 set -euo pipefail
