@@ -252,7 +252,8 @@ def test_a_reproduction_continues_from_its_kept_results(local_run, actor_run, ja
     before = _snapshot(kept)
     assert main([*TINY, "--out", str(kept)]) == 0
     err = capsys.readouterr().err
-    assert "] training" not in err and "] evaluating" not in err and err.count("done, skipped") == len(list(kept.glob("*/*/seeds_*"))) == 4, err
+    jobs = len(list(kept.glob("*/*/seeds_*")))
+    assert "] training" not in err and "] evaluating" not in err and err.count("done, skipped") == jobs == 4, err
     assert _snapshot(kept) == before
     out = tmp_path / "actor"
     r = subprocess.run([sys.executable, "-m", "riskmarl.cli", *TINY, "--out", str(out), "--constraint", "actor",

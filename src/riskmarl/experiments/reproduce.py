@@ -57,6 +57,7 @@ import numpy as np
 
 from riskmarl import __version__
 from riskmarl.algos import Config, Trainer
+from riskmarl.atomic import atomic_write
 from riskmarl.errors import UsageError
 from riskmarl.experiments import stop
 from riskmarl.experiments.evaluate import (
@@ -326,10 +327,10 @@ def adopt_maddpg(reference: Path, out: Path, jobs: list[Job], protocol: Protocol
     # with each stage's merged evaluation: results kept without raw returns cannot be merged again
     for stage in {Path(job.run_dir).parent for job in todo}:
         theirs = reference / stage.relative_to(out)
-        for name in (EVAL_NPZ, EVAL_JSON):  # eval.json last: it marks the merge done
-            if (theirs / name).exists() and not (stage / EVAL_JSON).exists():
-                shutil.copy2(theirs / name, stage / f"{name}.tmp")
-                os.replace(stage / f"{name}.tmp", stage / name)
+        if (theirs / EVAL_JSON).exists() and not (stage / EVAL_JSON).exists():
+            for name in (EVAL_NPZ, EVAL_JSON):  # eval.json last: it marks the merge done
+                if (theirs / name).exists():
+                    atomic_write(stage / name, lambda f: f.write((theirs / name).read_bytes()))
 
 
 def merge_evaluations(stage_dir: Path, jobs: list[Job], protocol: Protocol) -> dict:
