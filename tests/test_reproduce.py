@@ -498,3 +498,16 @@ def test_ray_backend_equals_local_bit_for_bit(local_run, jax_env, tmp_path, monk
         assert read_eval(out / "1v1" / stage)[0]["mean_ci"] == read_eval(ray_out / "1v1" / stage)[0]["mean_ci"]
     results = lambda path: path.read_text().split("Wall time of each stage")[0]  # noqa: E731  (times differ)
     assert results(ray_out / "table1.md") == results(out / "table1.md")
+
+
+def test_learning_curve_ticks_stay_short_at_the_papers_length(tmp_path, monkeypatch):
+    """At 60,000 episodes the x ticks read 0 ... 60k: five-digit ticks ran into each other."""
+    from riskmarl.experiments import report
+
+    figures = []
+    monkeypatch.setattr(report, "save_figure", lambda fig, path: figures.append(fig) or path)
+    report._plot_curves([], 1, 1, 60_000, "ticks", tmp_path / "learning.png", risk_rows=False)
+    fig = figures[0]
+    fig.canvas.draw()
+    labels = [t.get_text() for t in fig.axes[0].get_xticklabels() if t.get_text()]
+    assert "60k" in labels and max(map(len, labels)) <= 3, labels

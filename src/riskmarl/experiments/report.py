@@ -622,6 +622,7 @@ def _plot_curves(drawn: list[tuple[str, dict]], n: int, m: int, episodes: int, t
     """Team returns of every stage; with ``risk_rows``, Lambda_hat(s0) against delta and lambda
     of each agent under every RC-MADDPG stage."""
     plt = pyplot()
+    from matplotlib.ticker import EngFormatter
 
     A = n + m
     cols = max(2, A)
@@ -658,6 +659,7 @@ def _plot_curves(drawn: list[tuple[str, dict]], n: int, m: int, episodes: int, t
     for ax in axes.ravel():
         if ax.axison:
             ax.set_xlim(0, episodes)
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 60k: five-digit ticks run together
             ax.set_xlabel("training episode")
             ax.grid(alpha=0.3)
             if ax.get_legend_handles_labels()[0]:
