@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# docs/results.md, "A decay scaled to the run's length": the method of the paper-scale table
+# docs/results.md, "A decay stretched to the run's length": the method of the paper-scale table
 # (preset demo) with every step's decay stretched to the run, against its own control (the
 # same steps, the multiplier held at 0), at the paper's length and evaluation. The demo's
 # decay_updates (1000) was chosen on runs of 2,500 updates; 60,000 episodes are 15,000
