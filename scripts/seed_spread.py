@@ -1,0 +1,47 @@
+"""How MADDPG's vor spreads over seeds, per scenario and agent of one or more reproductions:
+the mean (from which delta is taken), the median, the smallest and largest seed, and the
+share of seeds whose vor is above the mean. Where the mean sits far above the median, a few
+seeds carry it, and the bound delta = mean / 2 is loose for the rest.
+
+    python scripts/seed_spread.py DIR [DIR ...]        e.g. results/paper/method
+
+Each DIR is a reproduction (DIR/<scenario>/maddpg/eval.json), and every DIR is read alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from riskmarl.experiments.report import md_table
+
+
+def rows(repro: Path) -> list[list[str]]:
+    """One row per scenario and agent of ``repro``'s MADDPG stages."""
+    out = []
+    for ev in sorted(repro.glob("*/maddpg/eval.json")):
+        d = json.loads(ev.read_text())
+        vor = np.asarray(d["per_seed"]["vor"])  # seeds x agents
+        seeds = f"{d['seeds'][0]}-{d['seeds'][-1]}"
+        for i, agent in enumerate(d["agents"]):
+            v = vor[:, i]
+            out.append([ev.parent.parent.name, seeds, agent, f"{v.mean():.4f}", f"{np.median(v):.4f}",
+                        f"{v.min():.4f}", f"{v.max():.4f}", f"{(v > v.mean()).sum()}/{len(v)}"])
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("dirs", type=Path, nargs="+", help="reproductions")
+    args = ap.parse_args()
+    table = [r for d in args.dirs for r in rows(d)]
+    if not table:
+        ap.error("no */maddpg/eval.json in " + ", ".join(map(str, args.dirs)))
+    print(md_table(["scenario", "seeds", "agent", "mean", "median", "min", "max", "above mean"], table, right_from=3))
+
+
+if __name__ == "__main__":
+    main()
