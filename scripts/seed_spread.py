@@ -11,24 +11,24 @@ Each DIR is a reproduction (DIR/<scenario>/maddpg/eval.json), and every DIR is r
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
-from riskmarl.experiments.report import md_table
+from riskmarl.experiments.report import md_table, read_summary
 
 
 def rows(repro: Path) -> list[list[str]]:
     """One row per scenario and agent of ``repro``'s MADDPG stages."""
     out = []
-    for ev in sorted(repro.glob("*/maddpg/eval.json")):
-        d = json.loads(ev.read_text())
+    for stage in sorted(repro.glob("*/maddpg")):
+        if (d := read_summary(stage)) is None:
+            continue
         vor = np.asarray(d["per_seed"]["vor"])  # seeds x agents
         seeds = f"{d['seeds'][0]}-{d['seeds'][-1]}"
         for i, agent in enumerate(d["agents"]):
             v = vor[:, i]
-            out.append([ev.parent.parent.name, seeds, agent, f"{v.mean():.4f}", f"{np.median(v):.4f}",
+            out.append([stage.parent.name, seeds, agent, f"{v.mean():.4f}", f"{np.median(v):.4f}",
                         f"{v.min():.4f}", f"{v.max():.4f}", f"{(v > v.mean()).sum()}/{len(v)}"])
     return out
 
