@@ -1,10 +1,12 @@
-"""How much of each agent's vor its own action noise causes: vor with every agent sampling,
-then with one agent at a time acting greedily (argmax) while the others sample.
+"""How much of each agent's vor its own action noise causes, and what acting without it
+costs: vor with every agent sampling, then with one agent at a time acting greedily
+(argmax) while the others sample, beside the good team's summed episode return.
 
-    python scripts/own_noise_share.py RUN_DIR [--start-states 200] [--rollouts 32]
+    python scripts/own_noise_share.py RUN_DIR [--start-states 200] [--rollouts 32] [--per-seed]
 
-RUN_DIR is a ``riskmarl train`` directory. Prints, per seed-averaged row, the vor of every
-agent (discounted 25-step return, docs/algorithm.md, "Metrics") under each choice of greedy agent.
+RUN_DIR is a ``riskmarl train`` directory. Prints, per choice of greedy agent, every agent's
+vor (discounted 25-step return, docs/algorithm.md, "Metrics") and the good team's undiscounted
+return from the same rollouts, averaged over seeds, or with --per-seed one row per seed.
 Keep-Away is deterministic given the joint action, so with every agent greedy vor is 0.
 """
 
@@ -15,6 +17,8 @@ import argparse
 import jax
 import numpy as np
 
+from riskmarl import prng
+from riskmarl.algos import risk
 from riskmarl.experiments.run import load_run
 
 
@@ -24,17 +28,33 @@ def main() -> None:
     p.add_argument("--start-states", type=int, default=200)
     p.add_argument("--rollouts", type=int, default=32)
     p.add_argument("--seed", type=int, default=3)
+    p.add_argument("--per-seed", action="store_true", help="one row per seed, not their mean")
     a = p.parse_args()
     trainer, runs, _ = load_run(a.run_dir)
-    names, A = trainer.env.agent_names, trainer.cfg.n_agents
-    print("greedy agent      " + "  ".join(f"{n:>12}" for n in names))
+    env, A = trainer.env, trainer.cfg.n_agents
+    k_states, k_roll = prng.split(jax.random.PRNGKey(a.seed))
+    states = jax.vmap(env.reset_state)(prng.split(k_states, a.start_states))
+    keys = prng.split(k_roll, a.start_states * a.rollouts).reshape((a.start_states, a.rollouts) + k_roll.shape)
+
+    def vor_and_good_return(actors, modes):
+        per_state = lambda st, ks: jax.vmap(lambda k: trainer.rollout(actors, st, k, trainer.T, modes)[:2])(ks)  # noqa: E731
+        disc, undisc = jax.vmap(per_state)(states, keys)  # (S, K, A) each
+        return risk.monte_carlo_vor(disc), undisc[..., env.n_adversaries:].sum(-1).mean()
+
+    seeds = range(trainer.cfg.seed, trainer.cfg.seed + trainer.cfg.seeds)
+    print(("seed " if a.per_seed else "") + f"{'greedy agent':<16} " + "  ".join(f"{n:>12}" for n in env.agent_names)
+          + f"  {'good return':>11}")
     for greedy in [None] + list(range(A)):
         modes = tuple("argmax" if i == greedy else "sample" for i in range(A))
-        f = jax.jit(lambda act: trainer.rollout_start_state_variance(act, jax.random.PRNGKey(a.seed), a.start_states,
-                                                                     a.rollouts, modes))
-        per_seed = [np.asarray(f(jax.tree_util.tree_map(lambda x: x[s], runs.actors))) for s in range(trainer.cfg.seeds)]
-        label = "none" if greedy is None else names[greedy]
-        print(f"{label:<17} " + "  ".join(f"{v:>12.4f}" for v in np.mean(per_seed, axis=0)))
+        f = jax.jit(lambda act: vor_and_good_return(act, modes))  # noqa: B023
+        out = [f(jax.tree_util.tree_map(lambda x: x[s], runs.actors)) for s in range(trainer.cfg.seeds)]
+        vor = np.array([np.asarray(v) for v, _ in out])
+        ret = np.array([float(r) for _, r in out])
+        label = "none" if greedy is None else env.agent_names[greedy]
+        rows = zip(seeds, vor, ret) if a.per_seed else [(None, vor.mean(0), ret.mean())]
+        for seed, v, r in rows:
+            print(("" if seed is None else f"{seed:>4} ") + f"{label:<16} " + "  ".join(f"{x:>12.4f}" for x in v)
+                  + f"  {r:>11.2f}")
 
 
 if __name__ == "__main__":
