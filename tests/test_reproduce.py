@@ -329,8 +329,11 @@ def test_other_seeds_take_the_first_seeds_deltas_and_the_report_joins_them(local
     good = np.asarray(vor[0] + vor[1])[:, 1]
     assert float(rows[0]["con_vor_good"]) == pytest.approx(good.mean(), rel=1e-12)
     table = (results / "table1.md").read_text()
-    assert "seeds 0-2 from `paper`, `paper-seed2`" in table and "| 1,1 | paper: target | agent_0 |" in table
+    assert "seeds 0-2 from `paper`, `paper-seed2`, delta_i from the MADDPG of `paper`'s seeds 0-1 alone" in table
+    assert "| 1,1 | paper: target | agent_0 |" in table
     assert "/3 (" in table.split("| 1,1 | paper: target | agent_0 |")[1].split("\n")[0]
+    assert f"taken from `{ref}` (reproduce --delta-from)" in (results / "paper-seed2" / "table1.md").read_text()
+    assert "--delta-from" not in (results / "paper" / "table1.md").read_text()
 
 
 def test_the_report_reads_every_scenario(local_run, tmp_path):

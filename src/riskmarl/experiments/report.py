@@ -303,7 +303,8 @@ def collect_combined(out: Path) -> tuple[str, str, Protocol, list[dict]]:
         raise UsageError(f"{out} holds no reproduction (no {PROTOCOL_JSON} in it or in a folder in it)")
     first, rows, deltas, described, presets = None, [], {}, [], []
     for parts in methods:
-        sub, record = parts[0], read_protocol(parts[0])[0]
+        sub = parts[0]
+        record, own = read_protocol(sub)
         _, protocol, sub_rows = collect(sub, tuple(parts[1:]))
         shared = {"training_episodes": protocol.episodes, **protocol.evaluation()}
         if first is None:
@@ -320,8 +321,11 @@ def collect_combined(out: Path) -> tuple[str, str, Protocol, list[dict]]:
             rows.append({**r, "reproduction": sub.name, "method": f"{sub.name}: {r['constraint']}"})
         presets.append(record["preset"])
         overrides = ", ".join(f"{k}={v}" for k, v in record["overrides"].items() if k not in ("seed", "seeds"))
-        joined = "" if len(parts) == 1 else f", seeds {protocol.seed}-{protocol.seed + protocol.seeds - 1} from " + \
-            ", ".join(f"`{p.name}`" for p in parts)
+        span = lambda p: f"{p.seed}-{p.seed + p.seeds - 1}"  # noqa: E731
+        joined = "" if len(parts) == 1 else (
+            f", seeds {span(protocol)} from " + ", ".join(f"`{p.name}`" for p in parts)
+            + f", delta_i from the MADDPG of `{sub.name}`'s seeds {span(own)} alone (the others take its deltas:"
+            " reproduce --delta-from)")
         described.append(f"- `{sub.name}`: preset `{record['preset']}` (overrides: {overrides or 'none'}){joined}; "
                          f"{training_text(protocol)}. Its own report: {sub.name}/{TABLE_MD}, {sub.name}/{PLOTS}/.")
     scenarios = list(dict.fromkeys(tuple(r["scenario"]) for r in rows))
@@ -419,9 +423,11 @@ def training_text(protocol: Protocol) -> str:
     return f"{boot}{sees}" + (f"; other training settings: {extra}" if extra else "") + lam
 
 
-def table1_markdown(preset: str, protocol: Protocol, rows: list[dict], methods: str | None = None) -> str:
+def table1_markdown(preset: str, protocol: Protocol, rows: list[dict], methods: str | None = None,
+                    delta_from: str | None = None) -> str:
     """Table 1 of ``rows`` as markdown. ``methods`` describes the reproductions of a combined
-    report (:func:`collect_combined`); else the one protocol's training is described."""
+    report (:func:`collect_combined`); else the one protocol's training is described, and
+    ``delta_from`` names the reproduction whose deltas it took (``reproduce --delta-from``)."""
     s0, k = protocol.eval_start_states, protocol.eval_rollouts
     other = [[f"{r['scenario'][0]},{r['scenario'][1]}", r["method"]]
              + [ci_text(r[f"{p}_{n}"]) for p in ("uncon", "con") for n in
@@ -454,7 +460,9 @@ def table1_markdown(preset: str, protocol: Protocol, rows: list[dict], methods: 
         "its VOR is per agent or per team; it scales with M, and its VOR-delta is exactly half its VOR, "
         "as this sum is. The adversaries are constrained too (their deltas are in delta.json and table1.csv).",
         "- **mode** = RC-MADDPG's constraint mode (Config.constraint; MADDPG's columns repeat per mode).",
-        "- **delta** = the sum over the good agents of delta_i = 0.5 x (MADDPG's vor_i, mean over seeds).",
+        "- **delta** = the sum over the good agents of delta_i = 0.5 x (MADDPG's vor_i, mean over seeds)"
+        + ("." if delta_from is None else f", taken from `{delta_from}` (reproduce --delta-from): the mean over "
+           "its seeds, not these."),
         "- **bold**: every good agent's mean vor over the seeds is <= its delta (the point value, "
         "as the paper bolds VOR <= delta). **satisfied** = the seeds whose good agents all have "
         "vor_i <= delta_i; in brackets, the seeds where that holds at 95% confidence (each good agent's "
@@ -713,7 +721,8 @@ def write_report(out: Path) -> Report:
     """Rebuild table1.md, table1.csv and the plots of ``out`` from its saved results."""
     out = Path(out)
     preset, protocol, rows = collect(out)
-    write_text(out / TABLE_MD, table1_markdown(preset, protocol, rows))
+    delta_from = read_protocol(out)[0].get("delta_from")
+    write_text(out / TABLE_MD, table1_markdown(preset, protocol, rows, delta_from=delta_from))
     write_text(out / TABLE_CSV, table1_csv(rows))
     files = [out / TABLE_MD, out / TABLE_CSV]
     for s in protocol.scenarios:
