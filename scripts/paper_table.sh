@@ -10,12 +10,12 @@
 # seeds to an earlier OUT0 of this script: its deltas (--delta-from), so that `riskmarl report`
 # on a folder holding both (scripts/keep_results.py) joins the seeds, e.g. seeds 10-29 after 0-9:
 #   DELTA_FROM=runs/paper-table bash scripts/paper_table.sh runs/paper-table-10-29 20 10
-# (its finished stages kept in results/paper-10-29 until all are there, docs/results.md).
 # Resumable: rerun the same command after a stop; in a fresh checkout, first copy the kept results
-# to OUT (`mkdir -p runs && cp -r results/paper runs/paper-table`, and results/paper-10-29 to
-# runs/paper-table-10-29): they count as finished work (docs/usage.md). The recorded run (docs/results.md): OUT=runs/paper-table 10 0 with
+# to OUT (`mkdir -p runs && cp -r results/paper runs/paper-table`): they count as finished work
+# (docs/usage.md). The recorded run (docs/results.md): OUT=runs/paper-table 10 0 with
 # MADDPG_FROM=runs/paper (riskmarl reproduce --preset paper --seeds 10 --eval-start-states 200
-# --eval-rollouts 32 --out runs/paper, stopped after its MADDPG stages).
+# --eval-rollouts 32 --out runs/paper, stopped after its MADDPG stages), then seeds 10-29 as above,
+# kept in results/paper/method-10-29 and literal-10-29.
 set -euo pipefail
 out=${1:?usage: paper_table.sh OUT [SEEDS] [FIRST_SEED]}
 seeds=${2:-10}
