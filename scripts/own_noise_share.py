@@ -17,8 +17,6 @@ import argparse
 import jax
 import numpy as np
 
-from riskmarl import prng
-from riskmarl.algos import risk
 from riskmarl.experiments.run import load_run
 
 
@@ -32,14 +30,12 @@ def main() -> None:
     a = p.parse_args()
     trainer, runs, _ = load_run(a.run_dir)
     env, A = trainer.env, trainer.cfg.n_agents
-    k_states, k_roll = prng.split(jax.random.PRNGKey(a.seed))
-    states = jax.vmap(env.reset_state)(prng.split(k_states, a.start_states))
-    keys = prng.split(k_roll, a.start_states * a.rollouts).reshape((a.start_states, a.rollouts) + k_roll.shape)
+    key = jax.random.PRNGKey(a.seed)
 
-    def vor_and_good_return(actors, modes):
-        per_state = lambda st, ks: jax.vmap(lambda k: trainer.rollout(actors, st, k, trainer.T, modes)[:2])(ks)  # noqa: E731
-        disc, undisc = jax.vmap(per_state)(states, keys)  # (S, K, A) each
-        return risk.monte_carlo_vor(disc), undisc[..., env.n_adversaries:].sum(-1).mean()
+    def vor_and_good_return(actors, modes):  # both from the same rollouts (the same key)
+        vor = trainer.rollout_start_state_variance(actors, key, a.start_states, a.rollouts, modes)
+        undiscounted = trainer.rollout_returns(actors, key, a.start_states, a.rollouts, modes, discounted=False)
+        return vor, undiscounted[..., env.n_adversaries:].sum(-1).mean()
 
     seeds = range(trainer.cfg.seed, trainer.cfg.seed + trainer.cfg.seeds)
     print(("seed " if a.per_seed else "") + f"{'greedy agent':<16} " + "  ".join(f"{n:>12}" for n in env.agent_names)

@@ -356,13 +356,15 @@ class Trainer:
         "Metrics") from ``rollout_returns``."""
         return risk.monte_carlo_vor(self.rollout_returns(actors, key, n_states, n_rollouts, mode))
 
-    def rollout_returns(self, actors, key, n_states: int, n_rollouts: int, mode="sample"):
-        """Discounted episode returns of the policies, (n_states, n_rollouts, A), from ``n_states``
-        fresh start states x ``n_rollouts`` rollouts; ``mode`` as in ``heads_from_noise``."""
+    def rollout_returns(self, actors, key, n_states: int, n_rollouts: int, mode="sample", discounted: bool = True):
+        """Discounted (or undiscounted) episode returns of the policies, (n_states, n_rollouts, A),
+        from ``n_states`` fresh start states x ``n_rollouts`` rollouts; ``mode`` as in
+        ``heads_from_noise``. The same key gives the same rollouts either way."""
         k_states, k_roll = prng.split(key)
         states = jax.vmap(self.env.reset_state)(prng.split(k_states, n_states))
         keys = prng.split(k_roll, n_states * n_rollouts).reshape((n_states, n_rollouts) + k_roll.shape)
-        per_state = lambda st, ks: jax.vmap(lambda k: self.rollout(actors, st, k, self.T, mode)[0])(ks)  # noqa: E731
+        which = 0 if discounted else 1
+        per_state = lambda st, ks: jax.vmap(lambda k: self.rollout(actors, st, k, self.T, mode)[which])(ks)  # noqa: E731
         return jax.vmap(per_state)(states, keys)
 
     # ------------------------------------------------------------------ acting
