@@ -17,11 +17,13 @@ from typing import Annotated, Any, Literal, Optional, TypeVar, Union
 
 import tyro
 
-from riskmarl.algos.config import Task
+from riskmarl.algos.config import ActorTerm, Constraint, Dynamics, Estimate, Method, Multiplier, Schedule, Task, VarianceCritic
 from riskmarl.errors import CheckpointError, Interrupted, TrainingDiverged, UsageError
 from riskmarl.experiments.evaluate import EvalSettings
+from riskmarl.experiments.protocol import PRESETS
 from riskmarl.options import TrainConfig
 
+Preset = Literal[tuple(PRESETS)]
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3
 
@@ -167,7 +169,7 @@ def render(
     adversaries: int = 1,
     good: int = 1,
     obstacles: Optional[int] = None,
-    dynamics: Literal["classic", "mpe2"] = "classic",
+    dynamics: Dynamics = "classic",
     action_form: Literal["vector", "discrete"] = "vector",
     seed: int = 0,
     fps: int = 10,
@@ -246,7 +248,7 @@ Override = Annotated[Optional[T], tyro.conf.DisallowNone, tyro.conf.arg(help_beh
 
 
 def reproduce(
-    preset: Literal["paper", "demo", "tiny"],
+    preset: Preset,
     out: Path,
     scenarios: Override[tuple[str, ...]] = None,
     seed: Override[int] = None,
@@ -254,19 +256,19 @@ def reproduce(
     obstacles: Override[int] = None,
     seeds: Override[int] = None,
     episodes: Override[int] = None,
-    constraint: Override[Literal["target", "actor", "both"]] = None,
+    methods: Override[tuple[Method, ...]] = None,
     bootstrap_at_time_limit: Override[bool] = None,
-    critic_sees_time: Override[bool] = None,
-    variance_critic: Override[Literal["second-moment", "direct", "to-go"]] = None,
-    actor_variance: Override[Literal["action", "state", "step", "choice"]] = None,
-    variance_estimate: Override[Literal["critic", "rollout"]] = None,
-    multiplier: Override[Literal["gradient", "normalised", "pid", "fixed"]] = None,
+    constraint: Override[Constraint] = None,
+    variance_critic: Override[VarianceCritic] = None,
+    actor_variance: Override[ActorTerm] = None,
+    variance_estimate: Override[Estimate] = None,
+    multiplier: Override[Multiplier] = None,
     lr_lambda: Override[float] = None,
     variance_ema: Override[float] = None,
     lambda_init: Override[tuple[float, float]] = None,
     margin: Override[float] = None,
     lambda_max: Override[float] = None,
-    schedule: Override[Literal["constant", "decay", "multiplier"]] = None,
+    schedule: Override[Schedule] = None,
     decay_updates: Override[int] = None,
     multiplier_delay: Override[int] = None,
     buffer_size: Override[int] = None,
@@ -286,14 +288,12 @@ def reproduce(
 
     Resumable: rerun the same command to continue or skip finished work. Every setting
     is recorded in OUT/protocol.json; another setting on the same OUT is refused.
-    Presets: paper = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, constraint both,
-    evaluation 1000 episodes and S=24,000 x K=8, the paper's risk mechanism; demo = 1,1 x 3
-    seeds x 10,000 episodes, constraint actor with the variance of each agent's own choice, the Monte
-    Carlo estimate and the normalised multiplier started at 30 for the adversaries and 0 for
-    the good agents, moving after 150 updates and aiming 25% under delta, every step decaying (docs/algorithm.md), the same evaluation (a few
-    minutes on a 2-core CPU); tiny = seconds, for tests. Every RC-MADDPG stage gets a
-    control with its multiplier held at 0 (--no-control skips it). Every preset bootstraps at the
-    time limit (the reference's choice) and keeps the time out of the critics' input.
+    Presets: paper = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, the project's method
+    (choice) with its control and the paper's mechanism as written (literal) beside it,
+    evaluation 1000 episodes and S=24,000 x K=8; demo = 1,1 x 3 seeds x 10,000 episodes,
+    the method and its control, the same evaluation (a few minutes on a 2-core CPU); tiny =
+    seconds, for tests. The first method gets a control with its multiplier held at 0
+    (--no-control skips it). A risk option given here replaces every method's value.
 
     Args:
         preset: the protocol's base settings, which the other options override.
@@ -304,21 +304,21 @@ def reproduce(
         obstacles: predator-prey's obstacles (default 2).
         seeds: training seeds per scenario and algorithm.
         episodes: training episodes per seed (both algorithms).
-        constraint: RC-MADDPG's constraint mode; both trains one of each.
+        methods: RC-MADDPG's methods (train --method), one stage each; the first gets the control.
         bootstrap_at_time_limit: bootstrap through the 25-step time limit (both algorithms).
-        critic_sees_time: the critics see t/25 (both algorithms).
-        variance_critic: RC-MADDPG's variance critic: second-moment (W - Q^2, the paper's), direct (Sherstan et al. 2018) or to-go (the per-step cost; docs/algorithm.md).
-        actor_variance: the actor-mode variance term (see train --help and docs/algorithm.md): action (the paper's, the paper preset), state, step or choice (demo).
-        variance_estimate: the multiplier's Lambda_hat(s0): critic (paper) or rollout (demo).
-        multiplier: gradient (paper), normalised (demo), pid or fixed (lambda held).
-        lr_lambda: the multiplier's step size b (paper 0.001, demo 0.1, decaying).
-        variance_ema: EMA rate of Lambda_hat(s0) before the multiplier (paper 1 = none, demo 0.05).
-        lambda_init: where the learned multipliers start, ADV GOOD: the adversaries' and the good agents' (paper 0 0; demo 30 0, where the adversaries' own frontier meets their bound).
-        margin: the multiplier steers the training estimate to (1 - margin) delta, so that the final policies, which scatter between seeds, fall under delta (paper 0, demo 0.25).
-        lambda_max: the upper end of the multipliers' range [0, lambda_max] (default 100).
-        schedule: RC-MADDPG's (and its control's) step sizes: constant (default), decay (every step; demo) or multiplier (only the multiplier's step decays), as in train --help; MADDPG keeps the reference's constant steps.
-        decay_updates: updates after which a decaying step has halved (the multiplier's; default 1000).
-        multiplier_delay: updates during which the multipliers stay at lambda_init, so the policies learn to play first (paper 0, demo 150).
+        constraint: where the constraint acts, target or actor (train --constraint).
+        variance_critic: RC-MADDPG's variance critic: second-moment (W - Q^2, the paper's) or direct (Sherstan et al. 2018).
+        actor_variance: the actor-mode risk term (train --actor-variance): choice, step or action.
+        variance_estimate: the multiplier's Lambda_hat(s0): critic or rollout.
+        multiplier: the multiplier's rule: gradient, normalised or fixed (lambda held).
+        lr_lambda: the multiplier's step size b.
+        variance_ema: EMA rate of the estimate before the multiplier (1 = none).
+        lambda_init: where the learned multipliers start, ADV GOOD: the adversaries' and the good agents'.
+        margin: the multiplier steers the training estimate to (1 - margin) delta, so that the final policies, which scatter between seeds, fall under delta.
+        lambda_max: the upper end of the multipliers' range [0, lambda_max].
+        schedule: RC-MADDPG's (and its control's) step sizes: constant or decay (train --help); MADDPG keeps the reference's constant steps.
+        decay_updates: updates after which a decaying step has fallen by 2^p.
+        multiplier_delay: updates during which the multipliers stay at lambda_init, so the policies learn to play first.
         buffer_size: replay capacity.
         warmup: frames before the first update.
         batch_size: transitions per update.
@@ -355,15 +355,16 @@ def frontier(
     good: int = 1,
     lambdas: tuple[float, ...] = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0),
     held_for: Literal["all", "adversaries", "good"] = "all",
-    preset: Literal["paper", "demo", "tiny"] = "demo",
+    preset: Preset = "demo",
     task: Override[Task] = None,
     obstacles: Override[int] = None,
     seed: Override[int] = None,
     seeds: Override[int] = None,
     episodes: Override[int] = None,
-    constraint: Override[Literal["target", "actor", "both"]] = None,
-    variance_critic: Override[Literal["second-moment", "direct", "to-go"]] = None,
-    actor_variance: Override[Literal["action", "state", "step", "choice"]] = None,
+    methods: Override[tuple[Method, ...]] = None,
+    constraint: Override[Constraint] = None,
+    variance_critic: Override[VarianceCritic] = None,
+    actor_variance: Override[ActorTerm] = None,
     eval_episodes: Override[int] = None,
     eval_start_states: Override[int] = None,
     eval_rollouts: Override[int] = None,
@@ -385,15 +386,16 @@ def frontier(
         good: M, the number of good agents.
         lambdas: the multiplier values, one training per value.
         held_for: the agents whose multiplier is held at each value; the other team's is held at 0 (what one team's bound costs it while the other plays unconstrained).
-        preset: the base settings (demo: the method of docs/algorithm.md; paper: the paper's).
+        preset: the base settings (demo: the method at 1/6 of the paper's length; paper: the paper's length and seeds).
         task: the environment (default keepaway).
         obstacles: predator-prey's obstacles (default 2).
         seed: the first training seed.
         seeds: training seeds per point.
         episodes: training episodes per seed.
-        constraint: RC-MADDPG's constraint mode (both: a frontier per mode).
-        variance_critic: RC-MADDPG's variance critic (see reproduce --help).
-        actor_variance: the actor-mode variance term (see reproduce --help).
+        methods: RC-MADDPG's methods (train --method), a frontier each (default: the preset's first).
+        constraint: where the constraint acts (train --constraint).
+        variance_critic: RC-MADDPG's variance critic (train --variance-critic).
+        actor_variance: the actor-mode risk term (train --actor-variance).
         eval_episodes: evaluation episodes per seed.
         eval_start_states: start states S of vor.
         eval_rollouts: rollouts K per start state of vor.
@@ -406,7 +408,7 @@ def frontier(
 
     check_output_dir(out)
     overrides |= {"scenarios": (f"{adversaries},{good}",), "frontier": tuple(lambdas), "held_for": held_for,
-                  "control": False}
+                  "control": False, "methods": methods or PRESETS[preset].methods[:1]}
     _print_results(run_protocol(out, preset, overrides, **dataclasses.asdict(run)))
 
 

@@ -19,30 +19,33 @@ from typing import Annotated
 import tyro
 
 from riskmarl.algos import Config
+from riskmarl.algos.config import METHOD_FIELDS
 
 # shown in the command's main option box, beside --out and the run's own options
-RUN = ("algo", "episodes", "seeds", "seed")
+RUN = ("algo", "method", "delta", "episodes", "seeds", "seed")
 GROUPS = {
     "environment": ("task", "adversaries", "good", "obstacles", "dynamics"),
     "MADDPG": ("gamma", "lr_critic", "lr_actor", "tau", "batch_size", "buffer_size", "warmup", "train_every",
-               "hidden", "grad_clip", "clip_mode", "logit_reg", "other_actions", "action_head", "exploration_std", "gaussian_std",
-               "bootstrap_at_time_limit", "critic_sees_time", "schedule", "decay_updates"),
-    "risk": ("risk", "delta", "cvar_alpha", "lr_nu", "constraint", "variance_critic", "actor_variance", "variance_samples", "variance_estimate",
-             "start_states", "rollout_states", "rollout_samples"),
-    "multiplier": ("multiplier", "lr_lambda", "variance_ema", "lambda_init", "margin", "lambda_max", "pid_kp", "pid_ki",
-                   "pid_kd", "pid_ema", "pid_delay", "multiplier_delay"),
+               "hidden", "grad_clip", "logit_reg", "action_head", "exploration_std", "gaussian_std",
+               "bootstrap_at_time_limit"),
+    "risk": ("risk", "cvar_alpha", "lr_nu", "constraint", "actor_variance", "variance_critic", "variance_samples",
+             "variance_estimate", "start_states", "rollout_states", "rollout_samples", "schedule", "decay_updates"),
+    "multiplier": ("multiplier", "lr_lambda", "lambda_init", "lambda_max", "variance_ema", "margin",
+                   "multiplier_delay"),
 }
 GROUP_HELP = {
     "environment": "the task and its agents",
     "MADDPG": "the learner of both algorithms (defaults: the openai/maddpg reference)",
-    "risk": "rc-maddpg: the risk measure, its bound, and how it is estimated and penalised",
-    "multiplier": "rc-maddpg: the Lagrange multiplier lambda_i on the slowest timescale",
+    "risk": "rc-maddpg: the risk measure and how it is estimated and penalised (default: --method's)",
+    "multiplier": "rc-maddpg: the Lagrange multiplier lambda_i on the slowest timescale (default: --method's)",
     "other": "options of Config not sorted into a group",
 }
 # what --help says instead of "(default: ...)" where the default says nothing useful
 DEFAULT_TEXT = {
     "delta": "(rc-maddpg needs it)",
     "lr_actor": "(default: by --algo, as said)",
+    "method": "(default: choice; step with --action-head gaussian; cvar with --risk cvar)",
+    **{f.name: "(default: the method's)" for f in METHOD_FIELDS},
 }
 
 

@@ -23,19 +23,19 @@ class Replay:
     actions: jax.Array  # (capacity, A, 5)
     size: jax.Array  # () int32, transitions stored (<= capacity)
     ptr: jax.Array  # () int32, next write position
-    returns_so_far: jax.Array | None = None
-    """(capacity, A): every agent's discounted return of its episode before the transition
-    (only where CVaR's augmented state needs it; None otherwise)."""
+    tracked: object = None
+    """What the risk measure tracked along the episode before each transition, e.g. (capacity, A)
+    for CVaR's return so far; None where it tracks nothing."""
 
 
-def replay_init(template_state, action_shape: tuple[int, ...], capacity: int, dtype,
-                returns_so_far: bool = False) -> Replay:
-    states = jax.tree_util.tree_map(lambda x: jnp.zeros((capacity,) + x.shape, x.dtype), template_state)
-    so_far = jnp.zeros((capacity, action_shape[0]), dtype) if returns_so_far else None
-    return Replay(states, jnp.zeros((capacity,) + action_shape, dtype), jnp.int32(0), jnp.int32(0), so_far)
+def replay_init(template_state, action_shape: tuple[int, ...], capacity: int, dtype, tracked=None) -> Replay:
+    """An empty buffer for states like ``template_state`` and, beside each, values like ``tracked``."""
+    slots = lambda x: jnp.zeros((capacity,) + jnp.shape(x), jnp.result_type(x))  # noqa: E731
+    return Replay(jax.tree_util.tree_map(slots, template_state), jnp.zeros((capacity,) + action_shape, dtype),
+                  jnp.int32(0), jnp.int32(0), jax.tree_util.tree_map(slots, tracked))
 
 
-def replay_add(replay: Replay, states, actions: jax.Array, returns_so_far: jax.Array | None = None) -> Replay:
+def replay_add(replay: Replay, states, actions: jax.Array, tracked=None) -> Replay:
     """Append a block of transitions (leading axis = time), overwriting the oldest."""
     capacity = replay.actions.shape[0]
     n = actions.shape[0]
@@ -46,21 +46,20 @@ def replay_add(replay: Replay, states, actions: jax.Array, returns_so_far: jax.A
         put(replay.actions, actions),
         jnp.minimum(replay.size + n, capacity),
         (replay.ptr + n) % capacity,
-        None if replay.returns_so_far is None else put(replay.returns_so_far, returns_so_far),
+        jax.tree_util.tree_map(put, replay.tracked, tracked),
     )
 
 
-def replay_sample(replay: Replay, key: jax.Array, batch_size: int) -> tuple[object, jax.Array, jax.Array | None]:
+def replay_sample(replay: Replay, key: jax.Array, batch_size: int) -> tuple[object, jax.Array, object]:
     """Uniform sample with replacement, as openai/maddpg's ``make_index``: states, actions and
-    the returns so far (None where not stored)."""
+    what was tracked (None where nothing is)."""
     idx = prng.randint(key, (batch_size,), replay.size)
-    so_far = None if replay.returns_so_far is None else replay.returns_so_far[idx]
-    return jax.tree_util.tree_map(lambda x: x[idx], replay.states), replay.actions[idx], so_far
+    take = lambda x: x[idx]  # noqa: E731
+    return jax.tree_util.tree_map(take, replay.states), replay.actions[idx], jax.tree_util.tree_map(take, replay.tracked)
 
 
 def replay_map_slots(replay: Replay, fn) -> Replay:
-    """``fn`` applied to every per-transition array of the buffer (states, actions, the returns
-    so far), each with its slots on axis ``fn`` expects; the counters unchanged."""
-    so_far = None if replay.returns_so_far is None else fn(replay.returns_so_far)
+    """``fn`` applied to every per-transition array of the buffer (states, actions, what was
+    tracked), each with its slots on axis ``fn`` expects; the counters unchanged."""
     return dataclasses.replace(replay, states=jax.tree_util.tree_map(fn, replay.states), actions=fn(replay.actions),
-                               returns_so_far=so_far)
+                               tracked=jax.tree_util.tree_map(fn, replay.tracked))

@@ -6,8 +6,6 @@ rewards (MPE), not costs, so the penalty is subtracted where the paper adds it.
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 
@@ -61,19 +59,6 @@ def direct_state_variance(var, q):
     """Lambda(x) from a direct variance critic (law of total variance over K sampled joint
     actions on axis 0): mean_k Var(x, a_k) + variance over k of Q(x, a_k)."""
     return jnp.mean(var, axis=0) + jnp.var(q, axis=0)
-
-
-def variance_to_go_target(q_next, var_next, gamma, mask):
-    """TD target of a critic of the variance to go D(x, a) = Var(R | x, a), from K sampled joint
-    actions a'_k at the next state on axis 0 (beyond the paper).
-
-    With the transition and the reward deterministic given (x, a) (Keep-Away), R = r + gamma R'
-    and Var(R | x, a) = gamma^2 Var(R' | x'); by the law of total variance over the next joint
-    action, y^D = gamma^2 (Var_k Q(x', a'_k) + mean_k D(x', a'_k)): every agent's noise enters
-    through the per-step cost Var_k Q, and no squared TD error does. ``mask`` is 0 where the
-    return ends.
-    """
-    return mask * gamma**2 * (action_variance(q_next) + jnp.mean(var_next, axis=0))
 
 
 def action_variance(q):
@@ -145,13 +130,9 @@ def penalised_reward(r, lam, variance, delta):
 
 
 def mean_variance_actor_loss(q, variance, lam):
-    """``actor`` mode: -Q + lambda Lambda, the Lagrangian of eq. 4 at the replay state, with
-    Lambda = W - Q^2 at the sampled action (docs/algorithm.md, "RC-MADDPG") or Lambda(x) of eq. 1 over
-    several samples of the agent's own action (``actor_variance="state"``).
-
-    A heuristic gradient: it differentiates the variance at replay states instead of
-    Lambda(s0), and drops the 2 gamma r grad V(s') term.
-    """
+    """``actor`` mode's loss -Q + lambda Lambda, the Lagrangian of eq. 4 at the replay state, with
+    the actor term's Lambda (``actor_terms``). A heuristic gradient: it differentiates a
+    variance at replay states instead of Lambda(s0)."""
     return -q + lam * variance
 
 
@@ -163,6 +144,13 @@ def lagrange_update(lam, variance_s0, delta, step, lam_max):
     return jnp.clip(lam + step * (variance_s0 - delta), 0.0, lam_max)
 
 
+def decayed_step(base, power, n, decay_updates):
+    """A decaying step size a_n = a_0 / (1 + n / decay_updates)^power after n updates: with
+    p = 0.6 (critic), 0.8 (actor), 1.0 (multiplier) it meets the two-timescale conditions
+    sum a_n = inf, sum a_n^2 < inf, lambda's step = o(actor's) = o(critic's) (the supplement)."""
+    return base / (1.0 + n / decay_updates) ** power
+
+
 def tightened_bound(bound, margin):
     """The multiplier's target under a bound on a measure bounded from above: bound - m |bound|
     (Config.margin, beyond the paper; m = 0 is the bound itself)."""
@@ -171,8 +159,7 @@ def tightened_bound(bound, margin):
 
 def seeded_ema(average, value, rate, first):
     """Exponential moving average (1 - rate) average + rate value, seeded by the first value
-    (``first``), so that no zero start biases it: the multiplier's smoothed estimate and the
-    PID Lagrangian's EMA of it."""
+    (``first``), so that no zero start biases it: the multiplier's smoothed estimate."""
     return jnp.where(first, value, (1.0 - rate) * average + rate * value)
 
 
@@ -188,40 +175,3 @@ def relative_violation(variance_s0, delta):
     scale = jnp.abs(delta)  # a CVaR's bound, negated, may be of either sign
     safe = jnp.where(scale > 0, scale, 1.0)
     return jnp.where(scale > 0, jnp.clip((variance_s0 - delta) / safe, -1.0, 1.0), jnp.sign(variance_s0 - delta))
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class PIDState:
-    integral: jax.Array  # (A,)
-    error_ema: jax.Array  # (A,)
-    variance_ema: jax.Array  # (A,)
-    variance_history: jax.Array  # (delay, A) past values of variance_ema, oldest first
-    count: jax.Array  # () int32, updates so far
-
-
-def pid_init(n_agents: int, delay: int, dtype, lam_init=0.0) -> PIDState:
-    """The integral starts at the initial multiplier, one per agent or one for all (as in
-    Stooke et al.'s code)."""
-    z = jnp.zeros((n_agents,), dtype)
-    return PIDState(jnp.broadcast_to(jnp.asarray(lam_init, dtype), (n_agents,)), z, z, jnp.zeros((delay, n_agents), dtype),
-                    jnp.zeros((), jnp.int32))
-
-
-def pid_lagrange_update(pid: PIDState, variance_s0, delta, kp, ki, kd, ema, lam_max):
-    """PID Lagrangian (Stooke, Achiam, Abbeel, ICML 2020, Algorithm 2).
-
-    lambda = clip(Kp P + I + Kd D, 0, lambda_max) with I <- max(0, I + Ki err),
-    P = EMA of err, D = max(0, EMA(Lambda_hat) - its value ``delay`` updates ago).
-    """
-    err = variance_s0 - delta
-    integral = jnp.maximum(0.0, pid.integral + ki * err)
-    error_ema = (1.0 - ema) * pid.error_ema + ema * err
-    # the first estimate seeds the EMA and its history, so a constant estimate has no derivative
-    first = pid.count == 0
-    variance_ema = seeded_ema(pid.variance_ema, variance_s0, ema, first)
-    past = jnp.where(first, jnp.broadcast_to(variance_ema, pid.variance_history.shape), pid.variance_history)
-    derivative = jnp.maximum(0.0, variance_ema - past[0])
-    history = jnp.concatenate([past[1:], variance_ema[None]], axis=0)
-    lam = jnp.clip(kp * error_ema + integral + kd * derivative, 0.0, lam_max)
-    return lam, PIDState(integral, error_ema, variance_ema, history, pid.count + 1)

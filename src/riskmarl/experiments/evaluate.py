@@ -313,9 +313,9 @@ def evaluated(path) -> bool:
 
 # ---------------------------------------------------------------------- driver
 def _n_seeds(runs: RunState, n_agents: int) -> int:
-    shape = np.shape(runs.lam)
+    shape = np.shape(runs.episode_return)
     if len(shape) != 2 or shape[1] != n_agents:
-        raise ValueError(f"runs must be stacked over seeds (lam of shape (S, {n_agents})), got lam shape {shape}")
+        raise ValueError(f"runs must be stacked over seeds (episode_return of shape (S, {n_agents})), got {shape}")
     return shape[0]
 
 

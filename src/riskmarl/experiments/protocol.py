@@ -12,13 +12,15 @@ import dataclasses
 from typing import Any, Literal, NamedTuple
 
 from riskmarl.algos import Config, Trainer
+from riskmarl.algos.config import METHOD_FIELDS, choices
 from riskmarl.errors import UsageError
 from riskmarl.experiments.evaluate import EvalSettings
 
 PROTOCOL_JSON = "protocol.json"
 DELTA_JSON = "delta.json"
-CONSTRAINT_MODES = ("target", "actor")
-Constraint = Literal["target", "actor", "both"]
+# protocol.json before 0.3 named each RC-MADDPG stage by its constraint mode, on the paper's
+# mechanism (Config's defaults then) with the protocol's training settings over it
+LEGACY_MODES = ("target", "actor")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,14 +33,13 @@ class Protocol:
     """Training seeds seed..seed+seeds-1 per scenario and algorithm (every algorithm the same seeds)."""
     episodes: int
     """Training episodes per seed, for MADDPG and RC-MADDPG alike."""
-    constraint: Constraint
-    """RC-MADDPG's constraint mode: ``target``, ``actor`` or ``both`` (one run of each)."""
+    methods: tuple[str, ...]
+    """RC-MADDPG's methods (Config.method), one stage each, the first the protocol's own."""
     bootstrap_at_time_limit: bool
     """Config.bootstrap_at_time_limit of both algorithms."""
-    critic_sees_time: bool
-    """Config.critic_sees_time of both algorithms."""
     training: dict[str, Any] = dataclasses.field(default_factory=dict)
-    """Further Config fields of both algorithms (the rest are Config's defaults: the paper's)."""
+    """Further Config fields of both algorithms (a risk option only of RC-MADDPG's stages, over
+    each method's value; the rest are Config's defaults)."""
     eval_episodes: int = 1000
     """Evaluation episodes per seed (return_mean, return_var_total)."""
     eval_start_states: int = EvalSettings.start_states
@@ -54,16 +55,16 @@ class Protocol:
     seed: int = 0
     """The first training seed."""
     control: bool = True
-    """Also train every RC-MADDPG configuration with its multiplier held at 0 (the control: the
-    same critics, step sizes and seeds without the constraint), so that the report shows what
-    the constraint itself changes."""
+    """Also train the first method (every constraint mode of a protocol from before 0.3) with its
+    multiplier held at 0 (the control: the same critics,
+    step sizes and seeds without the constraint), so that the report shows what the
+    constraint itself changes."""
     frontier: tuple[float, ...] = ()
     """The reward-risk frontier (``riskmarl frontier``): RC-MADDPG once per multiplier value,
     held fixed, instead of the learned multiplier and its control."""
-    lambda_init: tuple[float, float] = (0.0, 0.0)
-    """Where RC-MADDPG's learned multipliers start, per team: (adversaries, good agents)
-    (Config.lambda_init, one value per agent). The demo starts the adversaries' where their own
-    frontier meets their bound (docs/algorithm.md, "Starting the multipliers")."""
+    lambda_init: tuple[float, float] | None = None
+    """Where RC-MADDPG's learned multipliers start, per team: (adversaries, good agents); None:
+    the method's (Config.lambda_init, one value per agent)."""
     held_for: Literal["all", "adversaries", "good"] = "all"
     """The agents whose multiplier the frontier holds at each value; the others' is held at 0
     (a frontier per team tells what one team's constraint costs it while the other plays free)."""
@@ -74,32 +75,29 @@ class Protocol:
         return self.training.get("task", "keepaway")
 
     @property
-    def lambda_max(self) -> float:
-        """The learned multipliers' ceiling (Config.lambda_max, a training setting)."""
-        return self.training.get("lambda_max", Config.lambda_max)
-
-    @property
     def modes(self) -> tuple[str, ...]:
-        return CONSTRAINT_MODES if self.constraint == "both" else (self.constraint,)
+        """The RC-MADDPG stages' names: the methods (or a protocol.json's constraint modes from before 0.3)."""
+        return self.methods
 
-    def config(self, scenario: tuple[int, int], algo: str, mode: str = "target", delta=(),
+    def config(self, scenario: tuple[int, int], algo: str, mode: str | None = None, delta=(),
                lam: float | None = None) -> Config:
-        """The Config of all seeds of one (scenario, algorithm); ``lam``: the multiplier held there."""
+        """The Config of all seeds of one (scenario, algorithm); ``mode``: the method (``modes``);
+        ``lam``: the multiplier held there."""
         n, m = scenario
+        base = dict(algo=algo, adversaries=n, good=m, episodes=self.episodes, seed=self.seed, seeds=self.seeds,
+                    bootstrap_at_time_limit=self.bootstrap_at_time_limit)
         if algo == "maddpg":
             # the bound's reference, the literature's MADDPG, whatever RC-MADDPG's settings: so
             # every protocol of the same scenarios, seeds and training trains the same MADDPG
-            held, training = {}, {k: v for k, v in self.training.items() if k not in RC_ONLY}
-        else:
-            training = self.training
-            held = {"lambda_init": self.team_values(scenario, *self.lambda_init)} if lam is None else {
-                "multiplier": "fixed", "lambda_init": self.held_lambdas(scenario, lam),
-                "lambda_max": max(float(lam), self.lambda_max)}
-        return Config(
-            algo=algo, adversaries=n, good=m, episodes=self.episodes, seed=self.seed, seeds=self.seeds,
-            bootstrap_at_time_limit=self.bootstrap_at_time_limit, critic_sees_time=self.critic_sees_time,
-            constraint=mode, delta=tuple(delta), **{**training, **held},
-        )
+            return Config(**base, **{k: v for k, v in self.training.items() if k not in RC_ONLY})
+        method = {"method": "literal", "constraint": mode} if mode in LEGACY_MODES else {"method": mode}
+        if self.lambda_init is not None:
+            method["lambda_init"] = self.team_values(scenario, *self.lambda_init)
+        cfg = Config(**base, delta=tuple(delta), **{**method, **self.training}).resolved()
+        if lam is None:
+            return cfg
+        return dataclasses.replace(cfg, multiplier="fixed", lambda_init=self.held_lambdas(scenario, lam),
+                                   lambda_max=max(float(lam), cfg.lambda_max))
 
     def held_lambdas(self, scenario: tuple[int, int], lam: float) -> tuple[float, ...]:
         """The multiplier per agent (adversaries first) of a point held at ``lam``."""
@@ -133,8 +131,9 @@ class Protocol:
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         d["scenarios"] = [list(s) for s in self.scenarios]
+        d["methods"] = list(self.methods)
         d["frontier"] = list(self.frontier)
-        d["lambda_init"] = list(self.lambda_init)
+        d["lambda_init"] = None if self.lambda_init is None else list(self.lambda_init)
         # a training setting at Config's default is the same protocol whether given or not
         defaults = {f.name: f.default for f in dataclasses.fields(Config)}
         d["training"] = {k: v for k, v in self.training.items() if v != defaults.get(k)}
@@ -142,10 +141,17 @@ class Protocol:
 
     @classmethod
     def from_json(cls, d: dict) -> "Protocol":
-        # reproductions made before the seed and control settings existed had neither
-        d = {"seed": 0, "control": False, "frontier": (), "held_for": "all", "lambda_init": (0.0, 0.0), **d}
+        d = {"seed": 0, "control": False, "frontier": (), "held_for": "all", **d}
+        if "constraint" in d:  # before 0.3 (CHANGELOG): constraint modes on the paper's mechanism
+            d.setdefault("lambda_init", (0.0, 0.0))
+            constraint = d.pop("constraint")
+            d["methods"] = LEGACY_MODES if constraint == "both" else (constraint,)
+            if d.pop("critic_sees_time", False):
+                raise UsageError("this protocol.json trained critics that saw the time, an option removed in 0.3 "
+                                 "(last in commit f64251e)")
+        lam = d.get("lambda_init")
         return cls(**{**d, "scenarios": tuple(tuple(s) for s in d["scenarios"]), "frontier": tuple(d["frontier"]),
-                      "lambda_init": tuple(d["lambda_init"])})
+                      "methods": tuple(d["methods"]), "lambda_init": None if lam is None else tuple(lam)})
 
     def validate(self) -> "Protocol":
         """Raise UsageError for a bad setting, before anything is written."""
@@ -154,19 +160,18 @@ class Protocol:
         unknown = set(self.training) - {f.name for f in dataclasses.fields(Config)}
         if unknown:
             raise UsageError(f"unknown training settings: {', '.join(sorted(unknown))}")
+        allowed = choices("method") + LEGACY_MODES
+        if not self.methods or any(m not in allowed for m in self.methods) or len(set(self.methods)) != len(self.methods):
+            raise UsageError(f"--methods needs distinct methods of {', '.join(choices('method'))}; "
+                             f"got {' '.join(self.methods) or 'none'}")
         if self.seed < 0:
             raise UsageError(f"--seed must be >= 0, got {self.seed}")
         if any(not lam >= 0 for lam in self.frontier) or len(set(self.frontier)) != len(self.frontier):
             raise UsageError(f"--lambdas must be distinct values >= 0, got {list(self.frontier)}")
-        if not self.lambda_max > 0:
-            raise UsageError(f"--lambda-max must be > 0, got {self.lambda_max}")
-        if len(self.lambda_init) != 2 or not all(0 <= v <= self.lambda_max for v in self.lambda_init):
-            raise UsageError(f"--lambda-init needs 2 values in [0, {self.lambda_max:g}] (adversaries, good agents), "
-                             f"got {list(self.lambda_init)}")
+        if self.lambda_init is not None and (len(self.lambda_init) != 2 or not all(v >= 0 for v in self.lambda_init)):
+            raise UsageError(f"--lambda-init needs 2 values >= 0 (adversaries, good agents), got {list(self.lambda_init)}")
         if self.held_for not in ("all", "adversaries", "good"):
             raise UsageError(f"--held-for must be all, adversaries or good, got {self.held_for!r}")
-        if self.constraint not in CONSTRAINT_MODES + ("both",):
-            raise UsageError(f"--constraint must be target, actor or both, got {self.constraint!r}")
         for s in self.scenarios:
             trainer = Trainer(self.config(s, "maddpg"))
             for mode in self.modes:
@@ -179,29 +184,21 @@ class Protocol:
         return self
 
 
-# RC-MADDPG's risk part as the demo runs it (each field documented in maddpg.Config)
-DEMO_RISK = {"actor_variance": "choice", "variance_estimate": "rollout", "multiplier": "normalised",
-             "lr_lambda": 0.1, "variance_ema": 0.05, "variance_critic": "direct", "margin": 0.25,
-             "schedule": "decay", "multiplier_delay": 150, "lambda_max": 300.0}
-
 PRESETS: dict[str, Protocol] = {
-    # docs/algorithm.md, "Protocol" as written; the reference's time-limit bootstrap (docs/environment.md).
+    # docs/algorithm.md, "Protocol": the paper's scenarios, seeds, length and evaluation, with the
+    # project's method (and its control) and the paper's mechanism as written beside it
     "paper": Protocol(
-        scenarios=((1, 1), (1, 2), (2, 1), (2, 2)), seeds=30, episodes=60_000, constraint="both",
-        bootstrap_at_time_limit=True, critic_sees_time=False,
+        scenarios=((1, 1), (1, 2), (2, 1), (2, 2)), seeds=30, episodes=60_000, methods=("choice", "literal"),
+        bootstrap_at_time_limit=True,
     ),
-    # 1v1 with 1/6 of the paper's training, and the RC-MADDPG variant beyond the paper
-    # (docs/algorithm.md, "Beyond the paper"): the actor's own-noise variance term, the
-    # Monte Carlo estimate of Lambda_hat(s0), the normalised multiplier.
+    # 1v1 with 1/6 of the paper's training: the method and its control, a few minutes
     "demo": Protocol(
-        scenarios=((1, 1),), seeds=3, episodes=10_000, constraint="actor",
-        bootstrap_at_time_limit=True, critic_sees_time=False, chunk_episodes=200,
-        training=DEMO_RISK, lambda_init=(30.0, 0.0),
+        scenarios=((1, 1),), seeds=3, episodes=10_000, methods=("choice",), bootstrap_at_time_limit=True,
+        chunk_episodes=200,
     ),
     # For tests and smoke runs: seconds, not learning.
     "tiny": Protocol(
-        scenarios=((1, 1),), seeds=2, episodes=60, constraint="target",
-        bootstrap_at_time_limit=True, critic_sees_time=False,
+        scenarios=((1, 1),), seeds=2, episodes=60, methods=("choice",), bootstrap_at_time_limit=True,
         training={"buffer_size": 2000, "warmup": 400, "batch_size": 32, "hidden": 16, "train_every": 25},
         eval_episodes=8, eval_start_states=4, eval_rollouts=4, eval_continuing_steps=50, chunk_episodes=20,
         control=False,
@@ -210,11 +207,11 @@ PRESETS: dict[str, Protocol] = {
 
 # Training settings that are RC-MADDPG's (and its control's): MADDPG's stage, the reference,
 # leaves them at Config's defaults.
-RC_ONLY = ("variance_critic", "actor_variance", "variance_estimate", "multiplier", "lr_lambda", "variance_ema",
-           "margin", "lambda_max", "schedule", "decay_updates", "multiplier_delay")
+RC_ONLY = tuple(f.name for f in METHOD_FIELDS)
 
 # Overrides that go into Protocol.training rather than a Protocol field of their own.
-TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden", "train_every") + RC_ONLY
+TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden", "train_every",
+                      "decay_updates") + RC_ONLY
 
 
 def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
@@ -251,7 +248,7 @@ def scenario_name(scenario) -> str:
 
 
 class Stage(NamedTuple):
-    """One algorithm of a scenario: MADDPG, or RC-MADDPG in a constraint mode with its multiplier
+    """One algorithm of a scenario: MADDPG, or RC-MADDPG by one method (``Protocol.modes``) with its multiplier
     learned (``held`` None) or held at ``held`` (0: the control; a frontier's points)."""
 
     algo: str
@@ -260,20 +257,21 @@ class Stage(NamedTuple):
 
     @property
     def name(self) -> str:
-        """``maddpg``, ``rc-maddpg-<mode>`` or ``rc-maddpg-<mode>-lambda<held>``: the stage's folder."""
+        """``maddpg``, ``rc-maddpg-<method>`` or ``rc-maddpg-<method>-lambda<held>``: the stage's folder."""
         if self.algo == "maddpg":
             return self.algo
         return f"{self.algo}-{self.mode}" + ("" if self.held is None else f"-lambda{self.held:g}")
 
 
 def stages(protocol: Protocol) -> list[Stage]:
-    """Every algorithm the protocol trains, MADDPG first: per RC-MADDPG mode the learned multiplier
-    and its control, or a frontier's held multipliers."""
+    """Every algorithm the protocol trains, MADDPG first: per method the learned multiplier (and
+    for the first its control), or a frontier's held multipliers."""
     if protocol.frontier:
-        held = list(protocol.frontier)
-    else:
-        held = [None] + ([0.0] if protocol.control else [])
-    return [Stage("maddpg")] + [Stage("rc-maddpg", m, h) for m in protocol.modes for h in held]
+        return [Stage("maddpg")] + [Stage("rc-maddpg", m, h) for m in protocol.modes for h in protocol.frontier]
+    # before 0.3 every constraint mode had its control
+    controlled = protocol.modes if set(protocol.modes) <= set(LEGACY_MODES) else protocol.modes[:1]
+    held = lambda m: [None, 0.0] if protocol.control and m in controlled else [None]  # noqa: E731
+    return [Stage("maddpg")] + [Stage("rc-maddpg", m, h) for m in protocol.modes for h in held(m)]
 
 
 def group_name(first: int, last: int) -> str:

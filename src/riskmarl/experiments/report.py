@@ -417,10 +417,9 @@ def md_table(header: list[str], rows: list[list[str]], right_from: int = 2) -> s
 def training_text(protocol: Protocol) -> str:
     """How a protocol trains, in words: the time limit, the critics' input, other settings."""
     boot = "bootstrap through the time limit" if protocol.bootstrap_at_time_limit else "no bootstrap at the time limit"
-    sees = ", critics see t/25" if protocol.critic_sees_time else ""
     extra = ", ".join(f"{k_}={v}" for k_, v in protocol.training.items())
-    lam = "" if protocol.lambda_init == (0.0, 0.0) else f"; multipliers start at {list(protocol.lambda_init)}"
-    return f"{boot}{sees}" + (f"; other training settings: {extra}" if extra else "") + lam
+    lam = "" if protocol.lambda_init in (None, (0.0, 0.0)) else f"; multipliers start at {list(protocol.lambda_init)}"
+    return boot + (f"; other training settings: {extra}" if extra else "") + lam
 
 
 def table1_markdown(preset: str, protocol: Protocol, rows: list[dict], methods: str | None = None,
@@ -535,7 +534,12 @@ def table1_csv(rows: list[dict]) -> str:
 STAGE_STYLE = {"maddpg": ("MADDPG", "tab:blue"), "rc-maddpg-target": ("RC-MADDPG target", "tab:orange"),
                "rc-maddpg-actor": ("RC-MADDPG actor", "tab:green"),
                "rc-maddpg-target-lambda0": ("control (lambda = 0), target", "tab:brown"),
-               "rc-maddpg-actor-lambda0": ("control (lambda = 0), actor", "tab:gray")}
+               "rc-maddpg-actor-lambda0": ("control (lambda = 0), actor", "tab:gray"),
+               "rc-maddpg-choice": ("RC-MADDPG", "tab:green"), "rc-maddpg-choice-lambda0": ("control (lambda = 0)", "tab:gray"),
+               "rc-maddpg-step": ("RC-MADDPG step", "tab:olive"), "rc-maddpg-step-lambda0": ("control, step", "tab:gray"),
+               "rc-maddpg-cvar": ("RC-MADDPG CVaR", "tab:purple"), "rc-maddpg-cvar-lambda0": ("control, CVaR", "tab:gray"),
+               "rc-maddpg-literal": ("RC-MADDPG literal", "tab:orange"),
+               "rc-maddpg-literal-lambda0": ("control (lambda = 0), literal", "tab:brown")}
 
 
 def pyplot():
@@ -618,7 +622,7 @@ def plot_run(run_dir: Path) -> Path:
     cfg = read_run_config(run_dir)[0]
     if not (run_dir / METRICS).exists():
         raise UsageError(f"{run_dir} has no {METRICS} yet: it has not finished its first chunk")
-    name = Stage(cfg.algo, cfg.constraint if cfg.constrained else None).name
+    name = Stage(cfg.algo, cfg.method).name
     title = (f"{run_dir}: {STAGE_STYLE[name][0]}, {TASKS[cfg.task].title} {cfg.adversaries},{cfg.good}, "
              f"training curves\nmean over {cfg.seeds} seeds, band: 95% bootstrap CI")
     return _plot_curves([(name, run_curves([run_dir]))], cfg.adversaries, cfg.good, cfg.episodes, title,

@@ -119,7 +119,7 @@ def plan_jobs(protocol: Protocol, memory_bytes: float) -> dict[str, list[list[in
 
 def stage_config(protocol: Protocol, scenario, stage: Stage, delta=()) -> Config:
     """The Config of all seeds of one stage of a scenario."""
-    return protocol.config(scenario, stage.algo, stage.mode or "target", delta, stage.held)
+    return protocol.config(scenario, stage.algo, stage.mode, delta, stage.held)
 
 
 def default_memory_gb() -> float:

@@ -41,7 +41,7 @@ import numpy as np
 
 from riskmarl import __version__
 from riskmarl.algos import Config, RunState, Trainer
-from riskmarl.algos.maddpg import CRITICS
+from riskmarl.algos.config import METHOD_FIELDS
 from riskmarl.algos.replay import replay_map_slots
 from riskmarl.errors import CheckpointError, ConfigError, Interrupted, TrainingDiverged, UsageError
 from riskmarl.experiments import stop
@@ -54,6 +54,7 @@ CONFIG = "config.json"
 CHECKPOINT = "checkpoint.npz"
 PARAMS = "params.npz"
 METRICS = "metrics.csv"
+CRITICS = ("q", "moment", "penalised")  # the critic kinds metrics.csv has a loss column for
 METRIC_COLUMNS = [
     "frame", "episode", "seed", "agent", "return_mean", "q_loss", "moment_loss", "penalised_loss",
     "actor_loss", "q_mean", "lambda", "risk_s0", "delta",
@@ -61,21 +62,38 @@ METRIC_COLUMNS = [
 
 
 def config_to_dict(cfg: Config) -> dict:
-    d = dataclasses.asdict(cfg)
+    """config.json's ``config``: every field of the resolved Config (the method named and its values)."""
+    d = dataclasses.asdict(cfg.resolved())
     d["delta"] = list(cfg.delta)
-    d["lambda_init"] = list(cfg.lambda_init)
+    d["lambda_init"] = None if d["lambda_init"] is None else list(d["lambda_init"])
     return d
 
 
+# options removed in 0.3 (docs/history.md) at the one value they could keep: a run made before
+# with it trained as now, one with another value cannot be read
+REMOVED = {"clip_mode": "per-variable", "other_actions": "replay", "critic_sees_time": False, "pid_kp": None,
+           "pid_ki": None, "pid_kd": None, "pid_ema": None, "pid_delay": None}
+
+
 def config_from_dict(d: dict) -> Config:
+    """The Config of a config.json, from this version or an earlier one (CHANGELOG, 0.3)."""
+    d = dict(d)
+    for name, kept in REMOVED.items():
+        if name in d and d.pop(name) != kept and kept is not None:
+            raise CheckpointError(f"config.json sets {name}, an option removed in 0.3 (last in commit f64251e), "
+                                  f"to another value than {kept!r}")
+    if "method" not in d:  # before 0.3 every risk option was written out, and MADDPG's meant nothing
+        if d.get("algo") == "maddpg":
+            d = {k: v for k, v in d.items() if k not in {f.name for f in METHOD_FIELDS}}
+        else:
+            d["method"] = "literal"
     fields = {f.name for f in dataclasses.fields(Config)}
     unknown = set(d) - fields
     if unknown:
         raise CheckpointError(f"config.json has unknown fields: {', '.join(sorted(unknown))}")
-    d = dict(d)
     d["delta"] = tuple(d.get("delta", ()))
-    lam = d.get("lambda_init", (0.0,))  # a number in runs made before it could be one per agent
-    d["lambda_init"] = tuple(lam) if isinstance(lam, list) else (lam,)
+    lam = d.get("lambda_init")  # a number in runs made before it could be one per agent
+    d["lambda_init"] = None if lam is None else tuple(lam) if isinstance(lam, list) else (lam,)
     try:
         return Config(**d).validate()
     except ConfigError as e:  # the same checks as a command line's, on what was read back
@@ -197,8 +215,8 @@ def _chunk_rows(cfg: Config, trainer: Trainer, out: dict, frame_end: int) -> lis
     losses = [over_updates(f"{name}_loss") if f"{name}_loss" in out else None for name in CRITICS]  # (S, A)
     rows = []
     names = trainer.env.agent_names
-    lam_last = np.asarray(out["lambda"])[-1]
-    risk_last = np.asarray(out["risk_s0"])[-1]  # estimated in an update only
+    lam_last = np.asarray(out["lambda"])[-1] if cfg.constrained else None
+    risk_last = np.asarray(out["risk_s0"])[-1] if cfg.constrained else None  # estimated in an update only
     for s in range(cfg.seeds):
         for i, name in enumerate(names):
             rows.append([
@@ -214,8 +232,9 @@ def _chunk_rows(cfg: Config, trainer: Trainer, out: dict, frame_end: int) -> lis
 def _first_non_finite(out: dict) -> tuple[int, int] | None:
     """(round, seed) of the first NaN/inf in a loss, multiplier or estimate, else None."""
     bad = None
-    for name in [f"{c}_loss" for c in CRITICS if f"{c}_loss" in out] + ["actor_loss", "q_mean", "lambda",
-                                                                          "risk_s0", "return_sum"]:
+    for name in [f"{c}_loss" for c in CRITICS] + ["actor_loss", "q_mean", "lambda", "risk_s0", "return_sum"]:
+        if name not in out:
+            continue
         x = np.asarray(out[name])
         nf = ~np.isfinite(x.reshape(x.shape[0], x.shape[1], -1)).all(-1)  # (rounds, seeds)
         if nf.any():
@@ -292,6 +311,7 @@ def train(
         trainer = Trainer(cfg)
     except ConfigError as e:
         raise UsageError(str(e)) from None
+    cfg = trainer.cfg  # resolved: the method's values written out
     T = trainer.T
     total_frames = cfg.episodes * T
     how = _open_dir(out, cfg, resume)

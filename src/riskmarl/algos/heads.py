@@ -1,0 +1,69 @@
+"""Action heads: how an actor's output and the policy's noise become an agent's action.
+
+A head is one small object the trainer holds (``HEADS[Config.action_head]``): the noise it
+draws, its stochastic action (``sample``: the behaviour policy, every rollout and variance
+term), its greedy action, and the action DDPG's critic targets and actor gradient take
+(docs/algorithm.md, "MADDPG").
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from riskmarl import prng
+
+
+class GumbelHead:
+    """5 logits; the action is a soft Gumbel-softmax sample softmax(logits + g), temperature 1
+    (openai/maddpg); greedy: the one-hot argmax. DDPG takes the sample."""
+
+    def __init__(self, cfg, action_dim: int):
+        self.action_dim = action_dim
+        self.outputs = action_dim
+
+    def noise(self, key, shape, dtype):
+        return prng.gumbel(key, shape, dtype)
+
+    def sample(self, out, noise):
+        return jax.nn.softmax(out + noise, axis=-1)
+
+    def greedy(self, out):
+        return jax.nn.one_hot(jnp.argmax(out, axis=-1), self.action_dim, dtype=out.dtype)
+
+    ddpg = sample
+
+
+class GaussianHead:
+    """A tanh-bounded mean in [0, 1]^5 plus Gaussian noise, clipped to [0, 1]; greedy: the mean.
+    DDPG takes the mean. The noise's std is ``exploration_std``, or learned: each actor also
+    outputs a std per dimension, exploration_std x 2 sigmoid(out) in (0, 2 exploration_std)."""
+
+    def __init__(self, cfg, action_dim: int):
+        self.std, self.learned = cfg.exploration_std, cfg.gaussian_std == "learned"
+        self.outputs = action_dim * (2 if self.learned else 1)
+
+    def noise(self, key, shape, dtype):
+        return prng.normal(key, shape, dtype)
+
+    def mean_std(self, out):
+        """The mean in [0, 1] and the noise's std (exploration_std at a zero output, where
+        logit_reg pulls it)."""
+        std = self.std
+        if self.learned:
+            out, raw_std = jnp.split(out, 2, axis=-1)
+            std = 2.0 * std * jax.nn.sigmoid(raw_std)
+        return 0.5 * (jnp.tanh(out) + 1.0), std
+
+    def sample(self, out, noise):
+        mean, std = self.mean_std(out)
+        return jnp.clip(mean + std * noise, 0.0, 1.0)
+
+    def greedy(self, out):
+        return self.mean_std(out)[0]
+
+    def ddpg(self, out, noise):
+        return self.greedy(out)
+
+
+HEADS = {"gumbel": GumbelHead, "gaussian": GaussianHead}
