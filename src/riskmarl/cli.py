@@ -1,4 +1,5 @@
-"""The riskmarl command line: train, evaluate, render, reproduce, frontier, report, demo.
+"""The riskmarl command line: train, evaluate, render, reproduce, frontier, report, demo, and the
+studies' tools compare, pool and keep.
 
 Every option of the training configuration is a flag (``riskmarl train --help``). Bad
 input never produces a traceback: one message on stderr and exit code 2; a diverged
@@ -457,8 +458,71 @@ def demo(out: Path = Path("runs/demo")) -> None:
     reproduce("demo", out)
 
 
+def compare(
+    runs: tyro.conf.Positional[tuple[Path, ...]],
+    csv: Annotated[Optional[Path], tyro.conf.DisallowNone] = None,
+    md: Annotated[Optional[Path], tyro.conf.DisallowNone] = None,
+) -> None:
+    """Evaluated runs side by side: per agent vor [95% CI], delta, the seeds within the bound
+    (by the point value and at 95% confidence, eval.json's satisfied and satisfied_95) and its
+    own return; per run the good team's return and its cost against the first run's.
+
+    Examples:
+      riskmarl compare runs/maddpg runs/rc
+      riskmarl compare results/paper/method/1v1/maddpg results/paper/method/1v1/rc-maddpg-actor
+      riskmarl compare results/paper/method --md compare.md
+
+    Args:
+        runs: training runs or stages of a reproduction (folders with an eval.json), or reproductions (each evaluated stage of each scenario).
+        csv: also write the figures to this new CSV file, one row per run and agent, CIs as columns.
+        md: also write the two tables to this new Markdown file.
+    """
+    from riskmarl.experiments.tools import compare as compare_runs
+
+    compare_runs(list(runs), csv, md)
+
+
+def pool(out: tyro.conf.Positional[Path], repros: tyro.conf.Positional[tuple[Path, ...]]) -> None:
+    """Pool reproductions of one protocol at disjoint seeds (reproduce --delta-from): their
+    results kept in the new folder OUT, one subfolder each, and one Table 1 over all their
+    seeds, as riskmarl report gives on a folder of reproductions (other methods against the same
+    MADDPG stand beside them).
+
+    Examples:
+      riskmarl pool results/paper runs/paper-table/method runs/paper-table-10-29/method
+
+    Args:
+        out: the new folder (refused if it exists); a reproduction named like an earlier one gets its seeds appended (method, method-10-29).
+        repros: reproductions (riskmarl reproduce's OUT).
+    """
+    from riskmarl.experiments.report import print_report
+    from riskmarl.experiments.tools import pool as pool_reproductions
+
+    print_report(pool_reproductions(out, list(repros)))
+
+
+def keep(src: tyro.conf.Positional[Path], dest: tyro.conf.Positional[Path]) -> None:
+    """Keep the results of a run or reproduction: eval.json, config, protocol and delta json,
+    metrics.csv, tables and plots (not parameters, checkpoints, replay or raw returns), what
+    riskmarl report and a rerun of reproduce continue from, copied to the new folder DEST whole
+    or not at all.
+
+    Examples:
+      riskmarl keep runs/paper-table results/paper
+
+    Args:
+        src: a training run, a reproduction or frontier, or a folder of them (unevaluated jobs are left out).
+        dest: the new folder (refused if it exists).
+    """
+    from riskmarl.experiments.tools import keep as keep_results
+
+    files = keep_results(src, dest)
+    size = sum((dest / rel).stat().st_size for rel in files)
+    print(f"kept {len(files)} files ({size / 2**20:.1f} MiB) of {src} in {dest}")
+
+
 COMMANDS = {"train": train, "evaluate": evaluate, "render": render, "reproduce": reproduce,
-            "frontier": frontier, "report": report, "demo": demo}
+            "frontier": frontier, "report": report, "demo": demo, "compare": compare, "pool": pool, "keep": keep}
 
 
 # how to go on after a stop by a signal (the message before it says what was saved)
