@@ -87,7 +87,7 @@ def test_compare_writes_csv_and_markdown(runs, tmp_path, capsys):
     assert (good["delta"], good["within"], good["within_95"], good["bound_on"]) == ("0.006", "2", "1", "vor")
     assert float(good["vor"]) == pytest.approx(np.mean([0.004, 0.007, 0.0059]))
     assert float(good["good_team_return"]) == pytest.approx(-8.5)
-    assert rows[1]["delta"] == rows[1]["within"] == ""
+    assert rows[1]["delta"] == rows[1]["within"] == rows[1]["vor_critic"] == ""
     md = out_md.read_text()
     assert f"| 2 | {runs[1]} | rc-maddpg | 3 |" in md and "| 2 | agent_0 | 0.0056 [" in md and "| 2/3 (1/3) |" in md
     # the files are new ones: an existing one is refused before anything is printed

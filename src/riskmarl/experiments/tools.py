@@ -143,28 +143,30 @@ def compare_markdown(runs: list[Compared]) -> str:
                       md_table(agent_header(runs), agent_cells(runs)), ""])
 
 
+CSV_METRICS = ("vor", "vor_continuing", "vor_critic", "cvar_total", "return_mean")  # each where eval.json has it
+
+
 def compare_csv(runs: list[Compared]) -> str:
     """One row per run and agent, every figure in a column of its own, CIs as lo and hi."""
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["run", "algo", "seeds", "agent", "vor", "vor_ci_lo", "vor_ci_hi", "cvar_total", "cvar_total_ci_lo",
-                "cvar_total_ci_hi", "bound_on", "delta", "within", "within_95", "return", "return_ci_lo",
-                "return_ci_hi", "good_team_return", "good_team_return_ci_lo", "good_team_return_ci_hi"])
+    w.writerow(["run", "algo", "seeds", "agent", *(f"{m}{x}" for m in CSV_METRICS for x in ("", "_ci_lo", "_ci_hi")),
+                "bound_on", "delta", "within", "within_95", "good_team_return", "good_team_return_ci_lo",
+                "good_team_return_ci_hi"])
     for r in runs:
         s = r.summary
         for i, agent in enumerate(s["agents"]):
-            within = r.within(i) or (None, None)
-            cvar = agent_ci(s, "cvar_total", i) if "cvar_total" in s["mean_ci"] else ("", "", "")
-            w.writerow([r.path, s["settings"]["algo"], r.seeds, agent, *agent_ci(s, "vor", i), *cvar,
-                        ("cvar_total" if r.cvar else "vor") if "delta" in s else "",
-                        s["delta"][i] if "delta" in s else "", *("" if x is None else x for x in within),
-                        *agent_ci(s, "return_mean", i), *r.good_team_return()])
+            figures = [x for m in CSV_METRICS for x in (agent_ci(s, m, i) if m in s["mean_ci"] else ("", "", ""))]
+            bound = [("cvar_total" if r.cvar else "vor"), s["delta"][i]] if "delta" in s else ["", ""]
+            w.writerow([r.path, s["settings"]["algo"], r.seeds, agent, *figures, *bound,
+                        *("" if x is None else x for x in r.within(i) or (None, None)), *r.good_team_return()])
     return buf.getvalue()
 
 
 def print_compare(runs: list[Compared], console=None) -> None:
     """The two tables on the terminal (rich), within its width (80 columns off a terminal):
-    the runs' paths relative to the folder they are all in, each CI under its mean."""
+    the runs' paths relative to the folder they are all in, each CI under its mean, a gap
+    between two runs."""
     from rich import box
     from rich.console import Console
     from rich.table import Table
@@ -180,8 +182,9 @@ def print_compare(runs: list[Compared], console=None) -> None:
         for i, h in enumerate(header):  # only a run's path folds
             table.add_column(h, justify="left" if i < left else "right", overflow="fold", no_wrap=h != "run")
         for row, after in zip(rows, rows[1:] + [None]):
-            table.add_row(*row, end_section=after is not None and after[0] != row[0])  # a line between runs
+            table.add_row(*row, end_section=after is not None and after[0] != row[0])  # a gap between runs
         console.print(table)
+        console.print()
 
 
 def compare(paths: list[Path], csv_path: Path | None = None, md_path: Path | None = None) -> list[Compared]:
