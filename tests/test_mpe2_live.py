@@ -207,7 +207,7 @@ def _closed_loop():
     import importlib.util
     import pathlib
 
-    path = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "mpe2_closed_loop.py"
+    path = pathlib.Path(__file__).resolve().parents[1] / "studies" / "mpe2_closed_loop.py"
     spec = importlib.util.spec_from_file_location("mpe2_closed_loop", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -221,7 +221,7 @@ def test_a_policy_earns_the_same_returns_inside_mpe2(task):
     """A fixed policy (untrained actors with their weights tripled, so that actions follow the
     observations closely) acting in closed loop in the real mpe2 package and in riskmarl, each
     from its own start states and noise: every agent's mean return agrees within the 95% CI of
-    the difference (scripts/mpe2_closed_loop.py runs the same for a trained run)."""
+    the difference (studies/mpe2_closed_loop.py runs the same for a trained run)."""
     from riskmarl.algos import Config, Trainer
 
     cl = _closed_loop()

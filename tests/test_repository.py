@@ -7,8 +7,9 @@ import re
 from conftest import fixture_dir
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-SOURCES = [p for d in ("src", "tests", "benchmarks", "scripts") for p in (ROOT / d).rglob("*.py")]
-TEXTS = SOURCES + [ROOT / "README.md", ROOT / "Makefile", ROOT / ".ci" / "run", *(ROOT / "docs").glob("*.md")]
+SOURCES = [p for d in ("src", "tests", "benchmarks", "scripts", "studies") for p in (ROOT / d).rglob("*.py")]
+TEXTS = SOURCES + [ROOT / "README.md", ROOT / "Makefile", ROOT / ".ci" / "run", *(ROOT / "docs").glob("*.md"),
+                   *(ROOT / "studies").glob("*.sh"), ROOT / "studies" / "README.md"]
 
 
 def test_the_reference_trajectories_are_in_the_repository():

@@ -243,11 +243,10 @@ def test_maddpg_from_copies_the_reference_and_refuses_other_runs(local_run, acto
 
 
 def test_a_reproduction_continues_from_its_kept_results(local_run, actor_run, jax_env, tmp_path, capsys):
-    """Results kept without parameters or raw returns (scripts/keep_results.py) are finished work:
+    """Results kept without parameters or raw returns (riskmarl keep) are finished work:
     the same command on them retrains and changes nothing, and --maddpg-from takes MADDPG from them."""
     kept = tmp_path / "kept"
-    script = Path(__file__).parents[1] / "scripts" / "keep_results.py"
-    subprocess.run([sys.executable, str(script), str(local_run[0]), str(kept)], check=True, capture_output=True)
+    assert main(["keep", str(local_run[0]), str(kept)]) == 0
     assert not list(kept.rglob("*.npz"))
     before = _snapshot(kept)
     assert main([*TINY, "--out", str(kept)]) == 0

@@ -216,7 +216,7 @@ def run_jobs(jobs: list[Job], backend: str, ray_address: str | None, quiet: bool
 
 def _job_done(job: Job) -> bool:
     """Trained and evaluated: its eval.json (written last) records the final frame. Results kept
-    without parameters or raw returns (scripts/keep_results.py) count, so a reproduction
+    without parameters or raw returns (riskmarl keep) count, so a reproduction
     continues from them without retraining."""
     summary = read_summary(Path(job.run_dir))
     return summary is not None and summary.get("trained_frames") == job.final_frame

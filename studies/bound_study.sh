@@ -3,7 +3,7 @@
 # started at 30 for the adversaries and 0 for the good agents, aiming 25% under delta) at 10
 # seeds x 10,000 episodes, with MADDPG and the control (the multiplier held at 0), the
 # default evaluation.
-# Usage: bash scripts/bound_study.sh [OUT_DIR] [SEEDS] [EPISODES] [N,M ...]   (venv on PATH)
+# Usage: bash studies/bound_study.sh OUT [SEEDS=10] [EPISODES=10000] [N,M ...]   (venv on PATH)
 # BASE="DIR ..." copies each scenario's finished MADDPG stage, delta.json and control from an
 # earlier reproduction of the same scenarios, seeds, episodes and evaluation: none of them
 # depends on the multiplier's settings (the control holds it at 0), so they are the same runs.
@@ -13,7 +13,8 @@
 # BASE="runs/study/start30 runs/study/start30-1v2 runs/study/start30-2v2", and the same into
 # runs/study/final with OPTIONS="--lr-lambda 0.03" BASE=runs/study/margin.
 set -euo pipefail
-out=${1:-runs/study/margin}
+[[ $# -ge 1 ]] || { echo "usage: bash studies/bound_study.sh OUT [SEEDS] [EPISODES] [N,M ...]" >&2; exit 2; }
+out=$1
 seeds=${2:-10}
 episodes=${3:-10000}
 shift $(($# < 3 ? $# : 3))

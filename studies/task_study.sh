@@ -2,8 +2,9 @@
 # The risk tables of the other tasks (docs/results.md, "Physical Deception and Predator-Prey"):
 # MADDPG, RC-MADDPG with the variance bound (the demo's method) and RC-MADDPG with the CVaR
 # bound, on one scenario of one task, the same seeds, evaluated from the same start states.
-#   bash scripts/task_study.sh physical-deception 1,2 [SEEDS] [EPISODES] [OUT]
-#   bash scripts/task_study.sh predator-prey 3,1
+#   bash studies/task_study.sh OUT TASK N,M [SEEDS=5] [EPISODES=10000]
+#   bash studies/task_study.sh runs/tasks/physical-deception physical-deception 1,2
+#   bash studies/task_study.sh runs/tasks/predator-prey predator-prey 3,1
 # The bounds: delta_i = half of MADDPG's vor_i (the protocol's), and for the CVaR
 # delta_i = (MADDPG's mean discounted return_i + its cvar_total_i) / 2: half the way from its
 # CVaR up to its mean. The CVaR's multiplier is held in [0, 1]: its penalty is lambda / alpha per
@@ -12,9 +13,9 @@
 # Rerun the same command after a stop: every step resumes or is skipped.
 # Needs the venv on PATH (`source .venv/bin/activate`).
 set -euo pipefail
-task=$1; scenario=$2; seeds=${3:-5}; episodes=${4:-10000}; out=${5:-runs/tasks/$task}
+if [[ $# -lt 3 ]]; then echo "usage: bash studies/task_study.sh OUT TASK N,M [SEEDS] [EPISODES]" >&2; exit 2; fi
+out=$1; task=$2; scenario=$3; seeds=${4:-5}; episodes=${5:-10000}
 n=${scenario%,*}; m=${scenario#*,}
-cd "$(dirname "$0")/.."
 
 riskmarl reproduce --preset demo --task "$task" --scenarios "$scenario" --seeds "$seeds" --episodes "$episodes" \
   --no-control --out "$out/vor"
@@ -39,4 +40,4 @@ if [ -f "$cvar/params.npz" ]; then :
 elif [ -d "$cvar" ]; then riskmarl train "${args[@]}" --resume
 else riskmarl train "${args[@]}"; fi
 [ -f "$cvar/eval.json" ] || riskmarl evaluate "$cvar"
-python scripts/task_table.py "$out"
+riskmarl compare "$out/vor" "$cvar"

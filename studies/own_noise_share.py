@@ -2,7 +2,7 @@
 costs: vor with every agent sampling, then with one agent at a time acting greedily
 (argmax) while the others sample, beside the good team's summed episode return.
 
-    python scripts/own_noise_share.py RUN_DIR [--start-states 200] [--rollouts 32] [--per-seed]
+    python studies/own_noise_share.py RUN_DIR [--start-states 200] [--rollouts 32] [--per-seed]
 
 RUN_DIR is a ``riskmarl train`` directory. Prints, per choice of greedy agent, every agent's
 vor (discounted 25-step return, docs/algorithm.md, "Metrics") and the good team's undiscounted

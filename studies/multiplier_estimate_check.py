@@ -5,7 +5,7 @@ the run's evaluated vor, both over the multiplier's target (1 - margin) delta_i;
 the clipped relative error the ``normalised`` multiplier steps on (its estimate smoothed as in
 training, approximately: a running mean of 1 / variance_ema estimates); and the final lambda.
 
-    python scripts/multiplier_estimate_check.py RUN_DIR [--draws 400]
+    python studies/multiplier_estimate_check.py RUN_DIR [--draws 400]
 
 RUN_DIR is a trained and evaluated ``riskmarl train`` directory (``variance_estimate="rollout"``).
 A seed whose estimate agrees with its evaluation and whose lambda sits at lambda_max while

@@ -1,7 +1,7 @@
 """How precisely an evaluation measured vor: per seed and agent, the bootstrap standard error
 of vor over its start states, and how many start states would bring it to a target fraction.
 
-    python scripts/vor_precision.py RUN_DIR [RUN_DIR ...] [--target 0.05] [--resamples 2000] [--rollouts 8 16]
+    python studies/vor_precision.py RUN_DIR [RUN_DIR ...] [--target 0.05] [--resamples 2000] [--rollouts 8 16]
 
 RUN_DIR holds an ``eval_returns.npz`` (``riskmarl evaluate`` or a stage of ``riskmarl
 reproduce``). vor is the mean over S start states of the per-state variance of the return

@@ -3,16 +3,17 @@
 # 1v1 Keep-Away, mpe2 dynamics, --action-head gaussian; RC-MADDPG with the `step` term and the
 # multiplier held at each lambda (0 = the control), the same seeds, evaluated from the same
 # start states. Rerun after a stop: finished runs are skipped.
-#   bash scripts/gaussian_study.sh [SEEDS] [EPISODES] [OUT] [LAMBDA ...]   (default lambdas 0 30 100)
-#   MODE=target bash scripts/gaussian_study.sh 3 4000 runs/gaussian-target 0 30 300
+#   bash studies/gaussian_study.sh OUT [SEEDS=3] [EPISODES=4000] [LAMBDA ...]   (default lambdas 0 30 100)
+#   MODE=target bash studies/gaussian_study.sh runs/gaussian-target 3 4000 0 30 300
 # MODE=target penalises the actor's critic target instead (--constraint target, direct critic).
 # STD=learned gives the head a learned std (--gaussian-std learned):
-#   STD=learned bash scripts/gaussian_study.sh 3 4000 runs/gaussian-learned 0 30 100
+#   STD=learned bash studies/gaussian_study.sh runs/gaussian-learned 3 4000 0 30 100
 # Needs the venv on PATH (`source .venv/bin/activate`).
 set -euo pipefail
-seeds=${1:-3}; episodes=${2:-4000}; out=${3:-runs/gaussian}; shift $(( $# < 3 ? $# : 3 ))
+[[ $# -ge 1 ]] || { echo "usage: bash studies/gaussian_study.sh OUT [SEEDS] [EPISODES] [LAMBDA ...]" >&2; exit 2; }
+out=$1; seeds=${2:-3}; episodes=${3:-4000}
+shift $(( $# < 3 ? $# : 3 ))
 lambdas=("${@:-0 30 100}"); lambdas=(${lambdas[@]})
-cd "$(dirname "$0")/.."
 if [ "${MODE:-step}" = target ]; then term=(--constraint target); else term=(--constraint actor --actor-variance step); fi
 for lam in "${lambdas[@]}"; do
   run="$out/lambda$lam"

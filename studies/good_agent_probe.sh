@@ -2,16 +2,18 @@
 # docs/results.md, "What moves the good agent's variance": the demo's method on (1,1) at 10
 # seeds x 10,000 episodes, each team's multiplier aimed at its own fraction of delta (the
 # margin per team: ADV_FRACTION = 1 - the adversary's margin), or the good agent's multiplier
-# left at 0 (GOOD_FRACTION = off). delta from a reproduction's delta.json (default: the bound
-# study's), the protocol's seeds and evaluation, so each run compares with that study's.
-# Usage: bash scripts/good_agent_probe.sh OUT ADV_FRACTION GOOD_FRACTION [DELTA_JSON [OPTION ...]]
+# left at 0 (GOOD_FRACTION = off). delta from a reproduction's delta.json (recorded: the bound
+# study's, runs/study/margin/1v1/delta.json), the protocol's seeds and evaluation, so each run
+# compares with that study's.
+# Usage: bash studies/good_agent_probe.sh OUT ADV_FRACTION GOOD_FRACTION DELTA_JSON [OPTION ...]
 # (venv on PATH); OPTIONs go to riskmarl train, e.g. --lambda-max 300 or --lr-lambda 0.03.
 set -euo pipefail
+if [[ $# -lt 4 ]]; then echo "usage: bash studies/good_agent_probe.sh OUT ADV_FRACTION GOOD_FRACTION DELTA_JSON [OPTION ...]" >&2; exit 2; fi
 out=$1
 adv=$2
 good=$3
-deltas=${4:-runs/study/margin/1v1/delta.json}
-shift $(($# < 4 ? $# : 4))
+deltas=$4
+shift 4
 read -r d_adv d_good < <(python - "$deltas" "$adv" "$good" <<'PY'
 import json, sys
 path, adv, good = sys.argv[1:]

@@ -6,7 +6,7 @@ the final lambda. A variance term on the agent's own action noise can only make 
 head deterministic by making its sample one-hot, full force in one of four directions
 (docs/algorithm.md, "Where it still fails").
 
-    python scripts/action_sharpness.py RUN_DIR [--episodes 200]
+    python studies/action_sharpness.py RUN_DIR [--episodes 200]
 """
 
 from __future__ import annotations

@@ -2,9 +2,10 @@
 # The 1v1 study of docs/results.md, "Constraint study": MADDPG, then RC-MADDPG's actor
 # variance terms at a fixed multiplier and with the normalised multiplier. Each run is
 # 2 seeds x 4,000 episodes; about 25 minutes in all on the 2-core development machine.
-#   bash scripts/constraint_study.sh [OUT_DIR]     (default runs/constraint_study)
+#   bash studies/constraint_study.sh OUT     (recorded: runs/constraint_study)
 set -euo pipefail
-out=${1:-runs/constraint_study}
+[[ $# -ge 1 ]] || { echo "usage: bash studies/constraint_study.sh OUT" >&2; exit 2; }
+out=$1
 mkdir -p "$out"
 common=(--episodes 4000 --seeds 2)
 rc=(--algo rc-maddpg --constraint actor --variance-critic direct --variance-estimate rollout)
@@ -24,4 +25,4 @@ run state_lambda10 "${rc[@]}" --actor-variance state "${fixed[@]}" "${delta[@]}"
 run step_lambda10 "${rc[@]}" --actor-variance step "${fixed[@]}" "${delta[@]}"
 run step_normalised_0.05 "${rc[@]}" --actor-variance step --multiplier normalised --lr-lambda 0.05 "${delta[@]}"
 run step_normalised_0.1 "${rc[@]}" --actor-variance step --multiplier normalised --lr-lambda 0.1 "${delta[@]}"
-python "$(dirname "$0")/compare_runs.py" "$out"/*/
+riskmarl compare "$out"/*/

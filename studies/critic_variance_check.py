@@ -7,7 +7,7 @@ states) beside the evaluated vor. Where the sum falls far short of vor, the crit
 values of the actions the policies take do not carry the variance, and a variance term
 built on them cannot see it.
 
-    python scripts/critic_variance_check.py RUN_DIR [--start-states 100] [--rollouts 4] [--samples 32]
+    python studies/critic_variance_check.py RUN_DIR [--start-states 100] [--rollouts 4] [--samples 32]
 """
 
 from __future__ import annotations

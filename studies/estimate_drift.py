@@ -5,7 +5,7 @@ multiplier's estimates Lambda_hat(s0) in the training's last ``--last`` episodes
 range over seeds. Near 1 the final policy is one of those the multiplier steered; above 1
 it varies more than they did on average.
 
-    python scripts/estimate_drift.py RUN_DIR [RUN_DIR ...] [--last 2000]
+    python studies/estimate_drift.py RUN_DIR [RUN_DIR ...] [--last 2000]
 """
 
 from __future__ import annotations

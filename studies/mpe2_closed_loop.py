@@ -1,7 +1,7 @@
 """A run's policies in closed loop inside the real mpe2 package against riskmarl's environment:
 mean undiscounted episode return per agent in each, with 95% CIs, and whether they agree.
 
-    python scripts/mpe2_closed_loop.py RUN_DIR [--episodes 1000] [--run-index 0]
+    python studies/mpe2_closed_loop.py RUN_DIR [--episodes 1000] [--run-index 0]
 
 The run must be trained with ``--dynamics mpe2`` (the package's physics); its policy acts
 (sampled, as in evaluation) on mpe2's own observations in mpe2's own episodes (``continuous``

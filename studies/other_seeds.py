@@ -3,7 +3,7 @@ other setting) from seed FIRST_SEED on, then ``riskmarl evaluate`` with its defa
 new seeds compare with the run's own eval.json. The held-out check of a method that was
 chosen on the seeds of RUN_DIR (docs/results.md).
 
-    python scripts/other_seeds.py RUN_DIR FIRST_SEED OUT
+    python studies/other_seeds.py RUN_DIR FIRST_SEED OUT
 """
 
 from __future__ import annotations

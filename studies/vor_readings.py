@@ -1,6 +1,6 @@
 """Readings of "VOR" that the paper might have meant, for trained runs: which come near its scale?
 
-    python scripts/vor_readings.py RUN_DIR [RUN_DIR ...] [--start-states 1000] [--rollouts 16]
+    python studies/vor_readings.py RUN_DIR [RUN_DIR ...] [--start-states 1000] [--rollouts 16]
 
 The paper prints VOR 0.653 for the good agent of (1,1) where our ``vor`` (the constraint's
 quantity: E_s0[Var(R | s0)] of the discounted 25-step return) is about 0.01. Nothing is tuned
