@@ -459,13 +459,15 @@ def demo(out: Path = Path("runs/demo")) -> None:
 
 
 def compare(
-    runs: tyro.conf.Positional[tuple[Path, ...]],
+    runs: tyro.conf.Positional[Annotated[tuple[Path, ...], tyro.conf.arg(metavar="RUN [RUN ...]")]],
     csv: Annotated[Optional[Path], tyro.conf.DisallowNone] = None,
     md: Annotated[Optional[Path], tyro.conf.DisallowNone] = None,
 ) -> None:
-    """Evaluated runs side by side: per agent vor [95% CI], delta, the seeds within the bound
-    (by the point value and at 95% confidence, eval.json's satisfied and satisfied_95) and its
-    own return; per run the good team's return and its cost against the first run's.
+    """Evaluated runs side by side: vor, delta, the seeds within the bound, return.
+
+    Per agent of each run: vor [95% CI], delta, the seeds within the bound by the point value
+    and at 95% confidence (eval.json's satisfied and satisfied_95), and its own return; per
+    run the good team's return and its cost against the first run's.
 
     Examples:
       riskmarl compare runs/maddpg runs/rc
@@ -482,11 +484,16 @@ def compare(
     compare_runs(list(runs), csv, md)
 
 
-def pool(out: tyro.conf.Positional[Path], repros: tyro.conf.Positional[tuple[Path, ...]]) -> None:
-    """Pool reproductions of one protocol at disjoint seeds (reproduce --delta-from): their
-    results kept in the new folder OUT, one subfolder each, and one Table 1 over all their
-    seeds, as riskmarl report gives on a folder of reproductions (other methods against the same
-    MADDPG stand beside them).
+def pool(
+    out: tyro.conf.Positional[Annotated[Path, tyro.conf.arg(metavar="OUT")]],
+    repros: tyro.conf.Positional[Annotated[tuple[Path, ...], tyro.conf.arg(metavar="REPRO [REPRO ...]")]],
+) -> None:
+    """Pool reproductions of one protocol at disjoint seeds into a new folder with one Table 1.
+
+    Each reproduction's results are kept (as riskmarl keep) in the new folder OUT, one
+    subfolder each, and OUT gets the Table 1 that riskmarl report gives on a folder of
+    reproductions: those of one protocol (reproduce --delta-from) over all their seeds,
+    other methods against the same MADDPG beside them.
 
     Examples:
       riskmarl pool results/paper runs/paper-table/method runs/paper-table-10-29/method
@@ -501,14 +508,18 @@ def pool(out: tyro.conf.Positional[Path], repros: tyro.conf.Positional[tuple[Pat
     print_report(pool_reproductions(out, list(repros)))
 
 
-def keep(src: tyro.conf.Positional[Path], dest: tyro.conf.Positional[Path]) -> None:
-    """Keep the results of a run or reproduction: eval.json, config, protocol and delta json,
-    metrics.csv, tables and plots (not parameters, checkpoints, replay or raw returns), what
-    riskmarl report and a rerun of reproduce continue from, copied to the new folder DEST whole
-    or not at all.
+def keep(
+    src: tyro.conf.Positional[Annotated[Path, tyro.conf.arg(metavar="SRC")]],
+    dest: tyro.conf.Positional[Annotated[Path, tyro.conf.arg(metavar="DEST")]],
+) -> None:
+    """Keep a run's or reproduction's results, without checkpoints or parameters, in a new folder.
+
+    Copies eval.json, the config, protocol and delta json, metrics.csv, tables and plots (not
+    parameters, checkpoints with their replay, or raw returns): what riskmarl report and a rerun
+    of reproduce continue from. DEST is made whole or not at all.
 
     Examples:
-      riskmarl keep runs/paper-table results/paper
+      riskmarl keep runs/paper-table results/paper-table
 
     Args:
         src: a training run, a reproduction or frontier, or a folder of them (unevaluated jobs are left out).
