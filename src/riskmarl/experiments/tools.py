@@ -25,8 +25,8 @@ from riskmarl.errors import UsageError
 from riskmarl.experiments.evaluate import EVAL_JSON
 from riskmarl.experiments.files import check_output_dir, check_output_file, write_text
 from riskmarl.experiments.protocol import PROTOCOL_JSON, scenario_name, stages
-from riskmarl.experiments.report import (agent_ci, ci_text, collect_combined, figure, md_table, read_protocol,
-                                         read_summary, write_combined_report)
+from riskmarl.experiments.report import (Report, agent_ci, ci_text, collect_combined, figure, md_table,
+                                         read_protocol, read_summary, write_combined_report)
 from riskmarl.experiments.run import CONFIG
 
 
@@ -118,6 +118,7 @@ def common_folder(runs: list[Compared]) -> Path:
 
 
 def agent_header(runs: list[Compared]) -> list[str]:
+    """The columns of :func:`agent_cells`."""
     cvar = ["cvar_total"] if any(r.cvar for r in runs) else []
     return ["#", "agent", "vor [95% CI]", *cvar, "delta", "within (95%)", "return"]
 
@@ -173,10 +174,11 @@ def print_compare(runs: list[Compared], console=None) -> None:
 
     console = console or Console()
     folder = common_folder(runs)
-    for title, header, rows, left in (
-            (f"runs in {folder}; cost = how far the good team's return falls below #1's", RUN_HEADER, run_cells(runs, "\n", folder), 3),
-            ("every agent: mean [95% CI] over seeds; within = seeds within the run's bound (at 95% confidence)",
-             agent_header(runs), agent_cells(runs, "\n"), 2)):
+    tables = ((f"runs in {folder}; cost = how far the good team's return falls below #1's",
+               RUN_HEADER, run_cells(runs, "\n", folder), 3),
+              ("every agent: mean [95% CI] over seeds; within = seeds within the run's bound (at 95% confidence)",
+               agent_header(runs), agent_cells(runs, "\n"), 2))
+    for title, header, rows, left in tables:  # left: the columns aligned left
         table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False,
                       collapse_padding=True)
         for i, h in enumerate(header):  # only a run's path folds
@@ -230,6 +232,7 @@ def _check_source(src: Path, dest: Path) -> list[Path]:
 
 
 def _copy(src: Path, files: list[Path], dest: Path) -> None:
+    """``files`` (relative) of ``src`` into ``dest``, with their times."""
     for rel in files:
         (dest / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(src / rel, dest / rel)
@@ -285,7 +288,7 @@ def _pooled_names(repros: list[Path]) -> list[str]:
     return names
 
 
-def pool(out: Path, repros: list[Path]):
+def pool(out: Path, repros: list[Path]) -> Report:
     """Keep the results of ``repros`` (:func:`keep`) in the new folder ``out``, one subfolder
     each, and write its Table 1 (``riskmarl report`` on a folder of reproductions): the seeds
     of those of one protocol joined, other methods against the same MADDPG beside them.
