@@ -77,6 +77,14 @@ def test_compare_prints_every_agent_within_80_columns(runs, capsys):
     assert "+13.3%" in text and str(runs[0].parent) in "".join(text.split())  # the title may wrap
 
 
+def test_compare_takes_relative_and_absolute_paths_together(runs, monkeypatch):
+    monkeypatch.chdir(runs[0].parent.parent)
+    console = Console(width=80, record=True, file=io.StringIO())
+    print_compare(compared_runs([Path(runs[0].parent.name) / "maddpg", runs[1]]), console)
+    text = console.export_text()
+    assert f"runs in {runs[0].parent.name};" in text and " maddpg " in text and " rc " in text
+
+
 def test_compare_writes_csv_and_markdown(runs, tmp_path, capsys):
     out_csv, out_md = tmp_path / "c.csv", tmp_path / "c.md"
     assert main(["compare", *map(str, runs), "--csv", str(out_csv), "--md", str(out_md)]) == 0

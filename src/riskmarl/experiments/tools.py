@@ -107,14 +107,19 @@ RUN_HEADER = ["#", "run", "algo", "seeds", "good team return", "cost"]
 def run_cells(runs: list[Compared], sep: str = " ", folder: Path | None = None) -> list[list[str]]:
     """Per run: its number, path (relative to ``folder``), algorithm, seeds, the good team's
     return [95% CI] and its cost against the first run's (positive: less return)."""
-    return [[str(n), str(r.path if folder is None else r.path.relative_to(folder)), r.algo, str(r.seeds),
+    return [[str(n), str(r.path if folder is None else r.path.absolute().relative_to(folder)), r.algo, str(r.seeds),
              ci_text(r.good_team_return(), 2, sep=sep), "" if n == 1 else _cost(r, runs[0])]
             for n, r in enumerate(runs, 1)]
 
 
 def common_folder(runs: list[Compared]) -> Path:
-    """The folder every run is in."""
-    return Path(os.path.commonpath([r.path.parent for r in runs]))
+    """The folder every run is in, absolute (the paths given may mix relative and absolute)."""
+    return Path(os.path.commonpath([r.path.absolute().parent for r in runs]))
+
+
+def _shown(folder: Path) -> Path:
+    """``folder`` relative to the working directory where it is in it, else absolute."""
+    return folder.relative_to(Path.cwd()) if folder.is_relative_to(Path.cwd()) else folder
 
 
 def agent_header(runs: list[Compared]) -> list[str]:
@@ -174,7 +179,7 @@ def print_compare(runs: list[Compared], console=None) -> None:
 
     console = console or Console()
     folder = common_folder(runs)
-    tables = ((f"runs in {folder}; cost = how far the good team's return falls below #1's",
+    tables = ((f"runs in {_shown(folder)}; cost = how far the good team's return falls below #1's",
                RUN_HEADER, run_cells(runs, "\n", folder), 3),
               ("every agent: mean [95% CI] over seeds; within = seeds within the run's bound (at 95% confidence)",
                agent_header(runs), agent_cells(runs, "\n"), 2))
