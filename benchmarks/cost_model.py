@@ -46,20 +46,26 @@ def update_matmuls(trainer) -> list:
     total = actors(B) + critics(C * A, B)  # target actions and target critics
     total += critics(C * A, B, weight_grad=True)  # critic regression
     total += actors(B, weight_grad=True)  # actor forward + backward
-    # critics in the actor loss, differentiated down to the own action: the input's first-layer
-    # product once, then per sample the own action's rows and the layers above
-    scored = 2 if trainer.actor_uses_moment else 1
-    total += scored * A * [("forward", B, trainer.critic_in, H)]
-    own = [("forward", B, D, H), ("input_grad", B, D, H)]
-    total += scored * trainer.own_samples * A * (own + mlp_matmuls(trainer.critic_sizes["q"][1:], B, input_grad=True))
-    if c.other_actions == "current":
-        total += actors(B)
+    # critics in the actor loss: every critic's first-layer product of the batch input once per
+    # call (the samples of a vmap share it), then per own action its rows and the layers above,
+    # differentiated down to the own action where the actor's gradient flows through it
+    first = A * [("forward", B, trainer.critic_in, H)]
+    above = trainer.critic_sizes["q"][1:]
+    own = A * ([("forward", B, D, H), ("input_grad", B, D, H)] + mlp_matmuls(above, B, input_grad=True))
+    total += first + own  # DDPG's term: the actor's critic at its action
+    term = c.actor_variance if c.constrained and c.constraint == "actor" else None
+    if term == "action":  # Q and the variance critic at the sampled own action
+        total += 2 * (first + own)
+    elif term == "step":  # Q at K sampled own actions
+        total += first + K * own
+    elif term == "choice":  # Q at each one-hot own action, not differentiated
+        total += first + D * A * ([("forward", B, D, H)] + mlp_matmuls(above, B))
     if c.constrained:
         if c.variance_critic == "direct":
             total += critics(A, B)  # Q(x, a) in the TD error
         # Lambda(x) from K sampled joint actions: the actors run once (the samples share their
         # outputs), the Q and variance critics once per sample
-        if trainer.penalised:
+        if "penalised" in trainer.critic_names:
             total += actors(B) + critics(2 * A * K, B)  # in the penalised target
         if c.variance_estimate == "rollout":  # Lambda_hat(s0): one actor pass per rollout step
             total += trainer.T * actors(c.rollout_states * c.rollout_samples)

@@ -32,13 +32,12 @@ from riskmarl import prng
 from riskmarl.algos import Config, Trainer
 from riskmarl.algos import maddpg
 from riskmarl.algos.networks import mlp_apply
-from riskmarl.experiments.protocol import DEMO_RISK
 from riskmarl.experiments.xla_options import training_compiler_options
 
 CONFIGS = {
     "maddpg 1v1": {},
     "maddpg 2v2": {"adversaries": 2, "good": 2},
-    "rc-demo 1v1": {"algo": "rc-maddpg", "delta": (0.01,), "constraint": "actor", **DEMO_RISK},
+    "rc-demo 1v1": {"algo": "rc-maddpg", "delta": (0.01,), "method": "choice"},
 }
 
 

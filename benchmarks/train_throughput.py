@@ -53,12 +53,12 @@ CHUNKS = 5  # a timing of a round is the fastest of this many runs of rounds / C
 
 
 def variant_config(name: str) -> dict:
-    """Config fields of a measured algorithm: MADDPG, or RC-MADDPG as the presets run it."""
-    from riskmarl.experiments.protocol import DEMO_RISK
-
+    """Config fields of a measured algorithm: MADDPG, or RC-MADDPG: the paper's literal method
+    with the constraint in the target or in the actor loss, or the demo's (the choice method)."""
     rc = {"algo": "rc-maddpg", "delta": (0.01,)}
-    return {"maddpg": {}, "rc-target": {**rc, "constraint": "target"}, "rc-actor": {**rc, "constraint": "actor"},
-            "rc-demo": {**rc, "constraint": "actor", **DEMO_RISK}}[name]
+    literal = {**rc, "method": "literal"}
+    return {"maddpg": {}, "rc-target": {**literal, "constraint": "target"},
+            "rc-actor": {**literal, "constraint": "actor"}, "rc-demo": {**rc, "method": "choice"}}[name]
 
 
 VARIANTS = ("rc-target", "rc-actor", "rc-demo")

@@ -37,17 +37,18 @@ def traced_dot_flops(jaxpr) -> int:
 
 SMALL = dict(seeds=1, batch_size=32, hidden=16, buffer_size=200, warmup=0, start_states=8, variance_samples=3,
              rollout_states=2, rollout_samples=2)
-RC = dict(algo="rc-maddpg", delta=(0.1,))
+RC = dict(algo="rc-maddpg", delta=(0.1,), method="literal")  # the previous defaults, overridden per case
 
 
 @pytest.mark.parametrize("extra", [
     {},
-    {"adversaries": 2, "good": 2, "other_actions": "current"},
+    {"adversaries": 2, "good": 2},
     {**RC, "constraint": "target"},
     {**RC, "constraint": "target", "variance_critic": "direct"},
     {**RC, "constraint": "actor", "actor_variance": "action"},
-    {**RC, "constraint": "actor", "actor_variance": "state"},
     {**RC, "constraint": "actor", "actor_variance": "step", "variance_estimate": "rollout", "adversaries": 2},
+    {"algo": "rc-maddpg", "delta": (0.1,)},  # the default method, choice
+    {"algo": "rc-maddpg", "delta": (0.1,), "method": "step", "action_head": "gaussian", "dynamics": "mpe2"},
 ])
 def test_update_flops_equal_the_traced_matmuls(extra):
     tr = Trainer(Config(**{**SMALL, **extra}))

@@ -122,24 +122,24 @@ def test_trainer_learns_nu_and_the_cvar_of_its_own_policies():
     """In the trainer, with the actors untouched, nu goes to the VaR and the multiplier's
     estimate to the CVaR of the policies' returns from fresh start states (a large Monte Carlo
     sample as the reference); below the bound the multiplier rises."""
-    cfg = Config(algo="rc-maddpg", risk="cvar", delta=(0.0,), hidden=16, buffer_size=100, warmup=100,
-                 rollout_states=16, rollout_samples=8, lr_nu=0.05)
+    cfg = Config(algo="rc-maddpg", risk="cvar", method="literal", delta=(0.0,), hidden=16, buffer_size=100,
+                 warmup=100, rollout_states=16, rollout_samples=8, lr_nu=0.05)
     tr = Trainer(cfg)
     run = jax.jit(tr.init)(0)
 
     def body(run, _):
         key, k = jax.random.split(run.key)
-        run, estimate = tr.multiplier_step(run, k)
-        return dataclasses.replace(run, key=key, n_updates=run.n_updates + 1), estimate
+        run, metrics = tr.multiplier_step(run, k)
+        return dataclasses.replace(run, key=key, n_updates=run.n_updates + 1), metrics["risk_s0"]
 
     run, estimates = jax.jit(lambda r: jax.lax.scan(body, r, None, length=1500))(run)
     returns = np.asarray(jax.jit(tr.rollout_returns, static_argnums=(2, 3))(
         run.actors, jax.random.PRNGKey(9), 4000, 8)).reshape(-1, cfg.n_agents)
     true_var = np.quantile(returns, ALPHA, axis=0)
     true_cvar = empirical_cvar(returns, ALPHA, axis=0)
-    np.testing.assert_allclose(np.asarray(run.nu), true_var, rtol=0.1)
+    np.testing.assert_allclose(np.asarray(run.risk.measure), true_var, rtol=0.1)
     np.testing.assert_allclose(np.asarray(estimates[-300:]).mean(0), true_cvar, rtol=0.1)
-    assert np.all(true_cvar < 0) and np.all(np.asarray(run.lam) > 0)  # the bound 0 is violated
+    assert np.all(true_cvar < 0) and np.all(np.asarray(run.risk.lam) > 0)  # the bound 0 is violated
 
 
 def test_checkpoint_keeps_the_returns_so_far(tmp_path):
@@ -159,7 +159,7 @@ def test_checkpoint_keeps_the_returns_so_far(tmp_path):
     assert frame == 200
     for a, b in zip(jax.tree_util.tree_leaves(runs), jax.tree_util.tree_leaves(loaded)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    so_far = np.asarray(runs.replay.returns_so_far)[0, :25]  # the first episode of seed 0
+    so_far = np.asarray(runs.replay.tracked)[0, :25]  # the first episode of seed 0
     states = jax.tree_util.tree_map(lambda x: x[0, :25], runs.replay.states)
     after = jax.vmap(tr.env.physics_step)(states, runs.replay.actions[0, :25])
     r = np.asarray(jax.vmap(tr.env.rewards)(after))

@@ -17,8 +17,14 @@ from riskmarl.algos import Config, Trainer, risk
 GAUSSIAN = dict(action_head="gaussian", dynamics="mpe2")
 # XLA's cheapest compile, where a test's programs cost far more to compile than to run
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
-STEP_TERM = dict(algo="rc-maddpg", constraint="actor", variance_critic="direct", actor_variance="step",
-                 multiplier="fixed", delta=(0.0,))
+# the step term on the previous defaults (the literal method) with the multiplier held
+STEP_TERM = dict(algo="rc-maddpg", method="literal", constraint="actor", variance_critic="direct",
+                 actor_variance="step", multiplier="fixed", delta=(0.0,))
+
+
+def _with_lambda(run, lam):
+    """``run`` with every multiplier at ``lam``."""
+    return dataclasses.replace(run, risk=dataclasses.replace(run.risk, lam=jnp.full_like(run.risk.lam, lam)))
 
 
 def test_learns_to_beat_a_random_policy():
@@ -41,10 +47,19 @@ def test_sampled_actions_carry_the_noise_and_ddpg_takes_the_mean():
     keys = jax.random.split(jax.random.PRNGKey(2), 2000)
     samples = jax.jit(jax.vmap(lambda k: tr.policy(run.actors, obs, k, "sample")[0]),
                       compiler_options=FAST_COMPILE)(keys)
-    mean = tr.policy(run.actors, obs, keys[0], tr.ddpg_mode)[0]
+    mean = tr.policy(run.actors, obs, keys[0], "ddpg")[0]
     np.testing.assert_allclose(samples.mean(0), mean, atol=0.01)  # an untrained mean is inside [0, 1]
     np.testing.assert_allclose(samples.std(0), 0.1, rtol=0.1)
-    assert tr.ddpg_mode == "argmax" and Trainer(Config()).ddpg_mode == "sample"
+    # DDPG takes the gaussian head's greedy action (the mean), and the gumbel head's sample
+    np.testing.assert_array_equal(mean, tr.policy(run.actors, obs, keys[1], "argmax")[0])
+    assert not np.allclose(mean, tr.policy(run.actors, obs, keys[0], "sample")[0])
+    gumbel = Trainer(Config())
+    g_run = jax.jit(gumbel.init)(0)
+    g_obs = gumbel.env.observations(gumbel.env.reset_state(jax.random.PRNGKey(1)))
+    np.testing.assert_array_equal(gumbel.policy(g_run.actors, g_obs, keys[0], "ddpg")[0],
+                                  gumbel.policy(g_run.actors, g_obs, keys[0], "sample")[0])
+    assert not np.array_equal(gumbel.policy(g_run.actors, g_obs, keys[0], "ddpg")[0],
+                              gumbel.policy(g_run.actors, g_obs, keys[0], "argmax")[0])
     # rollouts: the stochastic policy's vor > 0, the mean's exactly 0 (the environment has no noise)
     vor = jax.jit(tr.rollout_start_state_variance, static_argnums=(2, 3, 4), compiler_options=FAST_COMPILE)
     assert np.all(np.asarray(vor(run.actors, jax.random.PRNGKey(3), 64, 8, "sample")) > 0)
@@ -65,14 +80,14 @@ def test_the_step_term_lowers_the_variance_its_noise_causes():
     batch = tr.sample_batch(run, jax.random.PRNGKey(4))
 
     def step_variance(actors):  # (A,)
-        own = jax.vmap(lambda k: tr.heads(tr.actor_outputs(actors, batch.obs), k, "sample"))(
+        own = jax.vmap(lambda k: tr.policy(actors, batch.obs, k, "sample")[0])(
             jax.random.split(jax.random.PRNGKey(5), 64))
-        q = jax.vmap(lambda a: tr.own_action_values(run.critics.q, batch.x, batch.actions, a))(own)
+        q = jax.vmap(lambda a: tr.own_action_values(run.critics["q"], batch.x, batch.actions, a))(own)
         return risk.action_variance(q).mean(-1)
 
     @functools.partial(jax.jit, compiler_options=FAST_COMPILE)
     def after(lam):
-        start = dataclasses.replace(run, lam=jnp.full_like(run.lam, lam))
+        start = _with_lambda(run, lam)
         end, _ = jax.lax.scan(lambda r, k: (tr.actor_step(r, batch, k)[0], None), start,
                               jax.random.split(jax.random.PRNGKey(6), 50))
         return step_variance(end.actors)
@@ -95,11 +110,10 @@ def test_a_learned_std_lets_a_held_multiplier_lower_vor():
     @functools.partial(jax.jit, compiler_options=FAST_COMPILE)
     def trained(lam):  # one program for both: the held multiplier is the run's lam
         runs = jax.vmap(tr.init)(jnp.arange(1))
-        runs = tr.train_chunk(dataclasses.replace(runs, lam=jnp.full_like(runs.lam, lam)), jnp.int32(0),
-                              tr.total_rounds)[0]
+        runs = tr.train_chunk(_with_lambda(runs, lam), jnp.int32(0), tr.total_rounds)[0]
         actors = jax.tree_util.tree_map(lambda x: x[0], runs.actors)
         vor = tr.rollout_start_state_variance(actors, jax.random.PRNGKey(9), 128, 8)
-        return vor, jnp.stack([jnp.mean(tr.gaussian(out)[1]) for out in tr.actor_outputs(actors, obs)])
+        return vor, jnp.stack([jnp.mean(tr.head.mean_std(out)[1]) for out in tr.actor_outputs(actors, obs)])
 
     (vor_free, std_free), (vor_held, std_held) = (tuple(map(np.asarray, trained(lam))) for lam in (0.0, 30.0))
     assert np.all(vor_free > 0)

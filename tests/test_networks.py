@@ -50,7 +50,7 @@ def test_own_action_values_are_the_critic_with_the_own_action_replaced(agents):
     """Trainer.own_action_values forms the first layer as the batch input's product plus the own
     action's change: the values and the gradient in the own action are the whole critic's on
     the input with agent i's action replaced."""
-    tr = Trainer(Config(adversaries=agents[0], good=agents[1], hidden=16, critic_sees_time=True))
+    tr = Trainer(Config(adversaries=agents[0], good=agents[1], hidden=16))
     run = tr.init(jnp.int32(0))
     keys = jax.random.split(jax.random.PRNGKey(3), 4)
     states = jax.vmap(tr.env.reset_state)(jax.random.split(keys[0], 6))
@@ -58,16 +58,16 @@ def test_own_action_values_are_the_critic_with_the_own_action_replaced(agents):
     A = tr.cfg.n_agents
     actions = jax.nn.softmax(jax.random.normal(keys[1], (6, A, 5)))
     own = jax.nn.softmax(jax.random.normal(keys[2], (6, A, 5)))
-    x = tr.critic_input(obs, actions, states.t)
+    x = tr.critic_input(obs, actions)
 
     def whole(own):
         out = []
-        for i, critic in enumerate(run.critics.q):
+        for i, critic in enumerate(run.critics["q"]):
             replaced = actions.at[:, i].set(own[:, i])
-            out.append(mlp_apply(critic, tr.critic_input(obs, replaced, states.t))[..., 0])
+            out.append(mlp_apply(critic, tr.critic_input(obs, replaced))[..., 0])
         return jnp.stack(out)
 
-    split = lambda own: tr.own_action_values(run.critics.q, x, actions, own)  # noqa: E731
+    split = lambda own: tr.own_action_values(run.critics["q"], x, actions, own)  # noqa: E731
     np.testing.assert_allclose(split(own), whole(own), rtol=1e-5, atol=1e-5)
     g = jax.random.normal(keys[3], (A, 6))
     grad = lambda f: jax.grad(lambda o: jnp.sum(f(o) * g))(own)  # noqa: E731

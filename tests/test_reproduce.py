@@ -66,19 +66,19 @@ def _leaves(path: Path) -> list[np.ndarray]:
 def test_writes_table_plots_and_protocol(local_run):
     out, stdout, _ = local_run
     for name in ("protocol.json", "table1.md", "table1.csv", "plots/learning_1v1.png", "plots/reward_vs_vor.png",
-                 "1v1/delta.json", "1v1/maddpg/eval.json", "1v1/rc-maddpg-target/eval.json"):
+                 "1v1/delta.json", "1v1/maddpg/eval.json", "1v1/rc-maddpg-literal/eval.json"):
         assert (out / name).is_file(), name
     protocol = json.loads((out / "protocol.json").read_text())
     assert protocol["preset"] == "tiny" and protocol["settings"]["seeds"] == 2
-    assert protocol["jobs"] == {"1v1/maddpg": [[0, 0], [1, 1]], "1v1/rc-maddpg-target": [[0, 0], [1, 1]]}
-    for stage in ("maddpg", "rc-maddpg-target"):
+    assert protocol["jobs"] == {"1v1/maddpg": [[0, 0], [1, 1]], "1v1/rc-maddpg-literal": [[0, 0], [1, 1]]}
+    for stage in ("maddpg", "rc-maddpg-literal"):
         for job in ("seeds_0-0", "seeds_1-1"):
             assert (out / "1v1" / stage / job / "params.npz").is_file()
             assert not (out / "1v1" / stage / job / "checkpoint.npz").exists()  # the replay buffer goes
     table = (out / "table1.md").read_text()
     assert "| 1,1 | target |" in table and "0.653" in table  # ours beside the paper's
     # the wall time of each stage, its jobs' summed, and the machine
-    for stage in ("maddpg", "rc-maddpg-target"):
+    for stage in ("maddpg", "rc-maddpg-literal"):
         walls = [read_eval(out / "1v1" / stage / job)[0]["wall"] for job in ("seeds_0-0", "seeds_1-1")]
         wall = read_eval(out / "1v1" / stage)[0]["wall"]
         assert all(w["train_seconds"] > 0 and w["eval_seconds"] > 0 for w in walls)
@@ -109,7 +109,7 @@ def test_summaries_merged_over_seeds_equal_the_summary_of_all_seeds(local_run):
     from riskmarl.experiments.evaluate import merge_summaries
 
     out, _, _ = local_run
-    for stage in ("maddpg", "rc-maddpg-target"):
+    for stage in ("maddpg", "rc-maddpg-literal"):
         whole = read_eval(out / "1v1" / stage)[0]
         merged = merge_summaries([read_eval(out / "1v1" / stage / job)[0] for job in ("seeds_0-0", "seeds_1-1")])
         keys = ["seeds", "per_seed", "per_seed_team", "mean_ci", "agents", "team_members"]
@@ -127,9 +127,9 @@ def test_deltas_are_half_the_maddpg_vor(local_run):
     delta = json.loads((out / "1v1" / "delta.json").read_text())["delta"]
     assert delta == [0.5 * v for v in vor]
     for job in ("seeds_0-0", "seeds_1-1"):
-        cfg = json.loads((out / "1v1" / "rc-maddpg-target" / job / "config.json").read_text())["config"]
-        assert cfg["delta"] == delta and cfg["algo"] == "rc-maddpg" and cfg["constraint"] == "target"
-    rc, _ = read_eval(out / "1v1" / "rc-maddpg-target")
+        cfg = json.loads((out / "1v1" / "rc-maddpg-literal" / job / "config.json").read_text())["config"]
+        assert cfg["delta"] == delta and cfg["algo"] == "rc-maddpg" and cfg["method"] == "literal"
+    rc, _ = read_eval(out / "1v1" / "rc-maddpg-literal")
     assert rc["delta"] == delta
 
 
@@ -212,7 +212,7 @@ def actor_run(local_run, jax_env, tmp_path_factory):
     ref, _, _ = local_run
     before = _snapshot(ref)
     out = tmp_path_factory.mktemp("actor") / "repro"
-    r = subprocess.run([sys.executable, "-m", "riskmarl.cli", *TINY, "--out", str(out), "--constraint", "actor",
+    r = subprocess.run([sys.executable, "-m", "riskmarl.cli", *TINY, "--out", str(out), "--methods", "choice",
                         "--maddpg-from", str(ref)], env={**os.environ, **jax_env}, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]
     assert _snapshot(ref) == before
@@ -229,7 +229,7 @@ def test_maddpg_from_copies_the_reference_and_refuses_other_runs(local_run, acto
         assert _snapshot(out / "1v1/maddpg" / job) == _snapshot(ref / "1v1/maddpg" / job)
     assert json.loads((out / "1v1/delta.json").read_text())["delta"] == json.loads(
         (ref / "1v1/delta.json").read_text())["delta"]
-    assert (out / "1v1/rc-maddpg-actor/eval.json").is_file()
+    assert (out / "1v1/rc-maddpg-choice/eval.json").is_file()
     # other MADDPG runs or another evaluation are refused, naming the difference
     for extra, says in ((["--episodes", "40"], "episodes: saved 60"), (["--eval-episodes", "4"], "episodes: saved 8"),
                         (["--seed", "1"], "seeds_2-2 is not a finished MADDPG job")):
@@ -255,11 +255,11 @@ def test_a_reproduction_continues_from_its_kept_results(local_run, actor_run, ja
     assert "] training" not in err and "] evaluating" not in err and err.count("done, skipped") == jobs == 4, err
     assert _snapshot(kept) == before
     out = tmp_path / "actor"
-    r = subprocess.run([sys.executable, "-m", "riskmarl.cli", *TINY, "--out", str(out), "--constraint", "actor",
+    r = subprocess.run([sys.executable, "-m", "riskmarl.cli", *TINY, "--out", str(out), "--methods", "choice",
                         "--maddpg-from", str(kept)], env={**os.environ, **jax_env}, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "copied from" in r.stderr and "maddpg/seeds_0-0] training" not in r.stderr
-    for stage in ("1v1/maddpg", "1v1/rc-maddpg-actor"):  # the same figures as against the full reference
+    for stage in ("1v1/maddpg", "1v1/rc-maddpg-choice"):  # the same figures as against the full reference
         ours, theirs = (json.loads((d / stage / "eval.json").read_text()) for d in (out, actor_run[0]))
         assert {**ours, "wall": None} == {**theirs, "wall": None}
     assert _snapshot(kept) == before
@@ -276,13 +276,13 @@ def test_a_folder_of_reproductions_reports_them_in_one_table(local_run, actor_ru
         shutil.copytree(src, results / name, ignore=shutil.ignore_patterns("*.npz", ".jax_cache"))
     assert main(["report", str(results)]) == 0
     table = (results / "table1.md").read_text()
-    for mode in ("literal: target", "method: actor"):
+    for mode in ("literal: literal", "method: choice"):
         assert f"| 1,1 | {mode} |" in table
         for agent in ("adversary_0", "agent_0"):
             assert f"| 1,1 | {mode} | {agent} |" in table
     assert "`method`: preset `tiny` (overrides: constraint=actor)" in table
     rows = list(csv.DictReader(io.StringIO((results / "table1.csv").read_text())))
-    assert [(r["reproduction"], r["constraint"]) for r in rows] == [("literal", "target"), ("method", "actor")]
+    assert [(r["reproduction"], r["constraint"]) for r in rows] == [("literal", "literal"), ("method", "choice")]
     ours = list(csv.DictReader(io.StringIO((local_run[0] / "table1.csv").read_text())))[0]
     assert {k: v for k, v in rows[0].items() if k != "reproduction"} == {k: v for k, v in ours.items() if k != "reproduction"}
     assert (results / "method/plots/learning_1v1.png").is_file() and (results / "method/table1.md").is_file()
@@ -313,7 +313,7 @@ def test_other_seeds_take_the_first_seeds_deltas_and_the_report_joins_them(local
     # a rerun must name the same source; another protocol or overlapping seeds are refused
     assert main([*TINY, "--out", str(more), "--seed", "2", "--seeds", "1"]) == 2
     assert "delta_from" in capsys.readouterr().err
-    for extra, says in ((["--seed", "1"], "overlap"), (["--seed", "2", "--constraint", "actor"], "another protocol")):
+    for extra, says in ((["--seed", "1"], "overlap"), (["--seed", "2", "--methods", "choice"], "another protocol")):
         assert main([*TINY, "--out", str(tmp_path / "x"), *extra, "--delta-from", str(ref)]) == 2
         assert says in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
@@ -324,7 +324,7 @@ def test_other_seeds_take_the_first_seeds_deltas_and_the_report_joins_them(local
     assert main(["report", str(results)]) == 0
     rows = list(csv.DictReader(io.StringIO((results / "table1.csv").read_text())))
     assert [(r["reproduction"], r["seeds"]) for r in rows] == [("paper", "3")]
-    vor = [read_eval(p / "1v1/rc-maddpg-target")[0]["per_seed"]["vor"] for p in (ref, more)]
+    vor = [read_eval(p / "1v1/rc-maddpg-literal")[0]["per_seed"]["vor"] for p in (ref, more)]
     good = np.asarray(vor[0] + vor[1])[:, 1]
     assert float(rows[0]["con_vor_good"]) == pytest.approx(good.mean(), rel=1e-12)
     table = (results / "table1.md").read_text()
@@ -363,27 +363,50 @@ def test_bad_input_exits_2_before_writing(tmp_path, capsys, monkeypatch):
 
 def test_risk_overrides_reach_rc_maddpg_and_are_validated():
     demo = resolve("demo", {})
-    rc = demo.config((1, 1), "rc-maddpg", "actor", (0.1,))
+    rc = demo.config((1, 1), "rc-maddpg", "choice", (0.1,))
     assert (rc.actor_variance, rc.variance_estimate, rc.multiplier) == ("choice", "rollout", "normalised")
     paper = resolve("paper", {})
-    assert paper.config((1, 1), "rc-maddpg", "actor", (0.1,)).actor_variance == "action"  # the paper, literally
-    changed = resolve("paper", {"actor_variance": "step", "variance_estimate": "rollout", "lr_lambda": 0.2})
-    rc = changed.config((2, 1), "rc-maddpg", "actor", (0.1,))
-    assert (rc.actor_variance, rc.variance_estimate, rc.lr_lambda) == ("step", "rollout", 0.2)
+    assert paper.methods == ("choice", "literal")  # the method, and the paper's mechanism beside it
+    literal = paper.config((1, 1), "rc-maddpg", "literal", (0.1,))
+    assert (literal.constraint, literal.variance_estimate, literal.multiplier) == ("target", "critic", "gradient")
+    changed = resolve("paper", {"actor_variance": "step", "variance_estimate": "critic", "lr_lambda": 0.2})
+    rc = changed.config((2, 1), "rc-maddpg", "choice", (0.1,))
+    assert (rc.actor_variance, rc.variance_estimate, rc.lr_lambda) == ("step", "critic", 0.2)
     with pytest.raises(UsageError, match="--lr-lambda must be > 0"):
         resolve("paper", {"lr_lambda": -1.0})
+    with pytest.raises(UsageError, match="--methods needs distinct methods of choice, step, literal, cvar"):
+        resolve("demo", {"methods": ("choice", "choice")})
+
+
+def test_a_protocol_json_from_before_the_methods_keeps_its_meaning():
+    """protocol.json before 0.3 named constraint modes on the paper's mechanism, with every
+    other risk setting in its training: its stages keep their folders and their configurations."""
+    from riskmarl.experiments.protocol import Protocol
+
+    old = {"scenarios": [[1, 1]], "seeds": 2, "episodes": 60, "constraint": "both", "bootstrap_at_time_limit": True,
+           "critic_sees_time": False, "training": {"actor_variance": "choice", "margin": 0.25},
+           "lambda_init": [30.0, 0.0], "control": True}
+    p = Protocol.from_json(old)
+    assert [st.name for st in stages(p)] == ["maddpg", "rc-maddpg-target", "rc-maddpg-target-lambda0",
+                                             "rc-maddpg-actor", "rc-maddpg-actor-lambda0"]
+    target, actor = (p.config((1, 1), "rc-maddpg", m, (0.1,)) for m in ("target", "actor"))
+    assert (target.constraint, target.multiplier, target.variance_critic, target.margin) == (
+        "target", "gradient", "second-moment", 0.25)
+    assert (actor.constraint, actor.actor_variance, actor.lambda_init) == ("actor", "choice", (30.0, 0.0))
+    with pytest.raises(UsageError, match="critics that saw the time"):
+        Protocol.from_json(old | {"critic_sees_time": True})
 
 
 def test_control_and_first_seed():
-    """Each RC-MADDPG mode has a control with the multiplier held at 0 and otherwise its settings;
+    """The first method has a control with the multiplier held at 0 and otherwise its settings;
     --seed shifts every stage's seeds and job folders alike."""
     demo = resolve("demo", {"seed": 100})
-    assert [st.name for st in stages(demo)] == ["maddpg", "rc-maddpg-actor", "rc-maddpg-actor-lambda0"]
+    assert [st.name for st in stages(demo)] == ["maddpg", "rc-maddpg-choice", "rc-maddpg-choice-lambda0"]
     rc, ctrl = (stage_config(demo, (1, 1), st, (0.1,)) for st in stages(demo)[1:])
     assert (ctrl.multiplier, ctrl.lambda_init) == ("fixed", (0.0,)) and rc.multiplier == "normalised"
     assert dataclasses.replace(ctrl, multiplier=rc.multiplier, lambda_init=rc.lambda_init) == rc
     assert rc.seed == ctrl.seed == stage_config(demo, (1, 1), stages(demo)[0]).seed == 100
-    record = {"jobs": {"1v1/rc-maddpg-actor-lambda0": [[0, 1], [2, 2]]}}
+    record = {"jobs": {"1v1/rc-maddpg-choice-lambda0": [[0, 1], [2, 2]]}}
     jobs = stage_jobs(Path("/x"), record, demo, 60.0, (1, 1), stages(demo)[2], (0.1,))
     assert [Path(j.run_dir).name for j in jobs] == ["seeds_100-101", "seeds_102-102"]
     assert [(j.config["seed"], j.config["seeds"]) for j in jobs] == [(100, 2), (102, 1)]
@@ -398,19 +421,18 @@ def test_the_learned_multipliers_start_per_team():
     demo = resolve("demo", {"scenarios": ("2,1",)})
     rc, ctrl = (stage_config(demo, (2, 1), st, (0.1,)) for st in stages(demo)[1:])
     assert rc.lambda_init == (30.0, 30.0, 0.0) and ctrl.lambda_init == (0.0,)
-    assert stage_config(resolve("paper", {}), (1, 2), Stage("rc-maddpg", "actor"), (0.1,)).lambda_init == (0.0,)
+    assert stage_config(resolve("paper", {}), (1, 2), Stage("rc-maddpg", "literal"), (0.1,)).lambda_init == (0.0,)
     same = resolve("demo", {"lambda_init": (5.0, 5.0)})
     assert stage_config(same, (1, 1), stages(same)[1], (0.1,)).lambda_init == (5.0,)
-    for bad in ((-1.0, 0.0), (0.0, 1e9)):
-        with pytest.raises(UsageError, match="--lambda-init needs 2 values in"):
-            resolve("demo", {"lambda_init": bad})
-    # the multipliers' range is the protocol's own: 30 is out of [0, 10], 200 inside [0, 300]
-    with pytest.raises(UsageError, match=r"--lambda-init needs 2 values in \[0, 10\]"):
+    with pytest.raises(UsageError, match="--lambda-init needs 2 values >= 0"):
+        resolve("demo", {"lambda_init": (-1.0, 0.0)})
+    # the multipliers' range is the method's own: 30 is out of [0, 10], 200 inside [0, 300]
+    with pytest.raises(UsageError, match=r"--lambda-init must be in \[0, lambda-max=10.0\]"):
         resolve("demo", {"lambda_max": 10.0})
-    wide = resolve("demo", {"lambda_max": 300.0, "lambda_init": (200.0, 0.0), "schedule": "multiplier",
-                            "multiplier_delay": 150})
+    wide = resolve("demo", {"lambda_max": 400.0, "lambda_init": (200.0, 0.0), "schedule": "constant",
+                            "multiplier_delay": 50})
     cfg = stage_config(wide, (1, 1), stages(wide)[1], (0.1,))
-    assert (cfg.lambda_max, cfg.lambda_init, cfg.schedule, cfg.multiplier_delay) == (300.0, (200.0, 0.0), "multiplier", 150)
+    assert (cfg.lambda_max, cfg.lambda_init, cfg.schedule, cfg.multiplier_delay) == (400.0, (200.0, 0.0), "constant", 50)
     with pytest.raises(UsageError, match="--lambda-max must be > 0"):
         resolve("demo", {"lambda_max": -1.0})
     with pytest.raises(UsageError, match="--multiplier-delay must be >= 0"):
@@ -432,8 +454,8 @@ def test_maddpg_is_the_same_reference_under_every_risk_setting():
     """Every protocol of the same scenarios, seeds, episodes and training trains the same MADDPG,
     whatever RC-MADDPG's settings: so one reproduction's MADDPG can serve another (--maddpg-from)."""
     scale = {"scenarios": ("2,1",), "seeds": 4, "episodes": 2000}
-    demo, paper = resolve("demo", scale), resolve("paper", {**scale, "constraint": "target"})
-    assert demo.training and demo.lambda_init != paper.lambda_init
+    demo, paper = resolve("demo", scale), resolve("paper", {**scale, "methods": ("literal",), "margin": 0.5})
+    assert paper.training and demo.methods != paper.methods
     assert stage_config(demo, (2, 1), Stage("maddpg")) == stage_config(paper, (2, 1), Stage("maddpg")) == Config(
         adversaries=2, good=1, seeds=4, episodes=2000)
 
@@ -450,18 +472,15 @@ def test_a_frontier_held_for_one_team_holds_the_others_at_0():
         resolve("demo", {"frontier": (30.0,), "held_for": "both"})
 
 
-def test_a_protocol_json_from_before_seed_control_frontier_margin_and_schedule_keeps_its_meaning():
+def test_a_protocol_json_from_before_seed_control_frontier_and_held_for_keeps_its_meaning():
     from riskmarl.experiments.protocol import Protocol
 
-    p = resolve("demo", {"control": False, "lambda_init": (0.0, 0.0), "margin": 0.0, "schedule": "constant",
-                         "lambda_max": 100.0})
+    p = resolve("demo", {"control": False, "hidden": 64, "decay_updates": 1000})
     old = p.to_json()
-    assert not {"margin", "schedule", "lambda_max"} & set(old["training"]), "a setting at Config's default is not recorded"
+    assert not old["training"], "a setting at Config's default is not recorded"
     for k in ("seed", "control", "frontier", "held_for", "lambda_init"):
         del old[k]
     assert Protocol.from_json(old).to_json() == p.to_json()
-    demo = resolve("demo", {}).to_json()["training"]
-    assert (demo["margin"], demo["schedule"], demo["multiplier_delay"], demo["lambda_max"]) == (0.25, "decay", 150, 300.0)
 
 
 def test_job_split_follows_the_memory_budget():
@@ -491,7 +510,7 @@ def test_ray_backend_equals_local_bit_for_bit(local_run, jax_env, tmp_path, monk
         reproduce(ray_out, "tiny", backend="ray", memory_gb=float(MEMORY_GB), quiet=True)
     finally:
         ray.shutdown()
-    for stage in ("maddpg", "rc-maddpg-target"):
+    for stage in ("maddpg", "rc-maddpg-literal"):
         for job in ("seeds_0-0", "seeds_1-1"):
             a, b = out / "1v1" / stage / job, ray_out / "1v1" / stage / job
             for x, y in zip(_leaves(a / "params.npz"), _leaves(b / "params.npz"), strict=True):

@@ -2,8 +2,10 @@
 
 1. The second-moment TD target (Sobel 1982) learns the true variance of return on a
    small MDP whose moments are solved exactly; broken targets do not (the test has teeth).
-2. The Lagrange multiplier: projected gradient ascent and the PID Lagrangian.
-3. The same through the trainer (tiny rc-maddpg runs) and Config.validate's errors.
+2. The Lagrange multiplier: projected gradient ascent, and ``multipliers.Lagrange``'s rules,
+   margin, delay and schedule.
+3. The same through the trainer (tiny rc-maddpg runs), the methods' settings and
+   Config.validate's errors.
 """
 
 from __future__ import annotations
@@ -18,8 +20,11 @@ import pytest
 import jax
 import jax.numpy as jnp
 
-from riskmarl.algos import risk
+from riskmarl.algos import actor_terms, multipliers, risk
 from riskmarl.algos import Config, Trainer
+from riskmarl.algos.config import METHOD_FIELDS
+from riskmarl.algos.constraint import RiskState
+from riskmarl.algos.methods import METHODS
 from riskmarl.errors import ConfigError
 
 GAMMA = 0.95
@@ -274,82 +279,6 @@ def test_direct_variance_critic_learns_exact_variance(mdp):
     assert np.abs(_state_variance(Ql, Varl) / (U - V**2) - 1).max() > 0.10
 
 
-def _deterministic_mdp(seed: int = 3) -> MDP:
-    """Next state and reward a function of (s, a), as in Keep-Away; episodes can end."""
-    rng = np.random.default_rng(seed)
-    nxt = rng.integers(0, N_S + 1, size=(N_S, N_A))
-    nxt[0, 0] = TERMINAL
-    P = np.zeros((N_S, N_A, N_S + 1))
-    P[np.arange(N_S)[:, None], np.arange(N_A)[None, :], nxt] = 1.0
-    return MDP(P, rng.uniform(-1.0, 2.0, P.shape), np.zeros_like(P))
-
-
-def _to_go_gamma_not_squared(q_next, var_next, gamma, mask):
-    return mask * gamma * (risk.action_variance(q_next) + jnp.mean(var_next, axis=0))
-
-
-def _to_go_without_cost(q_next, var_next, gamma, mask):
-    return mask * gamma**2 * jnp.mean(var_next, axis=0)
-
-
-def _to_go_ignores_mask(q_next, var_next, gamma, mask):
-    return gamma**2 * (risk.action_variance(q_next) + jnp.mean(var_next, axis=0))
-
-
-TO_GO_TARGETS = {"correct": risk.variance_to_go_target, "gamma not squared": _to_go_gamma_not_squared,
-                 "no per-step cost": _to_go_without_cost, "ignores mask": _to_go_ignores_mask}
-
-
-@functools.partial(jax.jit, static_argnames=("target", "n_iter", "batch", "k"))
-def td_variance_to_go(key, nxt, mu, target, n_iter: int, batch: int, k: int):
-    """Tabular TD of Q and of the variance to go D(s, a) on a deterministic MDP: each update
-    bootstraps from ``k`` sampled next actions of the uniform policy, ``batch`` times per (s, a)."""
-    f32 = jnp.float32
-    mu = jnp.asarray(mu, f32)
-    s_idx, a_idx = jnp.arange(N_S)[:, None], jnp.arange(N_A)[None, :]
-    r = mu[s_idx, a_idx, nxt][..., None]  # (N_S, N_A, 1)
-    mask = (nxt != TERMINAL).astype(f32)[..., None]
-    s_next = nxt[:, :, None, None]
-    Q0 = jnp.zeros((N_S + 1, N_A), f32).at[TERMINAL].set(TERMINAL_Q)
-    D0 = jnp.zeros((N_S + 1, N_A), f32).at[TERMINAL].set(TERMINAL_W)
-    fn = TO_GO_TARGETS[target]
-
-    def step(carry, x):
-        Q, D = carry
-        kk, n = x
-        a_next = jax.random.randint(kk, (N_S, N_A, batch, k), 0, N_A)
-        alpha = 1.0 / (1.0 + n / 50.0)
-        y_q = risk.q_target(r, Q[s_next[..., 0], a_next[..., 0]], GAMMA, mask)
-        q_k, d_k = (jnp.moveaxis(T[s_next, a_next], -1, 0) for T in (Q, D))  # (k, N_S, N_A, batch)
-        y_d = fn(q_k, d_k, GAMMA, mask)
-        Q = Q.at[:N_S].add(alpha * (y_q.mean(-1) - Q[:N_S]))
-        D = D.at[:N_S].add(alpha * (y_d.mean(-1) - D[:N_S]))
-        return (Q, D), None
-
-    xs = (jax.random.split(key, n_iter), jnp.arange(n_iter, dtype=f32))
-    (Q, D), _ = jax.lax.scan(step, (Q0, D0), xs)
-    return Q[:N_S], D[:N_S]
-
-
-@pytest.mark.parametrize("target", list(TO_GO_TARGETS))
-def test_variance_to_go_critic_learns_exact_variance(target):
-    """``variance_critic="to-go"``: TD on the per-step cost Var_k Q(x', a'_k) with discount gamma^2
-    learns Var(R | s, a) of a deterministic MDP within 10%, and with Var_a Q the state's variance
-    of return; each broken target misses it by more."""
-    m = _deterministic_mdp()
-    Q, W, V, U = exact_moments(m)
-    nxt = jnp.asarray(m.P.argmax(-1))
-    Ql, Dl = (np.asarray(x) for x in td_variance_to_go(jax.random.PRNGKey(0), nxt, m.mu, target, 2000, 64, 4))
-    exact = W - Q**2
-    err = np.abs(Dl - exact) / np.abs(exact).max()  # some (s, a) have no variance to go at all
-    state_err = np.abs(np.mean(Dl, 1) + np.var(Ql, 1) - (U - V**2)) / (U - V**2)
-    if target == "correct":
-        assert err.max() < 0.10, f"(s, a) variance error {err.round(3)}"
-        assert state_err.max() < 0.10, f"state variance relative error {state_err.round(3)}"
-    else:
-        assert max(err.max(), state_err.max()) > 0.10, f"{target}: a broken target went unnoticed"
-
-
 def test_moment_equations_elementwise():
     """The equations of risk.py, one by one, on (agents, batch) arrays."""
     rng = np.random.default_rng(3)
@@ -434,94 +363,104 @@ def test_relative_violation_is_bounded_and_scale_free():
     np.testing.assert_allclose(np.asarray(risk.relative_violation(v, d)), want, rtol=1e-5, atol=1e-7)
 
 
-@functools.partial(jax.jit, static_argnames=("delay",))
-def _pid_scan(estimates, delta, kp, ki, kd, ema, lam_max, delay: int):
-    def step(pid, v):
-        lam, pid = risk.pid_lagrange_update(pid, v, delta, kp, ki, kd, ema, lam_max)
-        return pid, (lam, pid.integral)
-
-    pid0 = risk.pid_init(estimates.shape[1], delay, jnp.float32)
-    pid, (lams, integral) = jax.lax.scan(step, pid0, estimates)
-    return lams, integral, pid
+def _lagrange_rule(**options):
+    """``multipliers.Lagrange`` of a 2-agent rc-maddpg configuration: the literal method's
+    settings (gradient ascent, no margin, EMA or delay) with ``options``."""
+    return multipliers.Lagrange(Config(algo="rc-maddpg", method="literal", delta=(1.0,), **options).validate())
 
 
-def _pid_run(estimates, delta, kp, ki, kd, ema, lam_max, delay: int):
-    """PID multiplier over a sequence of estimates (T, A): lambdas (T, A), integrals, final state."""
-    lams, integral, pid = _pid_scan(jnp.asarray(estimates, jnp.float32), delta, kp, ki, kd, ema, lam_max, delay=delay)
-    return np.asarray(lams), np.asarray(integral), pid
+def _lagrange_steps(rule, lam0, measures, bound, start: int = 0):
+    """``rule.step`` over the measures (T, A) from update ``start``: lambdas and smoothed (T, A)."""
+    lam, smoothed, out = jnp.asarray(lam0, jnp.float32), jnp.zeros(np.shape(measures)[1], jnp.float32), []
+    for n, m in enumerate(measures, start):
+        lam, smoothed = rule.step(lam, smoothed, jnp.asarray(m, jnp.float32), jnp.asarray(bound, jnp.float32),
+                                  jnp.int32(n))
+        out.append((np.asarray(lam), np.asarray(smoothed)))
+    return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
 
 
-PID_DEFAULTS = dict(kp=1.0, ki=1e-3, kd=1.0, ema=0.05, delay=10)  # Config's defaults
+def test_lagrange_gradient_rule_is_algorithm_1_on_the_seeded_ema():
+    """``gradient``: lambda + lr (smoothed - bound), projected; the EMA starts at the first measure."""
+    rng = np.random.default_rng(6)
+    measures, bound = rng.uniform(0.0, 3.0, (20, 2)), np.array([1.0, 2.0])
+    lams, smoothed = _lagrange_steps(_lagrange_rule(lr_lambda=0.1, variance_ema=0.3, lambda_max=1.0),
+                                     [0.5, 0.5], measures, bound)
+    lam, avg = np.float32([0.5, 0.5]), measures[0]
+    for k, m in enumerate(measures):
+        avg = m if k == 0 else 0.7 * avg + 0.3 * m
+        lam = np.clip(lam + 0.1 * (avg - bound), 0.0, 1.0)
+        np.testing.assert_allclose(smoothed[k], avg, rtol=1e-5)
+        np.testing.assert_allclose(lams[k], lam, rtol=1e-5, atol=1e-7)
+    assert np.any((lams > 0) & (lams < 1)), "not only projected values"
 
 
-def test_pid_satisfied_constraint_keeps_lambda_zero():
-    rng = np.random.default_rng(0)
-    # constant, noisy and negative estimates, all well inside the bound delta = 1
-    est = np.stack([np.full(300, 0.3), rng.uniform(-1.0, 0.4, 300), np.full(300, -2.0)], 1).astype(np.float32)
-    lams, integral, _ = _pid_run(jnp.asarray(est), 1.0, lam_max=100.0, **PID_DEFAULTS)
-    assert np.all(lams == 0.0)
-    assert np.all(integral == 0.0)
+def test_lagrange_normalised_rule_moves_at_most_its_step_whatever_the_scale():
+    """``normalised``: |lambda_n+1 - lambda_n| <= lr for violations of any size and sign, exactly lr
+    (up) where the measure is over twice its bound and (down) at zero; ``gradient`` on the same
+    measures moves lambda far more."""
+    rng = np.random.default_rng(7)
+    measures = np.exp(rng.uniform(-8, 8, (200, 3)))  # from 3e-4 to 3e3 times the bound
+    measures[:20] = [[3.0, 0.0, 1e4]] * 20
+    bound = np.array([1.0, 1.0, 1e-3])
+    lr = 0.05
+    lams, _ = _lagrange_steps(_lagrange_rule(multiplier="normalised", lr_lambda=lr, lambda_max=1e3),
+                              [5.0, 5.0, 5.0], measures, bound)
+    moves = np.diff(np.concatenate([[[5.0] * 3], lams]), axis=0)
+    assert np.all(np.abs(moves) <= lr * (1 + 1e-5))
+    np.testing.assert_allclose(moves[:20], [[lr, -lr, lr]] * 20, rtol=1e-4)
+    assert np.abs(moves).max() > 0.9 * lr
+    grad, _ = _lagrange_steps(_lagrange_rule(multiplier="gradient", lr_lambda=lr, lambda_max=1e3),
+                              [5.0, 5.0, 5.0], measures[:20], bound)
+    assert (grad[0, 2] - 5.0) / lr > 1000  # the violation's scale: 10,000 times the step at once
 
 
-def test_pid_constant_satisfied_estimate_has_no_derivative_kick():
-    est = jnp.full((300, 1), 0.8, jnp.float32)  # constant, satisfied: delta = 1
-    lams, _, _ = _pid_run(est, 1.0, lam_max=100.0, **PID_DEFAULTS)
-    assert np.all(lams == 0.0), f"lambda > 0 at {np.flatnonzero(lams[:, 0] > 0)[:5]}... max {lams.max():.3g}"
+def test_lagrange_margin_tightens_the_bound():
+    """``margin`` m: the rule aims at bound - m |bound|, for the variance's bound (1 - m) delta and
+    for CVaR's negated bound -delta that is CVaR >= delta + m |delta|, either sign of delta."""
+    np.testing.assert_allclose(np.asarray(risk.tightened_bound(jnp.float32([2.0, 3.0, -3.0]), 0.25)),
+                               [1.5, 2.25, -3.75])
+    rule = _lagrange_rule(lr_lambda=1.0, margin=0.25, lambda_max=100.0)
+    # the variance at 0.9 delta: under the bound, over the tightened bound 0.75 delta
+    lams, _ = _lagrange_steps(rule, [5.0, 5.0], [[0.9, 1.8]], [1.0, 2.0])
+    np.testing.assert_allclose(lams[0], [5.0 + 0.15, 5.0 + 0.3], rtol=1e-5)
+    # CVaR >= delta = -3 seen as -CVaR <= 3: a CVaR of -2.5 satisfies the bound, not delta + m |delta| = -2.25
+    lams, _ = _lagrange_steps(rule, [5.0, 5.0], [[2.5, 2.0]], [3.0, 3.0])
+    np.testing.assert_allclose(lams[0], [5.0 + 0.25, 5.0 - 0.25], rtol=1e-5)
+    free, _ = _lagrange_steps(_lagrange_rule(lr_lambda=1.0, lambda_max=100.0), [5.0, 5.0], [[0.9, 1.8]], [1.0, 2.0])
+    assert np.all(free[0] < 5.0), "without a margin the same measure lowers lambda"
 
 
-def test_pid_persistent_violation_grows_lambda_through_the_integral():
-    excess, ki = 0.5, 0.01
-    est = jnp.full((400, 1), 1.0 + excess, jnp.float32)
-    # integral only: lambda_n = n ki excess, then clipped at lambda_max
-    lams, integral, _ = _pid_run(est, 1.0, kp=0.0, ki=ki, kd=0.0, ema=0.05, lam_max=1.5, delay=10)
-    n = np.arange(1, 401)
-    np.testing.assert_allclose(integral[:, 0], n * ki * excess, rtol=1e-4)
-    np.testing.assert_allclose(lams[:, 0], np.minimum(n * ki * excess, 1.5), rtol=1e-4)
-    assert np.all(np.diff(lams[:300, 0]) > 0) and lams.max() == np.float32(1.5)
-    # default gains: after the P term has settled at Kp * excess, lambda keeps rising with I
-    lams, integral, _ = _pid_run(est, 1.0, lam_max=100.0, **PID_DEFAULTS)
-    assert np.all(np.diff(lams[200:, 0]) > 0)
-    np.testing.assert_allclose(lams[-1, 0], 1.0 * excess + integral[-1, 0], rtol=1e-3)
-    assert integral[-1, 0] > 0.1
+def test_lagrange_delay_holds_lambda_while_its_ema_runs():
+    """``multiplier_delay`` d: lambda stays at its start for updates 0..d-1 while the EMA follows
+    the measures, then moves as a rule without the delay from that EMA."""
+    measures = np.linspace(2.0, 4.0, 12)[:, None].repeat(2, 1)
+    held, held_s = _lagrange_steps(_lagrange_rule(lr_lambda=0.1, variance_ema=0.5, multiplier_delay=8),
+                                   [0.3, 0.0], measures, [1.0, 1.0])
+    free, free_s = _lagrange_steps(_lagrange_rule(lr_lambda=0.1, variance_ema=0.5), [0.3, 0.0], measures, [1.0, 1.0])
+    np.testing.assert_array_equal(held_s, free_s)
+    assert np.all(held[:8] == np.float32([0.3, 0.0]))
+    assert np.all(np.diff(held_s[:8, 0]) > 0), "the EMA runs during the delay"
+    np.testing.assert_allclose(held[8], np.float32([0.3, 0.0]) + 0.1 * (held_s[8] - 1.0), rtol=1e-5)
+    assert np.all(held[8:] > held[7])
 
 
-def test_pid_integral_is_never_negative_and_unwinds_to_zero():
-    est = np.concatenate([np.full(100, 2.0), np.full(300, 0.0), np.full(5, 2.0)]).astype(np.float32)[:, None]
-    lams, integral, _ = _pid_run(jnp.asarray(est), 1.0, kp=0.0, ki=0.01, kd=0.0, ema=0.05, lam_max=10.0, delay=10)
-    assert integral.min() == 0.0
-    np.testing.assert_allclose(integral[99, 0], 1.0, rtol=1e-4)
-    assert np.all(integral[200:400] == 0.0)  # no negative wind-up during the satisfied stretch
-    np.testing.assert_allclose(integral[400:, 0], 0.01 * np.arange(1, 6), rtol=1e-4)  # reacts at once
+def test_lagrange_fixed_rule_holds_lambda():
+    """``fixed``: lambda stays where it started (per agent) whatever the measure, with or without a
+    margin, a delay or a decay; the EMA still runs (it is reported)."""
+    measures = np.random.default_rng(8).uniform(-10, 1e3, (30, 2))
+    for options in (dict(), dict(margin=0.5, multiplier_delay=3, schedule="decay", lr_lambda=10.0)):
+        rule = _lagrange_rule(multiplier="fixed", **options)
+        lams, smoothed = _lagrange_steps(rule, [0.0, 2.5], measures, [1.0, 0.0])
+        assert np.all(lams == np.float32([0.0, 2.5])), options
+        np.testing.assert_allclose(smoothed[0], measures[0], rtol=1e-6)
 
 
-def test_pid_derivative_reacts_to_rising_estimate_only():
-    delay, slope = 3, 0.1
-    flat = np.full(20, 1.0)
-    rising = 1.0 + slope * np.arange(1, 21)
-    falling = rising[-1] - slope * np.arange(1, 21)
-    est = np.concatenate([flat, rising, falling]).astype(np.float32)[:, None]
-    # derivative only, no smoothing (ema = 1): D_n = max(0, v_n - v_{n - delay})
-    lams, _, _ = _pid_run(jnp.asarray(est), 100.0, kp=0.0, ki=0.0, kd=1.0, ema=1.0, lam_max=100.0, delay=delay)
-    lam = lams[:, 0]
-    assert np.all(lam[delay:20] == 0.0)  # flat estimate (after the history has filled)
-    np.testing.assert_allclose(lam[20 + delay : 40], slope * delay, rtol=1e-4)  # rising: Kd * (v_n - v_{n-d})
-    assert np.all(lam[20:40] > 0)
-    assert np.all(lam[40 + delay :] == 0.0)  # falling: D = 0
-    # D is clamped at 0 itself (not only the output): with a P term present, a falling
-    # estimate gives lambda = Kp * err exactly, not Kp * err - Kd * (drop)
-    lams, _, _ = _pid_run(jnp.asarray(est), 0.0, kp=1.0, ki=0.0, kd=1.0, ema=1.0, lam_max=100.0, delay=delay)
-    np.testing.assert_allclose(lams[40 + delay :, 0], est[40 + delay :, 0], rtol=1e-5)
-    np.testing.assert_allclose(lams[20 + delay : 40, 0], est[20 + delay : 40, 0] + slope * delay, rtol=1e-5)
-    # with smoothing the derivative still reacts (positive) to a rise and not to a fall
-    lams, _, _ = _pid_run(jnp.asarray(est), 100.0, kp=0.0, ki=0.0, kd=2.0, ema=0.5, lam_max=100.0, delay=delay)
-    assert np.all(lams[25:40, 0] > 0.1) and np.all(lams[48:, 0] == 0.0)
-
-
-def test_pid_output_projected_onto_0_lambda_max():
-    est = jnp.asarray(np.array([[5.0, -5.0]] * 30, np.float32))
-    lams, _, _ = _pid_run(est, 1.0, kp=10.0, ki=0.5, kd=10.0, ema=0.5, lam_max=0.25, delay=2)
-    assert np.all(lams[:, 0] == np.float32(0.25))  # huge positive PID output -> lambda_max
-    assert np.all(lams[:, 1] == 0.0)  # negative PID output -> 0
+def test_lagrange_decay_schedule_divides_the_step():
+    """``schedule="decay"``: the step at update n is lr / (1 + n / decay_updates)."""
+    rule = _lagrange_rule(multiplier="normalised", lr_lambda=0.2, schedule="decay", decay_updates=10, lambda_max=10.0)
+    for n, factor in ((0, 1.0), (10, 0.5), (30, 0.25)):
+        lams, _ = _lagrange_steps(rule, [1.0, 1.0], [[5.0, 0.0]], [1.0, 1.0], start=n)
+        np.testing.assert_allclose(lams[0], [1.0 + 0.2 * factor, 1.0 - 0.2 * factor], rtol=1e-5, err_msg=f"n={n}")
 
 
 def test_monte_carlo_vor_is_the_mean_per_state_unbiased_variance():
@@ -532,7 +471,8 @@ def test_monte_carlo_vor_is_the_mean_per_state_unbiased_variance():
 
 def test_per_action_variance_misses_the_variance_of_the_own_action():
     """Averaged over sampled actions, W - Q^2 is Lambda(x) - Var_a Q(x, a) (eq. 1 and the law of
-    total variance): the reason for ``actor_variance="state"``."""
+    total variance): the variance of the agent's own action that ``actor_variance="action"`` leaves
+    out (and so rewards), and that the ``choice`` and ``step`` terms measure."""
     rng = np.random.default_rng(1)
     q = rng.normal(size=(64, 10))
     w = q**2 + rng.uniform(0.1, 1.0, size=q.shape)
@@ -575,9 +515,9 @@ def test_trainer_choice_variance_weighs_each_one_hot_own_action():
     obs = [jnp.asarray(rng.normal(size=(7, d)), jnp.float32) for d in tr.env.obs_dims]
     actions = jax.nn.softmax(jnp.asarray(rng.normal(size=(7, 2, 5)), jnp.float32), axis=-1)
     raw = [jnp.asarray(rng.normal(size=(7, 5)) * 2, jnp.float32) for _ in range(2)]
-    got = np.asarray(tr.choice_variance(run.critics.q, tr.critic_input(obs, actions, None), actions, raw))
+    got = np.asarray(tr.choice_variance(run.critics["q"], tr.critic_input(obs, actions), actions, raw))
     for i in range(2):
-        q = np.stack([np.asarray(tr.critics_apply(run.critics.q, tr.critic_input(obs, actions.at[:, i].set(jnp.eye(5)[j]), None)))[i]
+        q = np.stack([np.asarray(tr.critics_apply(run.critics["q"], tr.critic_input(obs, actions.at[:, i].set(jnp.eye(5)[j]))))[i]
                       for j in range(5)])
         p = np.asarray(jax.nn.softmax(raw[i], axis=-1)).T
         want = (p * q**2).sum(0) - (p * q).sum(0) ** 2
@@ -620,9 +560,11 @@ def test_return_variance_is_the_sum_of_per_step_action_variances_when_determinis
 # ~5 s. Neither changes what these tests look at.
 _FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
 
+# the literal method: these runs test the previous defaults (the critics' estimate, the gradient
+# multiplier from lambda = 0, ...) with the options each case names
 TINY = dict(
-    algo="rc-maddpg", episodes=80, warmup=200, batch_size=64, buffer_size=2000, seeds=2, hidden=16,
-    start_states=16, variance_samples=2,
+    algo="rc-maddpg", method="literal", episodes=80, warmup=200, batch_size=64, buffer_size=2000, seeds=2,
+    hidden=16, start_states=16, variance_samples=2,
 )
 # the adversary (agent 0) is constrained to zero variance, the good agent's bound is huge
 DELTA = (0.0, 1e6)
@@ -656,9 +598,9 @@ def _check_multiplier_basics(cfg, lam, v):
 GRADIENT_RUNS = {
     "target": dict(constraint="target"),
     "actor": dict(constraint="actor"),
-    # the state form of the actor's variance and the Monte Carlo estimate of Lambda_hat(s0)
-    "actor-state-rollout": dict(constraint="actor", actor_variance="state", variance_estimate="rollout",
-                                rollout_states=4, rollout_samples=3, variance_critic="direct"),
+    # the choice term with the direct variance critic and the Monte Carlo estimate of Lambda_hat(s0)
+    "actor-choice-rollout": dict(constraint="actor", actor_variance="choice", variance_estimate="rollout",
+                                 rollout_states=4, rollout_samples=3, variance_critic="direct"),
     "actor-step-normalised": dict(constraint="actor", actor_variance="step", multiplier="normalised",
                                   variance_estimate="rollout", rollout_states=4, rollout_samples=3,
                                   variance_ema=0.3),
@@ -694,7 +636,7 @@ def test_trainer_gradient_multiplier(gradient_runs, name):
         want = np.clip(prev + np.float32(c.lr_lambda) * err, 0.0, c.lambda_max)
         np.testing.assert_allclose(lam[k], want, rtol=1e-5, atol=1e-9, err_msg=f"update {k}")
         prev = lam[k]
-    np.testing.assert_array_equal(np.asarray(runs.lam), lam[-1])
+    np.testing.assert_array_equal(np.asarray(runs.risk.lam), lam[-1])
     # the critics of each mode: Q and the variance critic, and the penalised Q in target mode
     losses = {"q_loss", "moment_loss"} | ({"penalised_loss"} if mode == "target" else set())
     assert losses == {k for k in out if k.endswith("_loss") and k != "actor_loss"}
@@ -702,30 +644,31 @@ def test_trainer_gradient_multiplier(gradient_runs, name):
         assert out[name].shape == (len(lam), c.seeds, c.n_agents) and np.all(np.isfinite(out[name]))
 
 
-def test_trainer_fixed_multiplier_with_variance_to_go_critic():
+def test_trainer_fixed_multiplier_holds_each_agents_lambda_init():
     """``multiplier="fixed"`` holds each agent's lambda at its lambda_init (a frontier point, here
-    one per agent) while the to-go critic learns; the actor's loss then carries lambda times the
-    variance."""
-    cfg = Config(**TINY, constraint="actor", actor_variance="state", variance_critic="to-go", multiplier="fixed",
+    one per agent) while the direct variance critic learns; the actor's loss then carries lambda
+    times the choice variance."""
+    cfg = Config(**TINY, constraint="actor", actor_variance="choice", variance_critic="direct", multiplier="fixed",
                  lambda_init=(0.0, 0.5), delta=DELTA)
     tr, runs, out = _train(cfg)
     held = np.asarray([0.0, 0.5], np.float32)
-    assert np.all(out["lambda"] == held) and np.all(np.asarray(runs.lam) == held)
+    assert np.all(out["lambda"] == held) and np.all(np.asarray(runs.risk.lam) == held)
     assert np.all(np.isfinite(out["moment_loss"])) and np.all(out["moment_loss"] > 0)
     assert np.all(np.isfinite(out["risk_s0"])) and np.any(out["risk_s0"] != 0)
 
 
 # one step of the normalised multiplier from lambda = 5 at the full step (lr_lambda = 1), unsmoothed
-MULTIPLIER_PROBE = dict(algo="rc-maddpg", multiplier="normalised", variance_estimate="rollout", rollout_states=8,
-                        rollout_samples=4, variance_ema=1.0, lr_lambda=1.0, lambda_init=(5.0,), hidden=16,
-                        buffer_size=100, warmup=100)
+MULTIPLIER_PROBE = dict(algo="rc-maddpg", method="literal", multiplier="normalised", variance_estimate="rollout",
+                        rollout_states=8, rollout_samples=4, variance_ema=1.0, lr_lambda=1.0, lambda_init=(5.0,),
+                        hidden=16, buffer_size=100, warmup=100)
 
 
 def _first_estimate(key) -> np.ndarray:
     """The rollout estimate Lambda_hat(s0) (A,) that a fresh run's multiplier step sees with ``key``."""
     probe = Trainer(Config(**MULTIPLIER_PROBE, delta=(1.0,)))
     run = probe.init(jnp.int32(0))
-    return np.asarray(jax.jit(probe.multiplier_step, compiler_options=_FAST_COMPILE)(run, key)[1], np.float64)
+    return np.asarray(jax.jit(probe.multiplier_step, compiler_options=_FAST_COMPILE)(run, key)[1]["risk_s0"],
+                      np.float64)
 
 
 def test_the_multiplier_aims_a_margin_under_the_bound():
@@ -739,51 +682,54 @@ def test_the_multiplier_aims_a_margin_under_the_bound():
     # without a margin lambda would fall by 0.1 (the relative violation -0.1); with it it rises
     np.testing.assert_allclose(np.asarray(risk.tightened_bound(jnp.asarray(delta), 0.0)), delta, rtol=1e-6)
     tr = Trainer(Config(**MULTIPLIER_PROBE, delta=delta, margin=0.25))
-    new, again = jax.jit(tr.multiplier_step, compiler_options=_FAST_COMPILE)(tr.init(jnp.int32(0)), key)
-    np.testing.assert_allclose(np.asarray(again), est, rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(new.lam), 5.0 + (0.9 / 0.75 - 1), rtol=1e-4)
+    new, metrics = jax.jit(tr.multiplier_step, compiler_options=_FAST_COMPILE)(tr.init(jnp.int32(0)), key)
+    np.testing.assert_allclose(np.asarray(metrics["risk_s0"]), est, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(metrics["lambda"]), np.asarray(new.risk.lam))
+    np.testing.assert_allclose(np.asarray(new.risk.lam), 5.0 + (0.9 / 0.75 - 1), rtol=1e-4)
 
 
-def test_schedule_multiplier_decays_the_multipliers_step_alone():
-    """``schedule="multiplier"``: at update n the multiplier moves by lr_lambda / (1 + n /
-    decay_updates) times the relative violation, while the actors' and critics' steps stay
-    constant (their optimiser carries no schedule, as under ``constant`` and not ``decay``)."""
+def test_schedule_decay_decays_the_multipliers_step():
+    """``schedule="decay"``: at update n the multiplier moves by lr_lambda / (1 + n / decay_updates)
+    times the relative violation (``constant``: by lr_lambda), and the actors' and critics'
+    optimisers carry a schedule (under ``constant`` none)."""
     key = jax.random.PRNGKey(3)
     delta = tuple(_first_estimate(key) / 0.9)  # the relative violation -0.1
     trainers = {s: Trainer(Config(**MULTIPLIER_PROBE, delta=delta, schedule=s, decay_updates=10))
-                for s in ("constant", "decay", "multiplier")}
+                for s in ("constant", "decay")}
     for n, step in ((0, 1.0), (30, 0.25)):
-        for schedule, want in (("constant", 1.0), ("multiplier", step), ("decay", step)):
+        for schedule, want in (("constant", 1.0), ("decay", step)):
             tr = trainers[schedule]
             run = dataclasses.replace(tr.init(jnp.int32(0)), n_updates=jnp.int32(n))
-            lam = jax.jit(tr.multiplier_step, compiler_options=_FAST_COMPILE)(run, key)[0].lam
+            lam = jax.jit(tr.multiplier_step, compiler_options=_FAST_COMPILE)(run, key)[0].risk.lam
             np.testing.assert_allclose(np.asarray(lam), 5.0 - 0.1 * want, rtol=1e-4, err_msg=f"{schedule} at {n}")
-    structure = {s: jax.tree_util.tree_structure(tr.actor_opt.init(tr.init(jnp.int32(0)).actors))
-                 for s, tr in trainers.items()}
-    assert structure["multiplier"] == structure["constant"] != structure["decay"]
+    np.testing.assert_allclose(risk.decayed_step(1.0, 1.0, 30, 10), 0.25)
+    structure = {s: (jax.tree_util.tree_structure(tr.actor_opt.init(run.actors)),
+                     jax.tree_util.tree_structure(tr.critic_opt.init(run.critics)))
+                 for s, tr in trainers.items() for run in [tr.init(jnp.int32(0))]}
+    assert structure["constant"][0] != structure["decay"][0] and structure["constant"][1] != structure["decay"][1]
 
 
-@pytest.mark.parametrize("multiplier", ["normalised", "pid"])
+@pytest.mark.parametrize("multiplier", ["normalised", "gradient"])
 def test_multiplier_delay_holds_lambda_while_the_estimate_runs(multiplier):
-    """``multiplier_delay``: for the first updates lambda (and the PID's state) stays at
-    lambda_init while the estimate's EMA follows the estimates; from then on it moves as
-    without the delay."""
+    """``multiplier_delay``: for the first updates lambda stays at lambda_init while the
+    estimate's EMA follows the estimates; from then on it moves as without the delay."""
     key = jax.random.PRNGKey(3)
     delta = tuple(_first_estimate(key) / 0.9)  # the relative violation -0.1
     common = dict(MULTIPLIER_PROBE, delta=delta, multiplier=multiplier, variance_ema=0.5)
     free, held = (Trainer(Config(**common, multiplier_delay=d)) for d in (0, 10))
     step = jax.jit(lambda tr, run: tr.multiplier_step(run, key)[0], static_argnums=0, compiler_options=_FAST_COMPILE)
     for n in (1, 9, 10, 11):
-        run = dataclasses.replace(free.init(jnp.int32(0)), n_updates=jnp.int32(n), variance_ema=jnp.full(1, 7.0))
-        want, got = step(free, run), step(held, run)
-        np.testing.assert_allclose(np.asarray(got.variance_ema), np.asarray(want.variance_ema), rtol=1e-6)
+        run = free.init(jnp.int32(0))
+        run = dataclasses.replace(run, n_updates=jnp.int32(n),
+                                  risk=dataclasses.replace(run.risk, smoothed=jnp.full_like(run.risk.smoothed, 7.0)))
+        want, got = step(free, run).risk, step(held, run).risk
+        np.testing.assert_allclose(np.asarray(got.smoothed), np.asarray(want.smoothed), rtol=1e-6)
+        assert not np.allclose(np.asarray(got.smoothed), 7.0), "the estimate's EMA must run during the delay"
         assert not np.allclose(np.asarray(want.lam), 5.0), "the free multiplier must move for the test to see a hold"
         if n < 10:
-            np.testing.assert_array_equal(np.asarray(got.lam), np.asarray(run.lam), err_msg=f"update {n}")
-            jax.tree_util.tree_map(np.testing.assert_array_equal, got.pid, run.pid)
+            np.testing.assert_array_equal(np.asarray(got.lam), np.asarray(run.risk.lam), err_msg=f"update {n}")
         else:
             np.testing.assert_allclose(np.asarray(got.lam), np.asarray(want.lam), rtol=1e-6, err_msg=f"update {n}")
-            jax.tree_util.tree_map(np.testing.assert_array_equal, got.pid, want.pid)
 
 
 def test_rollout_estimate_is_the_evaluated_vor():
@@ -820,23 +766,6 @@ def test_rollout_estimate_is_the_evaluated_vor():
     assert np.all(se < 0.25 * ev.mean(0)), "the comparison must be tighter than the quantity itself"
 
 
-def test_trainer_pid_multiplier():
-    cfg = Config(**TINY, constraint="target", delta=DELTA, multiplier="pid", lambda_max=0.05,
-                 pid_kp=0.1, pid_ki=0.01, pid_kd=0.5, pid_ema=0.3, pid_delay=3)
-    tr, runs, out = _train(cfg)
-    lam, v = out["lambda"], out["risk_s0"]
-    _check_multiplier_basics(cfg, lam, v)
-    assert np.any((lam[:, :, 0] > 0) & (lam[:, :, 0] < lam.dtype.type(cfg.lambda_max)))  # not only clipped values
-    # the trainer's lambdas are the PID recursion (gains in the right places) on its estimates
-    for s in range(cfg.seeds):
-        want, integral, pid = _pid_run(v[:, s], jnp.asarray(tr.delta), cfg.pid_kp, cfg.pid_ki, cfg.pid_kd,
-                                       cfg.pid_ema, cfg.lambda_max, delay=cfg.pid_delay)
-        np.testing.assert_allclose(lam[:, s], want, rtol=1e-5, atol=1e-8)
-        np.testing.assert_allclose(np.asarray(runs.pid.integral[s]), integral[-1], rtol=1e-5, atol=1e-8)
-        np.testing.assert_allclose(np.asarray(runs.pid.variance_history[s]), np.asarray(pid.variance_history),
-                                   rtol=1e-5, atol=1e-8)
-
-
 # ------------------------------------------------------------------ Config.validate
 
 @pytest.mark.parametrize(
@@ -860,15 +789,16 @@ def test_trainer_pid_multiplier():
         (dict(algo="rc-maddpg", delta=(1.0,), margin=1.0), "--margin must be in"),
         (dict(algo="rc-maddpg", delta=(1.0,), multiplier_delay=-1), "--multiplier-delay must be >= 0"),
         (dict(algo="rc-maddpg", delta=(1.0,), margin=-0.1), "--margin must be in"),
-        (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=0.0), r"--pid-ema must be in \(0, 1\]"),
-        (dict(algo="rc-maddpg", delta=(1.0,), pid_ema=1.5), r"--pid-ema must be in \(0, 1\]"),
         (dict(algo="rc-maddpg", delta=(1.0,), lr_lambda=0.0), "--lr-lambda must be > 0"),
         (dict(algo="rc-maddpg", delta=(1.0,), actor_variance="step", variance_samples=1),
          "--actor-variance step needs --variance-samples >= 2"),
         (dict(algo="rc-maddpg", delta=(1.0,), rollout_samples=1), "--rollout-samples must be >= 2"),
         (dict(algo="rc-maddpg", delta=(1.0,), variance_ema=0.0), r"--variance-ema must be in \(0, 1\]"),
         # a choice field takes exactly its listed values: a typo is an error, not another default
-        (dict(clip_mode="per_variable"), "unknown --clip-mode 'per_variable'; allowed: per-variable, global"),
+        (dict(algo="rc-maddpg", delta=(1.0,), method="Choice"),
+         "unknown --method 'Choice'; allowed: choice, step, literal, cvar"),
+        (dict(algo="maddpg", multiplier="fixed", margin=0.1), "--multiplier, --margin: only used with --algo rc-maddpg"),
+        (dict(algo="rc-maddpg", risk="cvar", delta=(-1.0,), method="choice"), "needs --constraint target"),
         (dict(schedule="Constant"), "unknown --schedule 'Constant'"),
         (dict(algo="rc-maddpg", delta=(1.0,), constraint="Actor"), "unknown --constraint 'Actor'"),
         (dict(task="simple_push"), "unknown --task"),
@@ -896,11 +826,101 @@ def test_config_validate_rejects(kwargs, message):
         dict(algo="rc-maddpg", delta=(0.0,)),
         dict(algo="rc-maddpg", delta=(1.0, 2.0)),
         dict(algo="rc-maddpg", adversaries=2, good=1, delta=(1.0, 2.0, 3.0)),
-        dict(algo="rc-maddpg", delta=(1.0,), lambda_init=(1.0,), lambda_max=1.0, pid_ema=1.0),
+        dict(algo="rc-maddpg", delta=(1.0,), lambda_init=(1.0,), lambda_max=1.0),
+        dict(algo="rc-maddpg", delta=(1.0,), variance_ema=1.0, margin=0.0, multiplier_delay=0),
+        dict(algo="rc-maddpg", risk="cvar", delta=(-1.0,)),
+        dict(algo="rc-maddpg", delta=(1.0,), method="step", action_head="gaussian", dynamics="mpe2"),
     ],
 )
 def test_config_validate_accepts(kwargs):
+    """validate returns the configuration resolved (MADDPG's itself), every option given kept,
+    and validating it again changes nothing."""
     cfg = Config(**kwargs)
-    assert cfg.validate() is cfg
+    valid = cfg.validate()
+    assert valid == cfg.resolved() and valid.validate() == valid
     if cfg.constrained:
-        assert cfg.deltas().shape == (cfg.n_agents,)
+        assert valid.deltas().shape == valid.lambda_inits().shape == (cfg.n_agents,)
+        assert all(getattr(valid, f.name) is not None for f in METHOD_FIELDS)
+        assert all(getattr(valid, name) == value for name, value in kwargs.items())
+    else:
+        assert valid is cfg
+
+
+# ------------------------------------------------------------------ methods and the risk part's pieces
+
+def test_an_rc_maddpg_config_takes_its_methods_values():
+    """An rc-maddpg configuration that names no method is the choice method: every risk option at
+    choice's value, the adversaries' lambda_init 30 and the good agents' 0, one per agent; an
+    option given replaces the method's value alone; the other methods by name or by risk and head."""
+    c = Config(algo="rc-maddpg", delta=(0.1,)).validate()
+    assert c.method == "choice"
+    assert (c.constraint, c.actor_variance, c.variance_critic, c.variance_estimate, c.multiplier, c.schedule) == (
+        "actor", "choice", "direct", "rollout", "normalised", "decay")
+    assert (c.lr_lambda, c.lambda_max, c.variance_ema, c.margin, c.multiplier_delay) == (0.1, 300.0, 0.05, 0.25, 150)
+    assert c.lambda_init == (30.0, 0.0)
+    np.testing.assert_array_equal(c.lambda_inits(), [30.0, 0.0])
+    for f in METHOD_FIELDS:
+        if f.name != "lambda_init":
+            assert getattr(c, f.name) == METHODS["choice"][f.name], f.name
+    teams = Config(algo="rc-maddpg", delta=(0.1,), adversaries=2, good=3).validate()
+    assert teams.lambda_init == (30.0, 30.0, 0.0, 0.0, 0.0)
+    # an option given replaces the method's, the others keep it
+    given = Config(algo="rc-maddpg", delta=(0.1,), multiplier="fixed", lambda_init=(1.0,), margin=0.0).validate()
+    assert (given.method, given.multiplier, given.lambda_init, given.margin) == ("choice", "fixed", (1.0,), 0.0)
+    assert (given.variance_estimate, given.multiplier_delay, given.lr_lambda) == ("rollout", 150, 0.1)
+    literal = Config(algo="rc-maddpg", delta=(0.1,), method="literal").validate()
+    assert literal.lambda_init == (0.0,)
+    assert all(getattr(literal, f.name) == METHODS["literal"][f.name] for f in METHOD_FIELDS if f.name != "lambda_init")
+    assert (literal.constraint, literal.multiplier, literal.variance_estimate) == ("target", "gradient", "critic")
+    assert Config(algo="rc-maddpg", risk="cvar", delta=(-1.0,)).validate().method == "cvar"
+    step = Config(algo="rc-maddpg", delta=(0.1,), action_head="gaussian", dynamics="mpe2").validate()
+    assert (step.method, step.actor_variance) == ("step", "step")
+    # MADDPG has no risk part: nothing resolved
+    assert Config().validate() == Config() and all(getattr(Config().validate(), f.name) is None for f in METHOD_FIELDS)
+    # the trainer composes the plug-ins the resolved options name
+    tr = Trainer(Config(algo="rc-maddpg", delta=(0.1,), hidden=16, buffer_size=100, warmup=100))
+    assert tr.cfg == Config(algo="rc-maddpg", delta=(0.1,), hidden=16, buffer_size=100, warmup=100).resolved()
+    assert tr.risk.term is actor_terms.choice and tr.risk.multiplier.rule is multipliers.normalised
+    assert tr.risk.multiplier.delay == 150 and tr.risk.multiplier.decays
+    assert tr.critic_names == ("q", "moment") and tr.risk.actor_critic == "q"
+    np.testing.assert_array_equal(np.asarray(tr.init(jnp.int32(0)).risk.lam), np.float32([30.0, 0.0]))
+
+
+def test_maddpg_has_no_risk_part():
+    """MADDPG's run: no risk state, nothing tracked along the episode (nor in the replay), only the
+    Q critics; its multiplier step is the identity with no metrics, and its update reports none."""
+    tr = Trainer(Config(hidden=16, buffer_size=100, warmup=100))
+    run = tr.init(jnp.int32(0))
+    assert run.risk is None and run.tracked is None and run.replay.tracked is None
+    assert set(run.critics) == set(run.critics_target) == {"q"} and tr.critic_names == ("q",)
+    assert len(run.critics["q"]) == tr.cfg.n_agents
+    same, metrics = tr.multiplier_step(run, jax.random.PRNGKey(0))
+    assert same is run and metrics == {}
+    out = jax.eval_shape(tr.update, run)[1]
+    assert set(out) == {"q_loss", "actor_loss", "q_mean"}
+    assert tr.sample_batch(run, jax.random.PRNGKey(1)).tracked is None
+
+
+@pytest.mark.parametrize("method, critics, measure", [
+    ("choice", ("q", "moment"), None),
+    ("literal", ("q", "moment", "penalised"), None),
+    ("cvar", ("q", "penalised"), (2,)),
+])
+def test_rc_maddpg_run_state_per_method(method, critics, measure):
+    """RC-MADDPG's run: a RiskState of per-agent lambdas and EMA, the measure's state (CVaR's nu,
+    else None) and what it tracks (CVaR's return so far, also per transition in the replay), and
+    its update reports lambda and the estimate."""
+    cfg = Config(algo="rc-maddpg", method=method, risk="cvar" if method == "cvar" else "variance",
+                 delta=(-1.0,) if method == "cvar" else (1.0,), hidden=16, buffer_size=100, warmup=100)
+    tr = Trainer(cfg)
+    run = tr.init(jnp.int32(0))
+    assert isinstance(run.risk, RiskState) and tr.critic_names == critics and tuple(run.critics) == critics
+    assert run.risk.lam.shape == run.risk.smoothed.shape == (2,)
+    if measure is None:
+        assert run.risk.measure is None and run.tracked is None and run.replay.tracked is None
+    else:
+        assert run.risk.measure.shape == run.tracked.shape == measure and run.replay.tracked.shape == (100, 2)
+        assert tr.critic_sizes["penalised"][0] == tr.critic_in + 2  # the augmented state [x, s_i, t / T]
+    out = jax.eval_shape(tr.update, run)[1]
+    assert {"lambda", "risk_s0"} <= set(out) and out["lambda"].shape == out["risk_s0"].shape == (2,)
+    assert {k for k in out if k.endswith("_loss") and k != "actor_loss"} == {f"{name}_loss" for name in critics}

@@ -23,6 +23,7 @@ from riskmarl.experiments.files import read_meta, write_json
 from riskmarl.experiments.run import config_from_dict, config_to_dict, train_seconds
 from riskmarl.cli import main
 from riskmarl.algos import Config, Trainer
+from riskmarl.errors import CheckpointError
 from riskmarl.options import TrainConfig
 
 TINY = dict(episodes=80, buffer_size=4000, warmup=500, batch_size=64, hidden=16)
@@ -70,7 +71,8 @@ def _cli(*args):
 # 20 chunks of 1000 frames; the first is all warm-up (its losses are empty in metrics.csv); the
 # buffer fills after 6 chunks, so a checkpoint holds part of it or all of it
 SIGNAL_ARGS = ["train", "--episodes", "800", "--buffer-size", "6000", "--warmup", "2000", "--batch-size", "256",
-               "--hidden", "32", "--seeds", "2", "--algo", "rc-maddpg", "--delta", "0.2", "--chunk-episodes", "40",
+               "--hidden", "32", "--seeds", "2", "--algo", "rc-maddpg", "--method", "literal", "--delta", "0.2",
+               "--chunk-episodes", "40",
                "--checkpoint-minutes", "0", "--keep-checkpoint"]
 TOTAL_FRAMES = 800 * 25
 
@@ -301,14 +303,14 @@ def test_a_config_json_read_back_is_validated(tmp_path, trained_run, capsys):
     for name in ("config.json", "metrics.csv", "params.npz"):
         (edited / name).write_bytes((out / name).read_bytes())
     saved = json.loads((edited / "config.json").read_text())
-    saved["config"]["clip_mode"] = "per_variable"
+    saved["config"]["variance_critic"] = "second_moment"
     (edited / "config.json").write_text(json.dumps(saved))
     before = _snapshot(edited)
     assert main(["evaluate", str(edited)]) == 2
     err = capsys.readouterr().err
-    assert "config.json is invalid: unknown --clip-mode 'per_variable'" in err and "Traceback" not in err
+    assert "config.json is invalid: unknown --variance-critic 'second_moment'" in err and "Traceback" not in err
     assert main(args[:-1] + [str(edited), "--resume"]) == 2
-    assert "per_variable" in capsys.readouterr().err
+    assert "second_moment" in capsys.readouterr().err
     assert _snapshot(edited) == before
 
 
@@ -327,10 +329,29 @@ def test_a_bug_keeps_its_traceback(tmp_path, monkeypatch):
 
 def test_a_config_json_round_trips_and_an_older_lambda_init_reads_for_every_agent():
     cfg = Config(algo="rc-maddpg", delta=(0.1, 0.2), lambda_init=(0.0, 30.0))
-    assert config_from_dict(config_to_dict(cfg)) == cfg
-    old = config_to_dict(cfg) | {"lambda_init": 2.5}  # written before it could be one per agent
+    saved = config_to_dict(cfg)
+    assert saved["method"] == "choice" and saved["multiplier"] == "normalised"  # the method's values written out
+    assert config_from_dict(saved) == cfg.resolved()
+    old = saved | {"lambda_init": 2.5}  # written before it could be one per agent
     assert config_from_dict(old).lambda_init == (2.5,)
     assert list(config_from_dict(old).lambda_inits()) == [2.5, 2.5]
+
+
+def test_a_config_json_from_before_the_methods_keeps_its_meaning():
+    """0.2's config.json wrote every risk option out (the literal mechanism's were the defaults)
+    and options removed since: it reads as the literal method with its own values, an option
+    removed at the value it kept means what it meant, another value is refused."""
+    literal = config_to_dict(Config(algo="rc-maddpg", method="literal", delta=(0.1,)))
+    old = {k: v for k, v in literal.items() if k != "method"} | {
+        "clip_mode": "per-variable", "other_actions": "replay", "critic_sees_time": False, "pid_kp": 1.0,
+        "pid_ki": 1e-3, "pid_kd": 1.0, "pid_ema": 0.05, "pid_delay": 10, "margin": 0.25}
+    cfg = config_from_dict(old)
+    assert cfg.method == "literal" and cfg.constraint == "target" and cfg.margin == 0.25
+    assert cfg == Config(algo="rc-maddpg", method="literal", delta=(0.1,), margin=0.25).resolved()
+    maddpg = {k: v for k, v in old.items() if k not in ("delta",)} | {"algo": "maddpg", "delta": []}
+    assert config_from_dict(maddpg) == Config()
+    with pytest.raises(CheckpointError, match="clip_mode, an option removed in 0.3"):
+        config_from_dict(old | {"clip_mode": "global"})
 
 
 def test_unknown_option_exits_2(tmp_path):
@@ -471,13 +492,12 @@ def test_evaluate_and_render_a_trained_run(trained_run, tmp_path, capsys):
     assert "--force" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("constraint", ["target", "actor"])
-def test_finite_horizon_option_trains(constraint):
-    """--no-bootstrap-at-time-limit --critic-sees-time: the critics get t/25, losses stay finite."""
-    cfg = Config(**{**TINY, "episodes": 40}, algo="rc-maddpg", delta=(0.1,), constraint=constraint,
-                 critic_sees_time=True, bootstrap_at_time_limit=False)
+@pytest.mark.parametrize("method", ["literal", "choice"])
+def test_finite_horizon_option_trains(method):
+    """--no-bootstrap-at-time-limit: the return ends at step 25, losses stay finite."""
+    cfg = Config(**{**TINY, "episodes": 40}, algo="rc-maddpg", method=method, delta=(0.1,),
+                 bootstrap_at_time_limit=False)
     tr, (_, _, out) = _train_in_memory(cfg, fast_compile=True)
-    assert tr.critic_in == sum(tr.env.obs_dims) + 2 * 5 + 1
     assert np.asarray(out["updated"]).any()
     for name in ("q_loss", "moment_loss", "actor_loss"):
         assert np.isfinite(np.asarray(out[name])).all(), name

@@ -198,7 +198,7 @@ PRESETS: dict[str, Protocol] = {
     ),
     # For tests and smoke runs: seconds, not learning.
     "tiny": Protocol(
-        scenarios=((1, 1),), seeds=2, episodes=60, methods=("choice",), bootstrap_at_time_limit=True,
+        scenarios=((1, 1),), seeds=2, episodes=60, methods=("literal",), bootstrap_at_time_limit=True,
         training={"buffer_size": 2000, "warmup": 400, "batch_size": 32, "hidden": 16, "train_every": 25},
         eval_episodes=8, eval_start_states=4, eval_rollouts=4, eval_continuing_steps=50, chunk_episodes=20,
         control=False,
