@@ -15,8 +15,9 @@ import pathlib
 
 import numpy as np
 
+from riskmarl.experiments.layout import paper_reward_cost, read_summary
 from riskmarl.experiments.protocol import PRESETS
-from riskmarl.experiments.report import agent_ci, ci_text, md_table, paper_reward_cost, read_summary
+from riskmarl.experiments.tables import agent_ci, ci_text, md_table
 
 
 def _within(summary: dict, i: int) -> str:

@@ -26,7 +26,7 @@ for lam in "${lambdas[@]}"; do
 done
 python - "$out" <<'PY'
 import json, pathlib, sys
-from riskmarl.experiments.report import agent_ci, ci_text, md_table
+from riskmarl.experiments.tables import agent_ci, ci_text, md_table
 rows = []
 for run in sorted(pathlib.Path(sys.argv[1]).glob("lambda*"), key=lambda p: float(p.name[6:])):
     s = json.loads((run / "eval.json").read_text())

@@ -13,15 +13,18 @@ import fnmatch
 import shutil
 from pathlib import Path
 
-KEEP = ("protocol.json", "delta.json", "eval.json", "config.json", "metrics.csv", "reachability.json",
-        "table1.md", "table1.csv", "*.png")
+from riskmarl.experiments.layout import (
+    CACHE_DIR, CONFIG, DELTA_JSON, EVAL_JSON, METRICS, PROTOCOL_JSON, REACHABILITY_JSON, TABLE_CSV, TABLE_MD,
+)
+
+KEEP = (PROTOCOL_JSON, DELTA_JSON, EVAL_JSON, CONFIG, METRICS, REACHABILITY_JSON, TABLE_MD, TABLE_CSV, "*.png")
 
 
 def kept(src: Path) -> list[Path]:
     """The files of ``src`` to keep, relative to it: a job's only once it is evaluated."""
-    unfinished = lambda d: (d / "config.json").exists() and not (d / "eval.json").exists()  # noqa: E731
+    unfinished = lambda d: (d / CONFIG).exists() and not (d / EVAL_JSON).exists()  # noqa: E731
     return sorted(p.relative_to(src) for p in src.rglob("*")
-                  if p.is_file() and ".jax_cache" not in p.parts and not unfinished(p.parent)
+                  if p.is_file() and CACHE_DIR not in p.parts and not unfinished(p.parent)
                   and any(fnmatch.fnmatch(p.name, k) for k in KEEP))
 
 

@@ -71,7 +71,7 @@ def compare(a: np.ndarray, b: np.ndarray) -> list[dict]:
 
 
 def main() -> None:
-    from riskmarl.experiments.report import ci_text, md_table
+    from riskmarl.experiments.tables import ci_text, md_table
     from riskmarl.experiments.run import load_run
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from riskmarl.experiments.report import md_table, read_summary
+from riskmarl.experiments.layout import read_summary
+from riskmarl.experiments.tables import md_table
 
 
 def rows(repros: list[Path]) -> list[list[str]]:

@@ -22,7 +22,8 @@ riskmarl reproduce --preset demo --task "$task" --scenarios "$scenario" --seeds 
 maddpg="$out/vor/${n}v${m}/maddpg"
 delta=$(python - "$maddpg" <<'PY'
 import sys
-from riskmarl.experiments.evaluate import read_eval, empirical_cvar
+from riskmarl.experiments.eval_stats import empirical_cvar
+from riskmarl.experiments.layout import read_eval
 summary, raw = read_eval(sys.argv[1])
 ret = raw["returns_discounted"].astype(float)  # (seeds, episodes, agents)
 alpha = summary["settings"]["cvar_alpha"]

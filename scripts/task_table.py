@@ -11,7 +11,8 @@ import pathlib
 
 import numpy as np
 
-from riskmarl.experiments.report import agent_ci, ci_text, md_table, read_summary
+from riskmarl.experiments.layout import read_summary
+from riskmarl.experiments.tables import agent_ci, ci_text, md_table
 
 
 def _within(summary: dict, i: int) -> str:

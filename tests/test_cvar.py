@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from riskmarl.algos import Config, Trainer, risk
 from riskmarl.errors import ConfigError
-from riskmarl.experiments.evaluate import cvar, cvar_total, cvar_total_se, empirical_cvar, satisfied, satisfied_95
+from riskmarl.experiments.eval_stats import cvar, cvar_total, cvar_total_se, empirical_cvar, satisfied, satisfied_95
 
 ALPHA = 0.1
 MU, SIGMA = -5.0, 2.0  # R ~ Normal(MU, SIGMA): VaR and CVaR in closed form

@@ -9,8 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from riskmarl.experiments import eval_stats
 from riskmarl.experiments import evaluate as ev
 from riskmarl.algos import Config, Trainer
+from riskmarl.experiments.layout import read_eval, write_eval
 from riskmarl.experiments.stats import bootstrap_ci, summarise
 
 pytestmark = pytest.mark.xdist_group("evaluate")  # one worker: the module's tests share one evaluation
@@ -182,7 +184,7 @@ def test_summary_without_moment_critics_or_constraint(sampled):
     _, raw = sampled
     trainer = Trainer(Config(good=2, episodes=8, buffer_size=200, warmup=100, batch_size=32, seeds=2))
     raw = {k: v for k, v in raw.items() if k != "vor_critic_states"}
-    summary = ev.summarise_returns(trainer, raw, ev.EvalSettings(**SETTINGS))
+    summary = eval_stats.summarise_returns(trainer, raw, ev.EvalSettings(**SETTINGS))
     for key in ("vor_critic_compare_with", "delta", "satisfied", "satisfied_95", "satisfied_mean"):
         assert key not in summary
     assert set(summary["per_seed"]) == set(METRICS)
@@ -217,9 +219,9 @@ def test_vor_standard_error_and_confident_satisfaction(setup, sampled):
     vor, se = np.array(summary["per_seed"]["vor"]), np.array(summary["per_seed"]["vor_se"])
     assert np.all(se > 0)
     between = vor + 0.5 * se  # over the point value, under its upper limit
-    assert np.all(ev.satisfied(vor, between)) and not np.any(ev.satisfied_95(vor, se, between))
-    assert np.all(ev.satisfied_95(vor, se, vor + 1.7 * se))
-    np.testing.assert_array_equal(summary["satisfied_95"], ev.satisfied_95(vor, se, summary["delta"]))
+    assert np.all(eval_stats.satisfied(vor, between)) and not np.any(eval_stats.satisfied_95(vor, se, between))
+    assert np.all(eval_stats.satisfied_95(vor, se, vor + 1.7 * se))
+    np.testing.assert_array_equal(summary["satisfied_95"], eval_stats.satisfied_95(vor, se, summary["delta"]))
 
 
 def test_argmax_is_deterministic_given_start_state(setup):
@@ -234,11 +236,11 @@ def test_argmax_is_deterministic_given_start_state(setup):
 
 def test_write_read_round_trip(tmp_path, sampled):
     summary, raw = sampled
-    json_path, npz_path = ev.write_eval(tmp_path / "out", summary, raw)
+    json_path, npz_path = write_eval(tmp_path / "out", summary, raw)
     json.loads(json_path.read_text(), parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
     with zipfile.ZipFile(npz_path) as z:
         assert sorted(z.namelist()) == sorted(f"{k}.npy" for k in raw)
-    back_summary, back_raw = ev.read_eval(tmp_path / "out")  # allow_pickle=False inside
+    back_summary, back_raw = read_eval(tmp_path / "out")  # allow_pickle=False inside
     assert back_summary == json.loads(json.dumps(summary))
     assert back_raw.keys() == raw.keys()
     for k in raw:

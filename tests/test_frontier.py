@@ -8,7 +8,8 @@ import pytest
 
 from riskmarl.cli import main
 from riskmarl.experiments.frontier import verdicts
-from riskmarl.experiments.report import REACHABILITY_JSON, frontier_text, own_frontier_verdicts
+from riskmarl.experiments.layout import REACHABILITY_JSON
+from riskmarl.experiments.tables import frontier_text, own_frontier_verdicts
 
 FRONTIER = ["frontier", "--preset", "tiny", "--lambdas", "30", "--quiet"]
 pytestmark = pytest.mark.xdist_group("frontier")  # one worker: the module's tests share one frontier

@@ -24,9 +24,8 @@ import pytest
 
 from riskmarl.algos import Config
 from riskmarl.cli import main
-from riskmarl.experiments.evaluate import read_eval
 from riskmarl.experiments.files import read_meta
-from riskmarl.experiments.protocol import Stage, stages
+from riskmarl.experiments.layout import Stage, read_eval, stages
 from riskmarl.experiments.reproduce import plan_jobs, resolve, seed_bytes, split_seeds, stage_config, stage_jobs
 from riskmarl.errors import UsageError
 
@@ -106,7 +105,7 @@ def test_merged_evaluation_is_the_jobs_evaluations(local_run):
 def test_summaries_merged_over_seeds_equal_the_summary_of_all_seeds(local_run):
     """merge_summaries (the report joining reproductions of other seeds) gives what summarising
     all the seeds' raw returns together gives: here the two one-seed jobs against their stage."""
-    from riskmarl.experiments.evaluate import merge_summaries
+    from riskmarl.experiments.layout import merge_summaries
 
     out, _, _ = local_run
     for stage in ("maddpg", "rc-maddpg-target"):
@@ -340,7 +339,7 @@ def test_the_report_reads_every_scenario(local_run, tmp_path):
     """Every scenario's rows, here one scenario listed twice (a tiny reproduction has one)."""
     import shutil
 
-    from riskmarl.experiments.report import collect
+    from riskmarl.experiments.tables import collect
 
     out = tmp_path / "twice"
     shutil.copytree(local_run[0], out, ignore=shutil.ignore_patterns("*.npz", ".jax_cache"))
@@ -505,11 +504,11 @@ def test_ray_backend_equals_local_bit_for_bit(local_run, jax_env, tmp_path, monk
 
 def test_learning_curve_ticks_stay_short_at_the_papers_length(tmp_path, monkeypatch):
     """At 60,000 episodes the x ticks read 0 ... 60k: five-digit ticks ran into each other."""
-    from riskmarl.experiments import report
+    from riskmarl.experiments import plots
 
     figures = []
-    monkeypatch.setattr(report, "save_figure", lambda fig, path: figures.append(fig) or path)
-    report._plot_curves([], 1, 1, 60_000, "ticks", tmp_path / "learning.png", risk_rows=False)
+    monkeypatch.setattr(plots, "save_figure", lambda fig, path: figures.append(fig) or path)
+    plots._plot_curves([], 1, 1, 60_000, "ticks", tmp_path / "learning.png", risk_rows=False)
     fig = figures[0]
     fig.canvas.draw()
     labels = [t.get_text() for t in fig.axes[0].get_xticklabels() if t.get_text()]

@@ -273,7 +273,7 @@ def test_report_of_a_training_run_draws_its_curves(trained_run, tmp_path, capsys
 
 def test_an_older_metrics_csv_reads_the_same(trained_run, tmp_path):
     """A metrics.csv whose estimate column is still named variance_s0 gives the same curves."""
-    from riskmarl.experiments.report import run_curves
+    from riskmarl.experiments.plots import run_curves
 
     out, _ = trained_run
     new, old = tmp_path / "new", tmp_path / "old"

@@ -87,8 +87,9 @@ def evaluate(
     """
     import jax
 
-    from riskmarl.experiments.evaluate import evaluate_runs, write_eval
+    from riskmarl.experiments.evaluate import evaluate_runs
     from riskmarl.experiments.files import check_output_dir
+    from riskmarl.experiments.layout import EVAL_JSON, EVAL_NPZ, write_eval
     from riskmarl.experiments.progress import Progress
     from riskmarl.experiments.run import load_run, wall_record
 
@@ -98,8 +99,8 @@ def evaluate(
             raise UsageError(f"--{name} must be >= 1, got {v}")
     if rollouts < 2:
         raise UsageError("--rollouts must be >= 2 (a variance needs two samples)")
-    if (run_dir / "eval.json").exists() and not force:
-        raise UsageError(f"{run_dir / 'eval.json'} exists; pass --force to overwrite it")
+    if (run_dir / EVAL_JSON).exists() and not force:
+        raise UsageError(f"{run_dir / EVAL_JSON} exists; pass --force to overwrite it")
     trainer, runs, frame = load_run(run_dir)
     check_output_dir(run_dir, "RUN_DIR")
     clock = time.monotonic()
@@ -111,7 +112,7 @@ def evaluate(
     summary["wall"] = wall_record(run_dir, time.monotonic() - clock)
     write_eval(run_dir, summary, raw)
     _print_eval(summary)
-    print(f"wrote {run_dir / 'eval.json'} and {run_dir / 'eval_returns.npz'}")
+    print(f"wrote {run_dir / EVAL_JSON} and {run_dir / EVAL_NPZ}")
 
 
 def _print_eval(summary: dict) -> None:
@@ -421,10 +422,9 @@ def report(out: tyro.conf.Positional[Path], frontier: tuple[Path, ...] = ()) -> 
         frontier: frontiers (riskmarl frontier's OUT) to attach to a reproduction: its per-agent table then says, per agent, whether its own team's frontier reaches its bound (recorded in OUT/reachability.json, kept for later reports).
     """
     from riskmarl.experiments.files import check_output_dir
-    from riskmarl.experiments.protocol import PROTOCOL_JSON
-    from riskmarl.experiments.report import plot_run, read_protocol, reproductions_in, write_combined_report
-    from riskmarl.experiments.reproduce import write_results
-    from riskmarl.experiments.run import CONFIG
+    from riskmarl.experiments.layout import CONFIG, PROTOCOL_JSON, read_protocol, reproductions_in
+    from riskmarl.experiments.plots import plot_run
+    from riskmarl.experiments.report import write_combined_report, write_results
 
     single = (out / PROTOCOL_JSON).exists() or (out / CONFIG).exists()
     combined = not single and bool(reproductions_in(out))

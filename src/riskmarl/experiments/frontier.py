@@ -23,16 +23,14 @@ import numpy as np
 
 from riskmarl.errors import UsageError
 from riskmarl.experiments.files import write_text
-from riskmarl.experiments.protocol import DELTA_JSON, Protocol, Stage, scenario_name
-from riskmarl.experiments.report import (
-    PLOTS, REACHABILITY_JSON, ci_text, md_table, paper_reward_cost, pyplot, read_protocol, read_summary, save_figure,
-    task_title,
+from riskmarl.experiments.layout import (
+    FRONTIER_CSV, FRONTIER_JSON, FRONTIER_MD, PLOTS, Stage, frontier_plot, paper_reward_cost, read_delta,
+    read_protocol, read_reachability, read_summary, scenario_name, write_reachability,
 )
+from riskmarl.experiments.plots import plot_frontier
+from riskmarl.experiments.protocol import Protocol
 from riskmarl.experiments.stats import bootstrap_ci
-
-FRONTIER_MD = "frontier.md"
-FRONTIER_CSV = "frontier.csv"
-FRONTIER_JSON = "frontier.json"
+from riskmarl.experiments.tables import ci_text, md_table, task_title
 
 
 @dataclasses.dataclass
@@ -67,8 +65,7 @@ def collect_points(out: Path, protocol: Protocol) -> list[dict]:
     points = []
     for s in protocol.scenarios:
         scn = out / scenario_name(s)
-        delta_path = scn / DELTA_JSON
-        delta = json.loads(delta_path.read_text())["delta"] if delta_path.exists() else None
+        delta = read_delta(scn)
         for mode in protocol.modes:
             for stage in [Stage("maddpg")] + [Stage("rc-maddpg", mode, lam) for lam in protocol.frontier]:
                 summary = read_summary(scn / stage.name)
@@ -175,38 +172,6 @@ def frontier_csv(points: list[dict]) -> str:
     return buf.getvalue()
 
 
-def plot_frontier(points: list[dict], title: str, scenario: str, mode: str, path: Path) -> Path:
-    """One panel per agent: return against vor with both 95% CIs, each held lambda labelled."""
-    plt = pyplot()
-
-    mine = [p for p in points if (p["scenario"], p["mode"]) == (scenario, mode)]
-    agents = list(dict.fromkeys(p["agent"] for p in mine))
-    fig, axes = plt.subplots(1, len(agents), figsize=(4.6 * len(agents), 4.2), squeeze=False, constrained_layout=True)
-    for ax, agent in zip(axes[0], agents):
-        pts = [p for p in mine if p["agent"] == agent]
-        for p in pts:
-            (v, vlo, vhi), (r, rlo, rhi) = p["vor"], p["return"]
-            base = p["lambda"] is None
-            ax.errorbar([v], [r], xerr=[[v - vlo], [vhi - v]], yerr=[[r - rlo], [rhi - r]], fmt="*" if base else "o",
-                        ms=12 if base else 6, color="tab:blue" if base else "tab:green", capsize=2,
-                        label="MADDPG" if base else None)
-            if not base:
-                ax.annotate(f"{p['lambda']:g}", (v, r), textcoords="offset points", xytext=(4, 4), fontsize=8)
-        held = sorted((p for p in pts if p["lambda"] is not None), key=lambda p: p["lambda"])
-        ax.plot([p["vor"][0] for p in held], [p["return"][0] for p in held], color="tab:green", lw=1,
-                label="held lambda (labelled)")
-        if pts[0]["delta"] is not None:
-            ax.axvline(pts[0]["delta"], color="black", ls="--", lw=1.2, label="delta")
-        ax.set_xscale("log")
-        ax.set_title(agent, fontsize=10)
-        ax.set_xlabel("vor (log scale)")
-        ax.set_ylabel("episode return")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle(f"{title} {scenario}, {mode} mode: reward against risk (mean, 95% CI over seeds)", fontsize=11)
-    return save_figure(fig, path)
-
-
 def points_and_verdicts(out: Path, protocol: Protocol) -> tuple[list[dict], list[dict]]:
     """A frontier's points and verdicts, from its saved evaluations."""
     points = collect_points(out, protocol)
@@ -224,8 +189,8 @@ def write_frontier(out: Path) -> Frontier:
     files = [out / FRONTIER_MD, out / FRONTIER_CSV, out / FRONTIER_JSON]
     for s in protocol.scenarios:
         for mode in protocol.modes:
-            name = f"frontier_{scenario_name(s)}_{mode}.png"
-            files.append(plot_frontier(points, task_title(protocol), scenario_name(s), mode, out / PLOTS / name))
+            plot = out / PLOTS / frontier_plot(s, mode)
+            files.append(plot_frontier(points, task_title(protocol), scenario_name(s), mode, plot))
     return Frontier(out, protocol, points, found, files)
 
 
@@ -251,11 +216,8 @@ def attach_frontiers(out: Path, frontiers: list[Path]) -> Path:
         points, found = points_and_verdicts(f, protocol)
         agents = list(dict.fromkeys(p["agent"] for p in points))
         records.append({"path": str(f.resolve()), "held_for": protocol.held_for, "agents": agents, "verdicts": found})
-    path = out / REACHABILITY_JSON
-    kept = json.loads(path.read_text())["frontiers"] if path.exists() else []
     given = {r["path"] for r in records}
-    write_text(path, json.dumps({"frontiers": [r for r in kept if r["path"] not in given] + records}, indent=1))
-    return path
+    return write_reachability(out, [r for r in read_reachability(out) if r["path"] not in given] + records)
 
 
 def print_frontier(frontier: Frontier, console=None) -> None:

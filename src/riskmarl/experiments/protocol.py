@@ -1,22 +1,17 @@
-"""The paper's protocol as data: its settings (``Protocol``), the presets, and the names of
-a reproduction's files and folders (docs/algorithm.md, "Protocol").
-
-A reproduction's directory holds ``protocol.json`` and per scenario ``NvM/`` with one folder
-per algorithm (``Stage.name``) and ``delta.json``; :mod:`riskmarl.experiments.reproduce`
-runs it and :mod:`riskmarl.experiments.report` reads it.
+"""The paper's protocol as data: its settings (``Protocol``, a reproduction's protocol.json)
+and the presets (docs/algorithm.md, "Protocol"). :mod:`riskmarl.experiments.reproduce` runs
+it; the names of its files and folders are :mod:`riskmarl.experiments.layout`'s.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal
 
 from riskmarl.algos import Config, Trainer
 from riskmarl.errors import UsageError
 from riskmarl.experiments.evaluate import EvalSettings
 
-PROTOCOL_JSON = "protocol.json"
-DELTA_JSON = "delta.json"
 CONSTRAINT_MODES = ("target", "actor")
 Constraint = Literal["target", "actor", "both"]
 
@@ -243,38 +238,3 @@ def parse_scenario(text) -> tuple[int, int]:
     if n < 1 or m < 1:
         raise UsageError(f"a scenario needs N >= 1 and M >= 1, got {text!r}")
     return n, m
-
-
-# ---------------------------------------------------------------------- layout
-def scenario_name(scenario) -> str:
-    return f"{scenario[0]}v{scenario[1]}"
-
-
-class Stage(NamedTuple):
-    """One algorithm of a scenario: MADDPG, or RC-MADDPG in a constraint mode with its multiplier
-    learned (``held`` None) or held at ``held`` (0: the control; a frontier's points)."""
-
-    algo: str
-    mode: str | None = None
-    held: float | None = None
-
-    @property
-    def name(self) -> str:
-        """``maddpg``, ``rc-maddpg-<mode>`` or ``rc-maddpg-<mode>-lambda<held>``: the stage's folder."""
-        if self.algo == "maddpg":
-            return self.algo
-        return f"{self.algo}-{self.mode}" + ("" if self.held is None else f"-lambda{self.held:g}")
-
-
-def stages(protocol: Protocol) -> list[Stage]:
-    """Every algorithm the protocol trains, MADDPG first: per RC-MADDPG mode the learned multiplier
-    and its control, or a frontier's held multipliers."""
-    if protocol.frontier:
-        held = list(protocol.frontier)
-    else:
-        held = [None] + ([0.0] if protocol.control else [])
-    return [Stage("maddpg")] + [Stage("rc-maddpg", m, h) for m in protocol.modes for h in held]
-
-
-def group_name(first: int, last: int) -> str:
-    return f"seeds_{first}-{last}"

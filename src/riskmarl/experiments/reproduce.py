@@ -7,7 +7,8 @@ For every scenario (N adversaries, M good agents):
 3. train RC-MADDPG with those deltas, once per constraint mode, and its control (the same
    with the multiplier held at 0), and evaluate them the same way;
 
-then write Table 1 and the plots (:mod:`riskmarl.report`). Layout of ``DIR``::
+then write Table 1 and the plots (:mod:`riskmarl.experiments.report`). Layout of ``DIR`` (its
+names and files: :mod:`riskmarl.experiments.layout`)::
 
     protocol.json                      the preset, the overrides, every resolved setting and the
                                        job split; written once, checked on every rerun
@@ -18,7 +19,7 @@ then write Table 1 and the plots (:mod:`riskmarl.report`). Layout of ``DIR``::
     1v1/rc-maddpg-target/...           as maddpg/, one folder per constraint mode
     1v1/rc-maddpg-target-lambda0/...   the same with the multiplier held at 0 (the control), or
                                        held at each value of a frontier (Protocol.frontier)
-    table1.md, table1.csv, plots/      riskmarl.report
+    table1.md, table1.csv, plots/      riskmarl.experiments.report
     .jax_cache/                        compiled programs (JAX's persistent cache; safe to delete)
 
 Resumability: a job's training is finished when its params.npz is at the final frame,
@@ -44,7 +45,6 @@ the same program, and a resumed run compiles nothing it compiled before.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import shutil
 import sys
@@ -60,22 +60,18 @@ from riskmarl.algos import Config, Trainer
 from riskmarl.atomic import atomic_write
 from riskmarl.errors import UsageError
 from riskmarl.experiments import stop
-from riskmarl.experiments.evaluate import (
-    EVAL_JSON, EVAL_NPZ, EvalSettings, evaluate_runs, evaluated, merged_wall, read_eval, summarise_returns, write_eval,
+from riskmarl.experiments.eval_stats import summarise_returns
+from riskmarl.experiments.evaluate import EvalSettings, evaluate_runs
+from riskmarl.experiments.layout import (
+    CACHE_DIR, CHECKPOINT, DELTA_JSON, EVAL_JSON, EVAL_NPZ, PROTOCOL_JSON, Stage, evaluated, group_name, merged_wall,
+    read_delta, read_eval, read_protocol, read_summary, scenario_name, stages, write_delta, write_eval, write_protocol,
 )
-from riskmarl.experiments.files import write_json
 from riskmarl.experiments.progress import Progress
-from riskmarl.experiments.protocol import (
-    DELTA_JSON, PROTOCOL_JSON, Protocol, Stage, group_name, resolve, scenario_name, stages,
-)
-from riskmarl.experiments.frontier import write_frontier
-from riskmarl.experiments.report import read_protocol, read_summary, write_report
+from riskmarl.experiments.protocol import Protocol, resolve
+from riskmarl.experiments.report import write_results
 from riskmarl.experiments.run import (
-    CHECKPOINT, config_from_dict, config_to_dict, load_run, read_run_config, run_template, train, trained_frame,
-    wall_record,
+    config_from_dict, config_to_dict, load_run, read_run_config, run_template, train, trained_frame, wall_record,
 )
-
-CACHE_DIR = ".jax_cache"
 
 # Memory model of one job (see seed_bytes). Measured peak RSS, 1e6-transition buffers: 1.3 GiB for the
 # whole 3-seed 1v1 demo (estimate 1.8), 1.7 GiB for 8 seeds of 2v2 MADDPG (4.1), 2.5 GiB for 2v2
@@ -232,7 +228,7 @@ def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory
     """
     path = out / PROTOCOL_JSON
     if path.exists():
-        saved = json.loads(path.read_text())
+        saved, theirs = read_protocol(out)
         diffs = []
         if saved["preset"] != preset:
             diffs.append(f"preset: {out} was made with {saved['preset']!r}, this command gives {preset!r}")
@@ -240,7 +236,7 @@ def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory
         if saved.get("delta_from") != given:
             diffs.append(f"delta_from: {out} was made with {saved.get('delta_from')!r}, this command gives {given!r}")
         # read through Protocol, so that a setting added since the file was written takes its old meaning
-        diffs += _diff(Protocol.from_json(saved["settings"]).to_json(), protocol.to_json())
+        diffs += _diff(theirs.to_json(), protocol.to_json())
         if diffs:
             raise UsageError(f"{out} holds a reproduction with other settings (use another --out):\n  "
                              + "\n  ".join(diffs))
@@ -259,7 +255,7 @@ def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory
         "jobs": plan_jobs(protocol, memory_gb * 2**30),
         "riskmarl_version": __version__,
     }
-    write_json(path, record)
+    write_protocol(out, record)
     return record
 
 
@@ -360,18 +356,17 @@ def deltas_from(maddpg_summary: dict) -> list[float]:
 
 def write_deltas(scenario_dir: Path, maddpg_summary: dict, taken: Path | None = None) -> list[float]:
     """delta.json (written once; a rerun must derive the same deltas): from this reproduction's
-    MADDPG, or ``taken`` from another's delta.json (--delta-from)."""
-    delta = deltas_from(maddpg_summary) if taken is None else json.loads(taken.read_text())["delta"]
-    source = f"{scenario_dir.name}/maddpg/{EVAL_JSON}" if taken is None else str(taken)
-    path = scenario_dir / DELTA_JSON
-    if path.exists():
-        saved = json.loads(path.read_text())["delta"]
+    MADDPG, or from the delta.json of ``taken``, another's scenario folder (--delta-from)."""
+    delta = deltas_from(maddpg_summary) if taken is None else read_delta(taken)
+    source = f"{scenario_dir.name}/{Stage('maddpg').name}/{EVAL_JSON}" if taken is None else str(taken / DELTA_JSON)
+    saved = read_delta(scenario_dir)
+    if saved is not None:
         if saved != delta:
-            raise UsageError(f"{path} holds deltas {saved} but {source} gives {delta}; "
+            raise UsageError(f"{scenario_dir / DELTA_JSON} holds deltas {saved} but {source} gives {delta}; "
                              "it was changed by hand: remove the RC-MADDPG folders and delta.json to redo them")
         return saved
     rule = "delta_i = 0.5 * mean over seeds of MADDPG's vor_i (docs/algorithm.md, Protocol)"
-    write_json(path, {
+    write_delta(scenario_dir, {
         "rule": rule if taken is None else f"the deltas of the same protocol at its first seeds ({rule})",
         "agents": maddpg_summary["agents"],
         "maddpg_vor_mean": [a["mean"] for a in maddpg_summary["mean_ci"]["vor"]["agents"]],
@@ -382,8 +377,8 @@ def write_deltas(scenario_dir: Path, maddpg_summary: dict, taken: Path | None = 
 
 
 def delta_sources(reference: Path, preset: str, protocol: Protocol) -> dict[tuple[int, int], Path]:
-    """Each scenario's delta.json in ``reference`` (--delta-from): the same preset and settings
-    as ``protocol`` at other seeds, whose seeds the report then joins with this one's."""
+    """Each scenario's folder in ``reference`` (--delta-from), with its delta.json: the same preset
+    and settings as ``protocol`` at other seeds, whose seeds the report then joins with this one's."""
     record, theirs = read_protocol(reference)
     diffs = ([f"preset: {record['preset']!r} there, {preset!r} here"] if record["preset"] != preset else [])
     diffs += _diff(theirs.but_seeds(), protocol.but_seeds())
@@ -393,8 +388,8 @@ def delta_sources(reference: Path, preset: str, protocol: Protocol) -> dict[tupl
     if theirs.seeds_overlap(protocol):
         raise UsageError(f"--delta-from {reference}: its seeds {theirs.seed}-{theirs.seed + theirs.seeds - 1} overlap "
                          f"this command's {protocol.seed}-{protocol.seed + protocol.seeds - 1}")
-    paths = {s: reference / scenario_name(s) / DELTA_JSON for s in protocol.scenarios}
-    missing = [str(p) for p in paths.values() if not p.exists()]
+    paths = {s: reference / scenario_name(s) for s in protocol.scenarios}
+    missing = [str(p / DELTA_JSON) for p in paths.values() if read_delta(p) is None]
     if missing:
         raise UsageError(f"--delta-from {reference}: no deltas yet in {', '.join(missing)}: run its MADDPG first")
     return paths
@@ -457,7 +452,3 @@ def reproduce(
     run_stage([(s, st, tuple(deltas[s])) for s in protocol.scenarios for st in rc])
     return write_results(out)
 
-
-def write_results(out: Path):
-    """A reproduction's Table 1 report, or a frontier's (``Protocol.frontier``), from its files."""
-    return write_frontier(out) if read_protocol(out)[1].frontier else write_report(out)

@@ -1,6 +1,6 @@
 """A training run on disk: chunked, checkpointed, resumable, watched for NaN, stopped cleanly by a signal.
 
-Layout of a run directory::
+Layout of a run directory (its names and files: :mod:`riskmarl.experiments.layout`)::
 
     config.json      the Config and run settings (chunk size), written once
     checkpoint.npz   everything needed to continue for all seeds (parameters, optimiser states,
@@ -9,7 +9,7 @@ Layout of a run directory::
                      deleted when the run finishes unless ``keep_checkpoint``
     params.npz       written when the run finishes: its state without the replay buffer, which is
                      what evaluation and rendering read
-    metrics.csv      one row per chunk, seed and agent (see METRIC_COLUMNS); a cell is empty where
+    metrics.csv      one row per chunk, seed and agent (see layout.METRIC_COLUMNS); a cell is empty where
                      its figure does not exist (losses before the first update, risk columns of maddpg)
 
 Chunks always cover the same rounds ([0, c), [c, 2c), ...), so a run that is killed
@@ -21,10 +21,8 @@ starts again.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import fnmatch
-import io
 import json
 import math
 import os
@@ -46,18 +44,11 @@ from riskmarl.algos.replay import replay_map_slots
 from riskmarl.errors import CheckpointError, ConfigError, Interrupted, TrainingDiverged, UsageError
 from riskmarl.experiments import stop
 from riskmarl.atomic import TEMP_GLOB, remove_temp_files
-from riskmarl.experiments.files import check_output_dir, load_pytree, read_meta, save_pytree, write_json, write_text
+from riskmarl.experiments.files import check_output_dir, load_pytree, read_meta, save_pytree, write_json
+from riskmarl.experiments.layout import CHECKPOINT, CONFIG, METRICS, PARAMS, read_metrics, write_metrics
 from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.xla_options import training_compiler_options
 
-CONFIG = "config.json"
-CHECKPOINT = "checkpoint.npz"
-PARAMS = "params.npz"
-METRICS = "metrics.csv"
-METRIC_COLUMNS = [
-    "frame", "episode", "seed", "agent", "return_mean", "q_loss", "moment_loss", "penalised_loss",
-    "actor_loss", "q_mean", "lambda", "risk_s0", "delta",
-]
 
 
 def config_to_dict(cfg: Config) -> dict:
@@ -225,22 +216,6 @@ def _first_non_finite(out: dict) -> tuple[int, int] | None:
     return bad
 
 
-def _read_metrics(path: Path, upto_frame: int) -> list[list]:
-    if not path.exists():
-        return []
-    with path.open() as f:
-        rows = list(csv.reader(f))[1:]
-    return [r for r in rows if int(r[0]) <= upto_frame]
-
-
-def _write_metrics(path: Path, rows: list[list]) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(METRIC_COLUMNS)
-    w.writerows(rows)
-    write_text(path, buf.getvalue())
-
-
 def _note(text: str) -> None:
     """What the run does with its directory: always said, --quiet or not."""
     print(f"riskmarl: {text}", file=sys.stderr, flush=True)
@@ -320,7 +295,7 @@ def train(
         })
     chunk_rounds = chunk_episodes * T // cfg.train_every
     metrics_path = out / METRICS
-    rows = _read_metrics(metrics_path, frame)
+    rows = read_metrics(metrics_path, frame)
     step = jax.jit(trainer.train_chunk, static_argnums=2, donate_argnums=0,
                    compiler_options=training_compiler_options())
     programs = {}  # chunk length -> compiled program: the last chunk may be shorter
@@ -357,7 +332,7 @@ def train(
                 new_rows = _chunk_rows(cfg, trainer, chunk_out, frame)
                 rows.extend(new_rows)
                 progress.update(frame // T, _team_returns(cfg, new_rows), steady=bool(chunk_out["updated"].all()))
-                _write_metrics(metrics_path, rows)
+                write_metrics(metrics_path, rows)
                 due = ckpt_time is None or time.monotonic() - ckpt_time >= checkpoint_seconds  # the first soon
                 if frame < total_frames and (due or stop.requested()):
                     _save_checkpoint(out, runs, frame, spent())
