@@ -75,3 +75,29 @@ def test_the_layers_import_downwards_only():
 
     for name in graph:
         visit(name, [])
+
+
+
+def test_the_results_layout_is_below_what_reads_and_writes_results():
+    """experiments.layout (every results file's name, reader and writer) reaches none of the modules
+    that train, report or plot, so they all call down into it; the report is called from above
+    only (reproduce, the command line); of the experiments only plots.py draws."""
+    import ast
+
+    graph = _imports()
+    ex = "riskmarl.experiments."
+    reached, todo = set(), [ex + "layout"]
+    while todo:
+        for dep in graph[todo.pop()] - reached:
+            reached.add(dep)
+            todo.append(dep)
+    assert not reached & {ex + m for m in ("run", "reproduce", "report", "frontier", "tables", "plots")}, reached
+    for name in ("report", "frontier", "tables", "plots"):
+        assert not graph[ex + name] & {ex + "report", ex + "reproduce"}, name
+
+    def imports_matplotlib(path) -> bool:
+        names = [n.module or "" for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.ImportFrom)]
+        names += [a.name for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.Import) for a in n.names]
+        return any(name.split(".")[0] == "matplotlib" for name in names)
+
+    assert {p.stem for p in (ROOT / "src" / "riskmarl" / "experiments").glob("*.py") if imports_matplotlib(p)} == {"plots"}
