@@ -11,7 +11,7 @@ import pytest
 from rich.console import Console
 
 from riskmarl.cli import main
-from riskmarl.experiments.evaluate import satisfied, satisfied_95
+from riskmarl.experiments.eval_stats import satisfied, satisfied_95
 from riskmarl.experiments.protocol import resolve
 from riskmarl.experiments.stats import bootstrap_ci
 from riskmarl.experiments.tools import compared_runs, kept_files, print_compare

@@ -22,12 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from riskmarl.errors import UsageError
-from riskmarl.experiments.evaluate import EVAL_JSON
 from riskmarl.experiments.files import check_output_dir, check_output_file, write_text
-from riskmarl.experiments.protocol import PROTOCOL_JSON, scenario_name, stages
-from riskmarl.experiments.report import (Report, agent_ci, ci_text, collect_combined, figure, md_table,
-                                         read_protocol, read_summary, write_combined_report)
-from riskmarl.experiments.run import CONFIG
+from riskmarl.experiments.layout import (CONFIG, EVAL_JSON, PROTOCOL_JSON, read_protocol, read_summary,
+                                         scenario_name, stages)
+from riskmarl.experiments.report import Report, write_combined_report
+from riskmarl.experiments.tables import agent_ci, ci_text, collect_combined, figure, md_table
 
 
 # ---------------------------------------------------------------------- compare
