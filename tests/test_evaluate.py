@@ -12,6 +12,7 @@ import pytest
 from riskmarl.experiments import eval_stats
 from riskmarl.experiments import evaluate as ev
 from riskmarl.algos import Config, Trainer
+from riskmarl.algos.config import METHOD_FIELDS
 from riskmarl.experiments.layout import read_eval, write_eval
 from riskmarl.experiments.stats import bootstrap_ci, summarise
 
@@ -27,7 +28,7 @@ def untrained_runs(trainer, seeds):
     """Stacked RunState of untrained runs: Glorot-uniform actor and critic weights, zero
     elsewhere. ``jax.vmap(trainer.init)`` would do as well, but compiling it takes a
     quarter of this file's time budget on a 2-core CPU; the evaluation reads only the
-    actors, the critics and the shape of ``lam``."""
+    actors, the critics and the shape of ``episode_return``."""
     rng = np.random.default_rng(7)
 
     def glorot(path, x):
@@ -46,7 +47,8 @@ def untrained_runs(trainer, seeds):
 def setup():
     """An untrained rc-maddpg run of 2 seeds, 1 adversary vs 2 good agents (target mode: moment critics)."""
     trainer = Trainer(
-        Config(algo="rc-maddpg", delta=(0.3,), good=2, episodes=8, buffer_size=200, warmup=100, batch_size=32, seeds=2)
+        Config(algo="rc-maddpg", method="literal", delta=(0.3,), good=2, episodes=8, buffer_size=200, warmup=100,
+               batch_size=32, seeds=2)
     )
     return trainer, untrained_runs(trainer, 2)
 
@@ -127,7 +129,7 @@ def test_returns_match_a_plain_rollout(setup, sampled):
     def plain(actors, state, key):
         def body(state, noise_t):  # the rollout's noise: one draw of all its steps
             raw = trainer.actor_outputs(actors, trainer.env.observations(state))
-            state = trainer.env.physics_step(state, trainer.heads_from_noise(raw, noise_t, "sample"))
+            state = trainer.env.physics_step(state, trainer.act(raw, noise_t, "sample"))
             return state, trainer.env.rewards(state)
 
         _, r = jax.lax.scan(body, state, trainer.action_noise(key, (SETTINGS["continuing_steps"],)))  # (steps, A)
@@ -172,9 +174,9 @@ def test_vor_critic_reads_the_moment_critics(setup):
         return [*layers[:-1], last]
 
     c = runs.critics
-    critics = dataclasses.replace(c, q=tuple(constant(q, net) for net in c.q),
-                                  moment=tuple(constant(w[i], net) for i, net in enumerate(c.moment)),
-                                  penalised=tuple(constant(99.0, net) for net in c.penalised))
+    critics = {"q": tuple(constant(q, net) for net in c["q"]),
+               "moment": tuple(constant(w[i], net) for i, net in enumerate(c["moment"])),
+               "penalised": tuple(constant(99.0, net) for net in c["penalised"])}
     runs = dataclasses.replace(runs, critics=critics)
     summary, _ = ev.evaluate_runs(trainer, runs, jax.random.PRNGKey(1), **SETTINGS)  # compiled already
     np.testing.assert_allclose(summary["per_seed"]["vor_critic"], np.broadcast_to(w - q**2, (2, 3)), rtol=1e-6)
@@ -196,7 +198,8 @@ def test_start_states_and_noise_are_paired_across_algorithms(setup, sampled):
     start states run on past the episode, and their episodes are unchanged by it."""
     trainer, runs = setup
     _, raw = sampled
-    maddpg = Trainer(dataclasses.replace(trainer.cfg, algo="maddpg", delta=()))
+    risk_free = {f.name: None for f in METHOD_FIELDS} | {"method": None, "delta": ()}
+    maddpg = Trainer(dataclasses.replace(trainer.cfg, algo="maddpg", **risk_free))
     few = {**SETTINGS, "continuing_start_states": 2}
     summary, other = ev.evaluate_runs(maddpg, runs, jax.random.PRNGKey(1), **few)
     for k in ("returns_discounted", "returns_undiscounted", "vor_returns"):
@@ -253,7 +256,7 @@ def test_settings_are_checked(setup):
     for bad in ({"rollouts": 1}, {"continuing_steps": 10}, {"actions": "mode"}, {"episodes": 0}):
         with pytest.raises(ValueError):
             ev.evaluate_runs(trainer, runs, jax.random.PRNGKey(0), **{**SETTINGS, **bad})
-    single = dataclasses.replace(runs, lam=runs.lam[0])  # one seed's shapes, no seed axis
+    single = dataclasses.replace(runs, episode_return=runs.episode_return[0])  # one seed's shapes, no seed axis
     with pytest.raises(ValueError, match="stacked over seeds"):
         ev.evaluate_runs(trainer, single, jax.random.PRNGKey(0), **SETTINGS)
 

@@ -26,7 +26,7 @@ def made(tmp_path_factory):
 def test_each_lambda_is_held_and_reported(made):
     out = made
     for lam in (30,):
-        with (out / "1v1" / f"rc-maddpg-target-lambda{lam}" / "seeds_0-1" / "metrics.csv").open() as f:
+        with (out / "1v1" / f"rc-maddpg-literal-lambda{lam}" / "seeds_0-1" / "metrics.csv").open() as f:
             held = {float(r["lambda"]) for r in csv.DictReader(f)}
         assert held == {float(lam)}, f"lambda {lam} was not held: {held}"
     data = json.loads((out / "frontier.json").read_text())
@@ -45,7 +45,7 @@ def test_each_lambda_is_held_and_reported(made):
         held = [p for p in points if p["agent"] == v["agent"] and p["lambda"] is not None]
         assert v["lowest_vor"] == min(p["vor"][0] for p in held)
         assert v["reachable"] == (v["lowest_vor"] <= v["delta"])
-    assert (out / "plots" / "frontier_1v1_target.png").stat().st_size > 10_000
+    assert (out / "plots" / "frontier_1v1_literal.png").stat().st_size > 10_000
     with (out / "frontier.csv").open() as f:
         assert len(list(csv.DictReader(f))) == len(points)
 
@@ -106,14 +106,14 @@ def test_a_frontier_attached_to_a_reproduction_says_per_agent_whether_its_bound_
     attach_frontiers(repro, [good])  # again: replaces its record
     frontiers = json.loads((repro / REACHABILITY_JSON).read_text())["frontiers"]
     assert [f["held_for"] for f in frontiers] == ["all", "good"]
-    found = own_frontier_verdicts(repro, (1, 1), "target")
+    found = own_frontier_verdicts(repro, (1, 1), "literal")
     assert (found["adversary_0"]["held_for"], found["agent_0"]["held_for"]) == ("all", "good")
     want = {v["agent"]: v for v in json.loads((made / "frontier.json").read_text())["verdicts"]}
     for agent, v in found.items():
         assert v["lowest_vor"] == want[agent]["lowest_vor"] and v["delta"] == want[agent]["delta"]
         text = frontier_text(v)
         assert text.startswith("reached at lambda 30" if v["reachable"] else "out of reach: lowest"), text
-    assert own_frontier_verdicts(repro, (1, 1), "actor") == {}  # another mode's frontier says nothing
+    assert own_frontier_verdicts(repro, (1, 1), "choice") == {}  # another mode's frontier says nothing
 
     before = (repro / REACHABILITY_JSON).read_text()
     for bad, message in ((tmp_path / "nothing", "not a frontier"), (repro, "not a frontier")):

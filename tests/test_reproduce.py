@@ -75,7 +75,7 @@ def test_writes_table_plots_and_protocol(local_run):
             assert (out / "1v1" / stage / job / "params.npz").is_file()
             assert not (out / "1v1" / stage / job / "checkpoint.npz").exists()  # the replay buffer goes
     table = (out / "table1.md").read_text()
-    assert "| 1,1 | target |" in table and "0.653" in table  # ours beside the paper's
+    assert "| 1,1 | literal |" in table and "0.653" in table  # ours beside the paper's
     # the wall time of each stage, its jobs' summed, and the machine
     for stage in ("maddpg", "rc-maddpg-literal"):
         walls = [read_eval(out / "1v1" / stage / job)[0]["wall"] for job in ("seeds_0-0", "seeds_1-1")]
@@ -83,10 +83,10 @@ def test_writes_table_plots_and_protocol(local_run):
         assert all(w["train_seconds"] > 0 and w["eval_seconds"] > 0 for w in walls)
         assert wall["train_seconds"] == sum(w["train_seconds"] for w in walls) and wall["machine"] == walls[0]["machine"]
         assert "cores; jax" in wall["machine"]
-        name = "MADDPG" if stage == "maddpg" else "RC-MADDPG target"
+        name = "MADDPG" if stage == "maddpg" else "RC-MADDPG literal"
         assert f"| 1,1 | {name} | {wall['train_seconds'] / 60:.1f} min | {wall['eval_seconds'] / 60:.1f} min |" in table
     for agent in ("adversary_0", "agent_0"):  # every agent's vor against its delta, adversaries too
-        assert f"| 1,1 | target | {agent} |" in table
+        assert f"| 1,1 | literal | {agent} |" in table
         assert agent in stdout
     assert "Table 1" in stdout and "table1.md" in stdout  # the terminal gets the table and the paths
     rows = (out / "table1.csv").read_text().splitlines()
@@ -279,7 +279,7 @@ def test_a_folder_of_reproductions_reports_them_in_one_table(local_run, actor_ru
         assert f"| 1,1 | {mode} |" in table
         for agent in ("adversary_0", "agent_0"):
             assert f"| 1,1 | {mode} | {agent} |" in table
-    assert "`method`: preset `tiny` (overrides: constraint=actor)" in table
+    assert "`method`: preset `tiny` (overrides: methods=['choice'])" in table
     rows = list(csv.DictReader(io.StringIO((results / "table1.csv").read_text())))
     assert [(r["reproduction"], r["constraint"]) for r in rows] == [("literal", "literal"), ("method", "choice")]
     ours = list(csv.DictReader(io.StringIO((local_run[0] / "table1.csv").read_text())))[0]
@@ -328,8 +328,8 @@ def test_other_seeds_take_the_first_seeds_deltas_and_the_report_joins_them(local
     assert float(rows[0]["con_vor_good"]) == pytest.approx(good.mean(), rel=1e-12)
     table = (results / "table1.md").read_text()
     assert "seeds 0-2 from `paper`, `paper-seed2`, delta_i from the MADDPG of `paper`'s seeds 0-1 alone" in table
-    assert "| 1,1 | paper: target | agent_0 |" in table
-    assert "/3 (" in table.split("| 1,1 | paper: target | agent_0 |")[1].split("\n")[0]
+    assert "| 1,1 | paper: literal | agent_0 |" in table
+    assert "/3 (" in table.split("| 1,1 | paper: literal | agent_0 |")[1].split("\n")[0]
     assert f"taken from `{ref}` (reproduce --delta-from)" in (results / "paper-seed2" / "table1.md").read_text()
     assert "--delta-from" not in (results / "paper" / "table1.md").read_text()
 
@@ -444,7 +444,7 @@ def test_maddpg_keeps_the_references_constant_steps_under_a_decaying_schedule():
     p = resolve("demo", {"schedule": "decay", "decay_updates": 500})
     maddpg = stage_config(p, (1, 1), stages(p)[0])
     rc, control = (stage_config(p, (1, 1), st, (0.1,)) for st in stages(p)[1:])
-    assert (maddpg.schedule, maddpg.decay_updates) == ("constant", Config.decay_updates)
+    assert (maddpg.schedule, maddpg.decay_updates) == (None, Config.decay_updates)  # no risk part
     assert (rc.schedule, rc.decay_updates) == (control.schedule, control.decay_updates) == ("decay", 500)
     assert control.multiplier == "fixed" and rc.multiplier == "normalised"
 
@@ -491,7 +491,7 @@ def test_job_split_follows_the_memory_budget():
     # the replay buffer dominates: 1e6 transitions of (2+2+1 positions and velocities ... actions) floats
     assert 2 * 1_000_000 * 4 * (4 * 2 * 2 + 2 * 2 + 1 + 1 + 4 * 5) <= seed_bytes(cfg) < 2 * 300e6 + 2**27
     plan = plan_jobs(paper, 4 * 2**30)
-    assert len(plan) == 4 * 5 and all(g[0][0] == 0 and g[-1][1] == 29 for g in plan.values())
+    assert len(plan) == 4 * 4 and all(g[0][0] == 0 and g[-1][1] == 29 for g in plan.values())
     assert len(plan["2v2/maddpg"]) > len(plan["1v1/maddpg"]) > 1  # bigger scenario, smaller jobs
 
 

@@ -1,5 +1,5 @@
-"""The study recipes (studies/): each is in the index with a section of docs/results.md that
-exists, and every shell recipe takes its folders as arguments: none built in, a usage line
+"""The study recipes (studies/): each is in the index with a section of docs/results.md (or, for
+a superseded study, its entry in docs/history.md) that exists, and every shell recipe takes its folders as arguments: none built in, a usage line
 and exit code 2 without them."""
 
 import pathlib
@@ -19,6 +19,7 @@ def test_the_index_names_every_study_and_its_section():
     listed = {re.match(r"\| `([\w.]+)", row).group(1) for row in rows}
     assert listed == {p.name for p in STUDIES.iterdir() if p.name != "README.md"}
     headings = [h[3:] for h in (ROOT / "docs/results.md").read_text().splitlines() if h.startswith("## ")]
+    headings += re.findall(r"\*\*(.+?)\*\*", " ".join((ROOT / "docs/history.md").read_text().split()))
     for row in rows:
         sections = re.findall(r'"([^"]+)"', row.rsplit("|", 2)[1])
         assert sections, row

@@ -119,7 +119,7 @@ def test_compare_reads_the_bound_on_cvar(tmp_path):
 def test_compare_expands_a_reproduction_into_its_stages(tmp_path):
     repro = _reproduction(tmp_path / "repro", seed=0, seeds=3)
     assert [r.path.relative_to(repro).as_posix() for r in compared_runs([repro])] == ["1v1/maddpg",
-                                                                                      "1v1/rc-maddpg-target"]
+                                                                                      "1v1/rc-maddpg-literal"]
 
 
 @pytest.mark.parametrize("args, says", [
@@ -182,10 +182,10 @@ def test_keep_leaves_nothing_where_the_copy_fails(runs, tmp_path, monkeypatch):
     assert not (tmp_path / "kept").exists() and not list(tmp_path.glob(".kept.*"))
 
 
-def _reproduction(out: Path, seed: int, seeds: int, delta_from: Path | None = None, constraint: str = "target"):
+def _reproduction(out: Path, seed: int, seeds: int, delta_from: Path | None = None, method: str = "literal"):
     """A finished tiny reproduction of (1,1) at seeds seed..seed+seeds-1, made by hand: protocol.json,
     delta.json (half of its own MADDPG's mean vor, or ``delta_from``'s) and its stages' eval.json."""
-    given = {"seed": seed, "seeds": seeds, "constraint": constraint}
+    given = {"seed": seed, "seeds": seeds, "methods": (method,)}
     record = {"preset": "tiny", "delta_from": None if delta_from is None else str(delta_from),
               "overrides": given, "settings": resolve("tiny", given).to_json()}
     out.mkdir(parents=True)
@@ -198,7 +198,7 @@ def _reproduction(out: Path, seed: int, seeds: int, delta_from: Path | None = No
              else (0.5 * maddpg["vor"].mean(axis=0)).tolist())
     (out / "1v1/delta.json").write_text(json.dumps({"delta": delta}))
     rc = {k: np.asarray(v)[rng.integers(0, 3, seeds)] for k, v in RC.items()}
-    write_eval(out / f"1v1/rc-maddpg-{constraint}", **rc, seeds=span, delta=delta, algo="rc-maddpg")
+    write_eval(out / f"1v1/rc-maddpg-{method}", **rc, seeds=span, delta=delta, algo="rc-maddpg")
     return out
 
 
@@ -211,7 +211,7 @@ def test_pool_joins_the_seeds_of_one_protocol(tmp_path, capsys):
     assert _tree(out / "method-2-4").items() >= _tree(more).items()
     rows = list(csv.DictReader((out / "table1.csv").open()))
     assert [(r["reproduction"], r["seeds"]) for r in rows] == [("method", "5")]
-    vor = [json.loads((p / "1v1/rc-maddpg-target/eval.json").read_text())["per_seed"]["vor"] for p in (first, more)]
+    vor = [json.loads((p / "1v1/rc-maddpg-literal/eval.json").read_text())["per_seed"]["vor"] for p in (first, more)]
     assert float(rows[0]["con_vor_good"]) == pytest.approx(np.asarray(vor[0] + vor[1])[:, 1].mean())
     assert "seeds 0-4 from `method`, `method-2-4`" in (out / "table1.md").read_text()
     assert f"wrote {out / 'table1.md'}" in capsys.readouterr().out

@@ -202,11 +202,12 @@ PRESETS: dict[str, Protocol] = {
 
 # Training settings that are RC-MADDPG's (and its control's): MADDPG's stage, the reference,
 # leaves them at Config's defaults.
-RC_ONLY = tuple(f.name for f in METHOD_FIELDS)
+RC_ONLY = tuple(f.name for f in METHOD_FIELDS) + ("decay_updates",)
 
-# Overrides that go into Protocol.training rather than a Protocol field of their own.
-TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden", "train_every",
-                      "decay_updates") + RC_ONLY
+# Overrides that go into Protocol.training rather than a Protocol field of their own (lambda_init is
+# one, per team)
+TRAINING_OVERRIDES = ("task", "obstacles", "buffer_size", "warmup", "batch_size", "hidden",
+                      "train_every") + tuple(n for n in RC_ONLY if n != "lambda_init")
 
 
 def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
