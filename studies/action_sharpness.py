@@ -47,7 +47,7 @@ def main() -> None:
     top, force = jax.jit(jax.vmap(jax.vmap(episode, in_axes=(None, 0)), in_axes=(0, None)))(runs.actors, keys)
     top, force = np.asarray(top).mean(1), np.asarray(force).mean(1)  # (seeds, agents)
     ev = json.loads((args.run_dir / "eval.json").read_text())
-    vor, delta, lam = np.asarray(ev["per_seed"]["vor"]), np.asarray(ev["delta"]), np.asarray(runs.lam)
+    vor, delta, lam = np.asarray(ev["per_seed"]["vor"]), np.asarray(ev["delta"]), np.asarray(runs.risk.lam)
     print(f"{'seed':>4} {'agent':<12} {'vor/delta':>9} {'lambda':>7} {'max prob':>8} {'|u|':>6}")
     for s in range(top.shape[0]):
         for i, name in enumerate(env.agent_names):

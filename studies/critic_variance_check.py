@@ -55,9 +55,9 @@ def main() -> None:
 
     keys = jax.random.split(jax.random.PRNGKey(0), args.start_states * args.rollouts)
     per_seed = jax.vmap(lambda a, q: jax.vmap(lambda k: rollout(a, q, k))(keys))
-    predicted = np.asarray(jax.jit(per_seed)(runs.actors, runs.critics.q)).mean(1)  # (seeds, agents)
+    predicted = np.asarray(jax.jit(per_seed)(runs.actors, runs.critics["q"])).mean(1)  # (seeds, agents)
     ev = json.loads((args.run_dir / "eval.json").read_text())
-    vor, lam = np.asarray(ev["per_seed"]["vor"]), np.asarray(runs.lam)
+    vor, lam = np.asarray(ev["per_seed"]["vor"]), np.asarray(runs.risk.lam)
     delta = np.asarray(ev.get("delta", np.full(vor.shape[1], np.nan)))  # MADDPG has none
     print(f"{'seed':>4} {'agent':<12} {'vor':>7} {'vor/delta':>9} {'critic sum/vor':>14} {'lambda':>7}")
     for s in range(vor.shape[0]):

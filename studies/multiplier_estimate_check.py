@@ -43,7 +43,7 @@ def main() -> None:
         runs.actors, jax.random.split(jax.random.PRNGKey(0), args.draws))
     draws = np.asarray(draws, np.float64)  # (seeds, draws, agents)
     window = max(1, round(1 / c.variance_ema))
-    lam = np.asarray(runs.lam)
+    lam = np.asarray(runs.risk.lam)
     names = trainer.env.agent_names
     print(f"{'seed':>4} {'agent':<12} {'eval/target':>11} {'estimate/target':>15} {'median':>7} "
           f"{'clipped error':>13} {'lambda':>7}")

@@ -17,6 +17,7 @@ import argparse
 import jax
 import numpy as np
 
+from riskmarl.algos import risk
 from riskmarl.experiments.run import load_run
 
 
@@ -32,17 +33,25 @@ def main() -> None:
     env, A = trainer.env, trainer.cfg.n_agents
     key = jax.random.PRNGKey(a.seed)
 
-    def vor_and_good_return(actors, modes):  # both from the same rollouts (the same key)
-        vor = trainer.rollout_start_state_variance(actors, key, a.start_states, a.rollouts, modes)
-        undiscounted = trainer.rollout_returns(actors, key, a.start_states, a.rollouts, modes, discounted=False)
-        return vor, undiscounted[..., env.n_adversaries:].sum(-1).mean()
+    sample = trainer.act
+
+    def acting(greedy):
+        """The trainer's ``act`` with agent ``greedy`` at its argmax (None: every agent samples)."""
+        def act(raw, noise, mode):
+            actions = sample(raw, noise, mode)
+            return actions if greedy is None else actions.at[..., greedy, :].set(sample(raw, noise, "argmax")[..., greedy, :])
+        return act
+
+    def vor_and_good_return(actors):  # both from the same rollouts (the same key)
+        discounted, undiscounted, _ = trainer.rollout_returns(actors, key, a.start_states, a.rollouts)
+        return risk.monte_carlo_vor(discounted), undiscounted[..., env.n_adversaries:].sum(-1).mean()
 
     seeds = range(trainer.cfg.seed, trainer.cfg.seed + trainer.cfg.seeds)
     print(("seed " if a.per_seed else "") + f"{'greedy agent':<16} " + "  ".join(f"{n:>12}" for n in env.agent_names)
           + f"  {'good return':>11}")
     for greedy in [None] + list(range(A)):
-        modes = tuple("argmax" if i == greedy else "sample" for i in range(A))
-        f = jax.jit(lambda act: vor_and_good_return(act, modes))  # noqa: B023
+        trainer.act = acting(greedy)  # what the rollouts take, until the next choice
+        f = jax.jit(lambda actors: vor_and_good_return(actors))  # noqa: B023 (a new function: traced anew)
         out = [f(jax.tree_util.tree_map(lambda x: x[s], runs.actors)) for s in range(trainer.cfg.seeds)]
         vor = np.array([np.asarray(v) for v, _ in out])
         ret = np.array([float(r) for _, r in out])

@@ -36,7 +36,7 @@ def readings(run_dir: Path, n_states: int, n_rollouts: int, seed: int = 0) -> di
 
     def episode(actors, state, key):  # per-step rewards (T, A) of one episode from ``state``
         def step(state, noise):
-            acts = trainer.heads_from_noise(trainer.actor_outputs(actors, env.observations(state)), noise, "sample")
+            acts = trainer.act(trainer.actor_outputs(actors, env.observations(state)), noise, "sample")
             state = env.physics_step(state, acts)
             return state, env.rewards(state)
 
@@ -48,7 +48,7 @@ def readings(run_dir: Path, n_states: int, n_rollouts: int, seed: int = 0) -> di
         keys = jax.random.split(k_r, n_states * n_rollouts).reshape(n_states, n_rollouts, -1)
         return jax.vmap(lambda st, ks: jax.vmap(lambda k: episode(actors, st, k))(ks))(states, keys)
 
-    keys = jax.random.split(jax.random.PRNGKey(seed), runs.lam.shape[0])
+    keys = jax.random.split(jax.random.PRNGKey(seed), runs.episode_return.shape[0])
     r = np.asarray(jax.jit(jax.vmap(one_seed))(runs.actors, keys), np.float64)  # (seeds, S, K, T, A)
     r = np.concatenate([r, r[..., N:].sum(-1, keepdims=True)], axis=-1)  # + the good team
     disc = (r * gamma ** np.arange(T)[:, None]).sum(-2)  # (seeds, S, K, A+1)

@@ -134,7 +134,7 @@ def test_trainer_learns_nu_and_the_cvar_of_its_own_policies():
 
     run, estimates = jax.jit(lambda r: jax.lax.scan(body, r, None, length=1500))(run)
     returns = np.asarray(jax.jit(tr.rollout_returns, static_argnums=(2, 3))(
-        run.actors, jax.random.PRNGKey(9), 4000, 8)).reshape(-1, cfg.n_agents)
+        run.actors, jax.random.PRNGKey(9), 4000, 8)[0]).reshape(-1, cfg.n_agents)
     true_var = np.quantile(returns, ALPHA, axis=0)
     true_cvar = empirical_cvar(returns, ALPHA, axis=0)
     np.testing.assert_allclose(np.asarray(run.risk.measure), true_var, rtol=0.1)

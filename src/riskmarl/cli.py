@@ -21,7 +21,7 @@ import tyro
 from riskmarl.algos.config import ActorTerm, Constraint, Dynamics, Estimate, Method, Multiplier, Schedule, Task, VarianceCritic
 from riskmarl.errors import CheckpointError, Interrupted, TrainingDiverged, UsageError
 from riskmarl.experiments.evaluate import EvalSettings
-from riskmarl.experiments.protocol import PRESETS
+from riskmarl.experiments.protocol import PRESETS, HeldFor
 from riskmarl.options import TrainConfig
 
 Preset = Literal[tuple(PRESETS)]
@@ -356,7 +356,7 @@ def frontier(
     adversaries: int = 1,
     good: int = 1,
     lambdas: tuple[float, ...] = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0),
-    held_for: Literal["all", "adversaries", "good"] = "all",
+    held_for: HeldFor = "all",
     preset: Preset = "demo",
     task: Override[Task] = None,
     obstacles: Override[int] = None,

@@ -32,8 +32,9 @@ class Algorithm(Protocol):
     """The critics it learns (``"moment"`` among them: ``state_variance`` is defined)."""
 
     def init(self, seed: jax.Array):
-        """One seed's run state, a pytree whose ``actors`` the policies read and whose
-        ``episode_return`` (A,) every run state has."""
+        """One seed's run state: a dataclass pytree with at least ``actors`` (the policies read
+        them), ``critics`` (a dict; ``state_variance`` reads them), ``episode_return`` (A,) and
+        ``replay`` (a ``replay.Replay``, or None: checkpoints keep its filled part)."""
 
     def train_chunk(self, runs, frame: jax.Array, n_rounds: int):
         """``n_rounds`` rounds for all seeds (vmapped run states): (runs, frame, per-round metrics)."""

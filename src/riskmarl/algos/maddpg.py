@@ -256,18 +256,18 @@ class Trainer:
         return tuple(returns)
 
     def rollout_returns(self, actors, key, n_states: int, n_rollouts: int, mode="sample"):
-        """Discounted episode returns of the policies, (n_states, n_rollouts, A), from ``n_states``
-        fresh start states x ``n_rollouts`` rollouts; ``mode`` as in ``act``."""
+        """``rollout``'s three returns of the policies, each (n_states, n_rollouts, A), from
+        ``n_states`` fresh start states x ``n_rollouts`` rollouts; ``mode`` as in ``act``."""
         k_states, k_roll = prng.split(key)
         states = jax.vmap(self.env.reset_state)(prng.split(k_states, n_states))
         keys = prng.split(k_roll, n_states * n_rollouts).reshape((n_states, n_rollouts) + k_roll.shape)
-        per_state = lambda st, ks: jax.vmap(lambda k: self.rollout(actors, st, k, self.T, mode)[0])(ks)  # noqa: E731
+        per_state = lambda st, ks: jax.vmap(lambda k: self.rollout(actors, st, k, self.T, mode))(ks)  # noqa: E731
         return jax.vmap(per_state)(states, keys)
 
     def rollout_start_state_variance(self, actors, key, n_states: int, n_rollouts: int, mode="sample"):
         """Monte Carlo Lambda_hat(s0), (A,): the ``vor`` of the policies (docs/algorithm.md,
-        "Metrics") from ``rollout_returns``."""
-        return risk.monte_carlo_vor(self.rollout_returns(actors, key, n_states, n_rollouts, mode))
+        "Metrics") from ``rollout_returns``' discounted episode returns."""
+        return risk.monte_carlo_vor(self.rollout_returns(actors, key, n_states, n_rollouts, mode)[0])
 
     # ------------------------------------------------------------------ acting
     def collect(self, run: RunState) -> tuple[RunState, dict]:

@@ -119,7 +119,7 @@ class CVaR:
         """nu's step, then CVaR_hat at it over one pool of rollout returns (start states and
         noise alike); the multiplier sees -CVaR_hat under -delta."""
         c = self.cfg
-        returns = tr.rollout_returns(run.actors, key, c.rollout_states, c.rollout_samples).reshape(-1, c.n_agents)
+        returns = tr.rollout_returns(run.actors, key, c.rollout_states, c.rollout_samples)[0].reshape(-1, c.n_agents)
         # nu starts at the first pool's alpha-quantile: the estimate at a nu far from it is far
         # too low, and would wind the multiplier up before anything is learned
         nu = jnp.where(run.n_updates == 0, jnp.quantile(returns, c.cvar_alpha, axis=0), run.risk.measure)

@@ -16,7 +16,7 @@ from riskmarl.algos.risk import VARIANCE_DDOF, monte_carlo_vor
 from riskmarl.experiments.stats import bootstrap_ci, json_float
 
 if TYPE_CHECKING:
-    from riskmarl.algos import Trainer
+    from riskmarl.algos import Algorithm
 
 TEAMS = ("adversaries", "good")
 
@@ -136,7 +136,7 @@ def mean_ci(per_seed) -> list[dict]:
     return [{"mean": json_float(m), "ci95": [json_float(a), json_float(b)]} for m, a, b in zip(mean, lo, hi)]
 
 
-def summarise_returns(trainer: Trainer, raw: dict[str, np.ndarray], settings, key=None) -> dict:
+def summarise_returns(trainer: Algorithm, raw: dict[str, np.ndarray], settings, key=None) -> dict:
     """The eval.json summary (docs/eval-schema.md) from the raw returns of
     :func:`riskmarl.experiments.evaluate.simulate_returns` simulated with ``settings`` (its
     ``EvalSettings``) and ``key``."""

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from riskmarl.algos import RunState, Trainer
+from riskmarl.algos import Algorithm, RunState
 from riskmarl.errors import ConfigError
 from riskmarl.experiments.eval_stats import summarise_returns
 from riskmarl.experiments.progress import Progress
@@ -67,7 +67,7 @@ class EvalSettings:
 
 
 @functools.partial(jax.jit, static_argnums=(0, 4, 5, 6))
-def _rollouts(trainer: Trainer, actors, states, keys, n_steps: int, mode: str, chunk: int):
+def _rollouts(trainer: Algorithm, actors, states, keys, n_steps: int, mode: str, chunk: int):
     """K rollouts from each of n start states, every seed: three arrays (S, n, K, A).
 
     ``actors`` carry the seed axis, ``states`` (S, n), ``keys`` (S, n, K) one per
@@ -93,7 +93,7 @@ def _rollouts(trainer: Trainer, actors, states, keys, n_steps: int, mode: str, c
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _draws(trainer: Trainer, episodes: int, start_states: int, rollouts: int, seed_keys):
+def _draws(trainer: Algorithm, episodes: int, start_states: int, rollouts: int, seed_keys):
     """Per seed: the start states of the episodes then of ``vor`` (S, E + S0), one key per
     episode then per ``vor`` rollout (S, E + S0 * K), and the critics' key (S,)."""
 
@@ -106,8 +106,8 @@ def _draws(trainer: Trainer, episodes: int, start_states: int, rollouts: int, se
 
 
 @functools.partial(jax.jit, static_argnums=(0,))
-def _critic_states(trainer: Trainer, critics, actors, states, keys):
-    """``Trainer.state_variance`` at each seed's start states: (S, n, A)."""
+def _critic_states(trainer: Algorithm, critics, actors, states, keys):
+    """``Algorithm.state_variance`` at each seed's start states: (S, n, A)."""
 
     def one_seed(critics, actors, states, key):
         obs = jax.vmap(trainer.env.observations)(states)
@@ -124,7 +124,7 @@ def _n_seeds(runs: RunState, n_agents: int) -> int:
     return shape[0]
 
 
-def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettings,
+def simulate_returns(trainer: Algorithm, runs: RunState, key, settings: EvalSettings,
                      progress: Progress | None = None) -> dict[str, np.ndarray]:
     """Every return (and critic estimate) the metrics need, as ``eval_returns.npz`` holds them;
     each simulation is a phase of ``progress``."""
@@ -175,7 +175,7 @@ def simulate_returns(trainer: Trainer, runs: RunState, key, settings: EvalSettin
     return raw
 
 
-def evaluate_runs(trainer: Trainer, runs: RunState, key, progress: Progress | None = None,
+def evaluate_runs(trainer: Algorithm, runs: RunState, key, progress: Progress | None = None,
                   **settings) -> tuple[dict, dict[str, np.ndarray]]:
     """Evaluate S stacked runs: ``(summary, raw)``, eval.json's summary and the raw returns
     of eval_returns.npz (docs/eval-schema.md).

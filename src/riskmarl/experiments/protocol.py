@@ -6,9 +6,10 @@ it; the names of its files and folders are :mod:`riskmarl.experiments.layout`'s.
 from __future__ import annotations
 
 import dataclasses
+import typing
 from typing import Any, Literal
 
-from riskmarl.algos import Config, Trainer
+from riskmarl.algos import Config, make
 from riskmarl.algos.config import METHOD_FIELDS, choices
 from riskmarl.errors import UsageError
 from riskmarl.experiments.evaluate import EvalSettings
@@ -16,6 +17,7 @@ from riskmarl.experiments.evaluate import EvalSettings
 # protocol.json before 0.3 named each RC-MADDPG stage by its constraint mode, on the paper's
 # mechanism (Config's defaults then) with the protocol's training settings over it
 LEGACY_MODES = ("target", "actor")
+HeldFor = Literal["all", "adversaries", "good"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,7 +62,7 @@ class Protocol:
     lambda_init: tuple[float, float] | None = None
     """Where RC-MADDPG's learned multipliers start, per team: (adversaries, good agents); None:
     the method's (Config.lambda_init, one value per agent)."""
-    held_for: Literal["all", "adversaries", "good"] = "all"
+    held_for: HeldFor = "all"
     """The agents whose multiplier the frontier holds at each value; the others' is held at 0
     (a frontier per team tells what one team's constraint costs it while the other plays free)."""
 
@@ -165,12 +167,12 @@ class Protocol:
             raise UsageError(f"--lambdas must be distinct values >= 0, got {list(self.frontier)}")
         if self.lambda_init is not None and (len(self.lambda_init) != 2 or not all(v >= 0 for v in self.lambda_init)):
             raise UsageError(f"--lambda-init needs 2 values >= 0 (adversaries, good agents), got {list(self.lambda_init)}")
-        if self.held_for not in ("all", "adversaries", "good"):
+        if self.held_for not in typing.get_args(HeldFor):
             raise UsageError(f"--held-for must be all, adversaries or good, got {self.held_for!r}")
         for s in self.scenarios:
-            trainer = Trainer(self.config(s, "maddpg"))
+            trainer = make(self.config(s, "maddpg"))
             for mode in self.modes:
-                Trainer(self.config(s, "rc-maddpg", mode, (0.0,)))
+                make(self.config(s, "rc-maddpg", mode, (0.0,)))
             EvalSettings(**self.eval_settings()).validate(trainer.T)
             train_every = trainer.cfg.train_every
             if self.chunk_episodes < 1 or (self.chunk_episodes * trainer.T) % train_every:

@@ -56,7 +56,7 @@ import jax
 import numpy as np
 
 from riskmarl import __version__
-from riskmarl.algos import Config, Trainer
+from riskmarl.algos import Config, make
 from riskmarl.atomic import atomic_write
 from riskmarl.errors import UsageError
 from riskmarl.experiments import stop
@@ -85,7 +85,7 @@ def seed_bytes(cfg: Config) -> int:
     """Memory one seed of ``cfg`` needs: its whole run state (replay buffer: the compact
     states and actions times buffer_size; networks; optimiser states) twice, because a
     checkpoint copies it to the host, plus working memory."""
-    one = run_template(Trainer(dataclasses.replace(cfg, seed=0, seeds=1)))
+    one = run_template(make(dataclasses.replace(cfg, seed=0, seeds=1)))
     state = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(one))
     return 2 * state + SEED_WORK_BYTES
 
@@ -277,7 +277,7 @@ def stage_jobs(out: Path, record: dict, protocol: Protocol, checkpoint_seconds: 
     key = f"{scenario_name(scenario)}/{stage.name}"
     cfg = stage_config(protocol, scenario, stage, delta)
     per_seed = seed_bytes(cfg)
-    final_frame = cfg.episodes * Trainer(cfg).T
+    final_frame = cfg.episodes * make(cfg).T
     first = protocol.seed
     return [
         Job(
@@ -338,7 +338,7 @@ def merge_evaluations(stage_dir: Path, jobs: list[Job], protocol: Protocol) -> d
     raw = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
     cfg = dataclasses.replace(config_from_dict(jobs[0].config), seeds=protocol.seeds)
     settings = EvalSettings(**protocol.eval_settings())
-    summary = summarise_returns(Trainer(cfg), raw, settings, jax.random.PRNGKey(protocol.eval_seed))
+    summary = summarise_returns(make(cfg), raw, settings, jax.random.PRNGKey(protocol.eval_seed))
     summary["trained_frames"] = parts[0][0]["trained_frames"]
     summary["wall"] = merged_wall([p[0].get("wall") for p in parts])
     summary["jobs"] = [Path(j.run_dir).name for j in jobs]

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from riskmarl import __version__
-from riskmarl.algos import Config, RunState, Trainer
+from riskmarl.algos import Algorithm, Config, RunState, make
 from riskmarl.algos.config import METHOD_FIELDS
 from riskmarl.algos.replay import replay_map_slots
 from riskmarl.errors import CheckpointError, ConfigError, Interrupted, TrainingDiverged, UsageError
@@ -106,7 +106,7 @@ def read_run_config(out: Path) -> tuple[Config, dict]:
         raise CheckpointError(f"{path} is corrupt ({type(e).__name__}: {e})") from None
 
 
-def run_template(trainer: Trainer) -> tuple[RunState, Any]:
+def run_template(trainer: Algorithm) -> tuple[RunState, Any]:
     """Shapes and dtypes of (runs, frame) for this configuration, without computing them."""
     seeds = jnp.arange(trainer.cfg.seeds) + trainer.cfg.seed
     return jax.eval_shape(lambda: (jax.vmap(trainer.init)(seeds), jnp.int32(0)))
@@ -125,7 +125,7 @@ def _save_checkpoint(out: Path, runs: RunState, frame: int, train_seconds: float
                 {"frame": frame, "replay_size": n, "train_seconds": train_seconds})
 
 
-def load_checkpoint(out: Path, trainer: Trainer) -> tuple[RunState, int]:
+def load_checkpoint(out: Path, trainer: Algorithm) -> tuple[RunState, int]:
     """(runs, frame) from ``out``'s checkpoint, the replay buffers back at their full capacity."""
     path = Path(out) / CHECKPOINT
     if not path.exists():
@@ -175,12 +175,12 @@ def trained_frame(out: Path) -> int | None:
     return int(read_meta(path)["frame"]) if path.exists() else None
 
 
-def load_run(out: Path, trainer: Trainer | None = None):
+def load_run(out: Path, trainer: Algorithm | None = None):
     """(trainer, runs, frame) of a run directory, for evaluation and rendering: a finished run's
     params.npz, else its latest checkpoint; ``runs.replay`` is None."""
     out = Path(out)
     cfg, _ = read_run_config(out)
-    trainer = trainer or Trainer(cfg)
+    trainer = trainer or make(cfg)
     if (out / PARAMS).exists():
         (runs, frame), _ = load_pytree(out / PARAMS, jax.eval_shape(_without_replay, run_template(trainer)))
         return trainer, jax.tree_util.tree_map(jnp.asarray, runs), int(frame)
@@ -193,7 +193,7 @@ def _cell(x):
     return None if x is None or math.isnan(x) else x
 
 
-def _chunk_rows(cfg: Config, trainer: Trainer, out: dict, frame_end: int) -> list[list]:
+def _chunk_rows(cfg: Config, trainer: Algorithm, out: dict, frame_end: int) -> list[list]:
     """Aggregate one chunk's per-round outputs into metric rows (seed x agent)."""
     updated = np.asarray(out["updated"])
     ret = np.asarray(out["return_sum"]).sum(0) / np.maximum(np.asarray(out["episodes"]).sum(0), 1)[:, None]
@@ -282,7 +282,7 @@ def train(
     """
     out = Path(out)
     try:
-        trainer = Trainer(cfg)
+        trainer = make(cfg)
     except ConfigError as e:
         raise UsageError(str(e)) from None
     cfg = trainer.cfg  # resolved: the method's values written out
