@@ -207,6 +207,8 @@ def trained_run(restarted_run):
         (["--algo", "rc-maddpg", "--delta", "0.1", "0.2", "0.3"], "--delta needs 1 value or 2"),
         (["--algo", "rc-maddpg"], "--delta needs 1 value or 2"),
         (["--algo", "rc-maddpg", "--delta", "0.1", "--lambda-max", "0"], "--lambda-max must be > 0"),
+        (["--method", "choice"], "--method: only used with --algo rc-maddpg"),
+        (["--margin", "0.1"], "--margin: only used with --algo rc-maddpg"),
         (["--episodes", "7"], "must be a multiple of --train-every"),
         (["--task", "physical-deception", "--adversaries", "2"], "physical-deception has exactly 1 adversary"),
         (["--obstacles", "3"], "--obstacles is only used with --task predator-prey"),

@@ -222,7 +222,7 @@ class Config:
             _check_type(f.name, getattr(self, f.name), hints[f.name])
         if not self.constrained:
             need(len(self.delta) == 0, "--delta is only used with --algo rc-maddpg")
-            given = [f.name for f in METHOD_FIELDS if getattr(self, f.name) is not None]
+            given = [f.name for f in METHOD_FIELDS if getattr(self, f.name) is not None] + (["method"] if self.method else [])
             need(not given, f"{', '.join(map(_flag, given))}: only used with --algo rc-maddpg")
         c = self.resolved()
         for name in ("adversaries", "good", "episodes", "seeds", "batch_size", "buffer_size",
