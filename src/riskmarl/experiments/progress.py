@@ -1,18 +1,21 @@
 """Progress of a long job on one line: the phase it is in ("compiling ...") and for how long,
 or the episodes done of the total with an ETA, the rate and the recent returns.
 
-On a terminal a live line as wide as the terminal; elsewhere (logs, CI) a plain line of at
-most 80 columns when a phase begins and at most every ``line_seconds`` while counting, so
-a job is never silent and never floods its log. A line too long for its width drops its
-least important fields first. The rate, and so the ETA, is measured on the work alone:
-the time spent in phases (compiling) is left out of it, and so is a faster start (a
-training's warm-up) once the work runs at its lasting rate.
+On a terminal a live line as wide as the terminal, its clock moving during a phase too;
+elsewhere (logs, CI) a plain line of at most 80 columns when a phase begins and at most every
+``line_seconds`` while it lasts or while counting, so a job is never silent and never floods
+its log. A line too long for its width shortens the returns first (ending in "…"), then drops
+its least important fields; the bar keeps its width (``BAR_WIDTH``) whatever the rest says.
+The rate, and so the ETA, is measured on the work alone: the time spent in phases (compiling)
+is left out of it, and so is a faster start (a training's warm-up): until the work has run
+at its lasting rate the ETA reads "ETA …" (unknown), never the warm-up's optimistic guess.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import threading
 import time
 
 from rich.console import Console
@@ -20,29 +23,41 @@ from rich.live import Live
 from rich.text import Text
 
 PLAIN_WIDTH = 80
-BAR = None  # the bar's place among a line's fields: it fills the width the others leave
-BAR_MIN = 10
+BAR = None  # the bar's place among a line's fields
+BAR_WIDTH = 20  # columns of the bar, whatever the length of the other fields
+
+
+class Shrink(str):
+    """A field's text that may be shortened (to no fewer than ``SHRINK_MIN`` columns, ending
+    in "…") before its field is dropped: the returns, whose length varies with their values."""
+
+
+SHRINK_MIN = 12
 
 
 def fit(fields: list[tuple[int, str | None]], width: int, done: float = 0.0) -> str:
-    """Join ``(rank, text)`` fields with two spaces into at most ``width`` columns, dropping
-    the highest rank (the least important) first, the last of equal ranks first. A field
-    whose text is ``BAR`` is a progress bar (``done`` in [0, 1]) over the width left."""
+    """Join ``(rank, text)`` fields with two spaces into at most ``width`` columns, making room
+    at the highest rank (the least important) first, the last of equal ranks first: a
+    :class:`Shrink` text is shortened to what fits, any other field dropped. A field whose text
+    is ``BAR`` is a progress bar of ``BAR_WIDTH`` columns (``done`` in [0, 1])."""
     fields = list(fields)
 
     def length(fs):
-        return sum(BAR_MIN if t is BAR else len(t) for _, t in fs) + 2 * (len(fs) - 1)
+        return sum(BAR_WIDTH if t is BAR else len(t) for _, t in fs) + 2 * (len(fs) - 1)
 
     while len(fields) > 1 and length(fields) > width:
         worst = max(range(len(fields)), key=lambda i: (fields[i][0], i))
-        del fields[worst]
-    spare = width - length(fields)
+        rank, text = fields[worst]
+        keep = len(text) - (length(fields) - width) if isinstance(text, Shrink) else 0
+        if keep >= SHRINK_MIN:
+            fields[worst] = (rank, text[:keep - 1] + "…")
+        else:
+            del fields[worst]
     parts = []
     for _, text in fields:
         if text is BAR:
-            w = BAR_MIN + spare
-            k = round(w * min(max(done, 0.0), 1.0))
-            text = "━" * k + "─" * (w - k)
+            k = round(BAR_WIDTH * min(max(done, 0.0), 1.0))
+            text = "━" * k + "─" * (BAR_WIDTH - k)
         parts.append(text)
     return "  ".join(parts)[:width]
 
@@ -90,14 +105,31 @@ class Progress:
 
     @contextlib.contextmanager
     def phase(self, text: str):
-        """Show ``text ...`` and the time it has taken while the block runs."""
+        """Show ``text ...`` and the time it has taken while the block runs: on a terminal the
+        live line's clock moves; in a log a line when it begins and then every ``line_seconds``."""
         self._phase = (text, time.monotonic())
         self._plain(self.line(PLAIN_WIDTH))
+        ended = threading.Event()
+        ticker = threading.Thread(target=self._tick, args=(ended,), daemon=True)
+        ticker.start()
         try:
             yield
         finally:
+            ended.set()
+            ticker.join()
             self._phase = None
             self._mark = (time.monotonic(), self.done)
+
+    def _tick(self, ended: threading.Event) -> None:
+        """While a phase lasts: redraw the live line every quarter second (so its clock moves
+        even where the work leaves the live display's own refresh little time), or print a
+        plain line every ``line_seconds``."""
+        wait = 0.25 if self._live is not None else self.line_seconds
+        while not ended.wait(wait):
+            if self._live is not None:
+                self._live.refresh()
+            else:
+                self._plain(self.line(PLAIN_WIDTH))
 
     def update(self, done: int, returns: dict[str, float] | None = None, steady: bool = True) -> None:
         """``done`` episodes (per seed) of ``total`` are finished; ``returns`` to show beside them.
@@ -124,14 +156,14 @@ class Progress:
             text, since = self._phase
             return fit([(0, label), (0, f"{text} ..."), (1, hms(now - since))], width)
         rate = self._work_done / self._work_seconds if self._work_seconds > 0 else math.nan  # episodes/s per seed
-        eta = (self.total - self.done) / rate if rate > 0 else math.nan
-        # rank: the episode count matters most, then the ETA, the label, the returns, ...
+        eta = (self.total - self.done) / rate if rate > 0 and self._steady else math.nan
+        # rank: the episode count matters most, then the ETA, the label, the bar, the returns, ...
         fields = [(2, label), (0, f"episode {self.done:,}/{self.total:,}")]
         if self._live is not None:
-            fields.append((4, BAR))
-        fields.append((1, f"ETA {hms(eta)}"))
+            fields.append((3, BAR))
+        fields.append((1, f"ETA {hms(eta) if math.isfinite(eta) else '…'}"))
         if self.returns:
-            fields.append((3, "return " + " ".join(f"{k} {v:+.2f}" for k, v in self.returns.items())))
+            fields.append((4, Shrink("return " + " ".join(f"{k} {v:+.2f}" for k, v in self.returns.items()))))
         if rate > 0:
             per_seed = f"{rate * self.episode_steps:,.0f} frames/s"
             fields.append((5, per_seed + (f" x {self.seeds} seeds" if self.seeds > 1 else "")))
