@@ -118,36 +118,36 @@ def evaluate(
     print(f"wrote {run_dir / EVAL_JSON} and {run_dir / EVAL_NPZ}")
 
 
-def _print_eval(summary: dict) -> None:
-    from rich.console import Console
+def _print_eval(summary: dict, console=None) -> None:
+    """eval.json's figures per agent and team on the terminal, in the fullest form that fits its
+    width (an 80-column terminal: each CI under its mean, or the means alone), then each agent's
+    bound and the seeds within it."""
     from rich.table import Table
 
+    from riskmarl.experiments.layout import EVAL_JSON
+    from riskmarl.experiments.report import print_fitted, screen_console
+    from riskmarl.experiments.tables import ci_text
+
+    console = screen_console(console)
     seeds = summary["seeds"]
-    table = Table(title=f"evaluation: mean over {len(seeds)} seeds [95% bootstrap CI across seeds]")
-    table.add_column("agent")
     cvar_bound = summary.get("settings", {}).get("risk") == "cvar" and "delta" in summary
     metrics = [m for m in ("return_mean", "return_var_total", "vor", "vor_continuing", "vor_critic")
                + (("cvar_total",) if cvar_bound else ()) if m in summary["mean_ci"]]
-    for m in metrics:
-        table.add_column(m, justify="right")
     names = list(summary["agents"]) + [f"team {t}" for t in summary["teams"]]
-    for i, name in enumerate(names):
-        cells = []
-        for m in metrics:
-            group = "agents" if i < len(summary["agents"]) else "teams"
-            j = i if group == "agents" else i - len(summary["agents"])
-            entries = summary["mean_ci"][m].get(group) or []
-            if j >= len(entries) or entries[j] is None:
-                cells.append("")
-                continue
-            e = entries[j]
-            lo, hi = e["ci95"]
-            cells.append(f"{e['mean']:.3f} [{lo:.3f}, {hi:.3f}]")
-        table.add_row(name, *cells)
-    console = Console()
-    if not console.is_terminal:  # logs: wide enough that the CIs are not folded
-        console = Console(width=180)
-    console.print(table)
+
+    def rows(sep):
+        out = []
+        for i, name in enumerate(names):
+            group, j = ("agents", i) if i < len(summary["agents"]) else ("teams", i - len(summary["agents"]))
+            entries = [(summary["mean_ci"][m].get(group) or []) for m in metrics]
+            out.append([name] + ["" if j >= len(e) or e[j] is None else
+                                 ci_text((e[j]["mean"], *e[j]["ci95"]), 3, sep=sep) for e in entries])
+        return out
+
+    header = ["agent"] + [m.replace("_", "\n", 1) for m in metrics]
+    print_fitted(console, f"evaluation: mean over {len(seeds)} seeds [95% bootstrap CI across seeds]",
+                 [(header, rows(" "), None), (header, rows("\n"), None),
+                  (header, rows(None), f"(on this screen: means only; their CIs: mean_ci in {EVAL_JSON})")], left=1)
     if len(seeds) < 5:  # a percentile bootstrap of a few values spans about their range
         console.print(f"{len(seeds)} seed(s): with fewer than 5 a bracket is about the range of the seeds' values, "
                       "not a 95% CI (each seed's values: per_seed in eval.json)")
@@ -155,7 +155,7 @@ def _print_eval(summary: dict) -> None:
         within = "cvar_total >= delta" if cvar_bound else "vor <= delta"
         bound = Table(title=f"rc-maddpg: each agent's bound delta on its {within.split()[0]}, and the seeds within it")
         for column in ("agent", "delta", f"seeds with {within}"):
-            bound.add_column(column, justify="left" if column == "agent" else "right")
+            bound.add_column(column, justify="left" if column == "agent" else "right", overflow="fold")
         for i, agent in enumerate(summary["agents"]):
             under = [str(seed) for seed, ok in zip(seeds, summary["satisfied"]) if ok[i]]
             bound.add_row(agent, f"{summary['delta'][i]:.4g}",

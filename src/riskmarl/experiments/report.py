@@ -24,8 +24,8 @@ from riskmarl.experiments.layout import (
 from riskmarl.experiments.plots import plot_learning, plot_scatter
 from riskmarl.experiments.protocol import Protocol
 from riskmarl.experiments.tables import (
-    PER_AGENT_HEADER, TABLE1_HEADER, collect, collect_combined, per_agent_cells, table1_cells, table1_csv,
-    table1_markdown,
+    PER_AGENT_HEADER, TABLE1_HEADER, VOR_SCALE_NOTE, collect, collect_combined, left_the_game, per_agent_cells,
+    table1_cells, table1_csv, table1_markdown,
 )
 
 
@@ -65,37 +65,106 @@ def write_combined_report(out: Path) -> Report:
     return Report(out, protocol, preset, rows, [out / TABLE_MD, out / TABLE_CSV, *files])
 
 
-def print_report(report: Report, console=None) -> None:
-    """Table 1 on the terminal (rich), then where the files are."""
+LOG_WIDTH = 180  # the width of the tables off a terminal (logs): wide enough for their full form
+
+
+def screen_console(console=None):
+    """``console``, else the terminal at its own width, else (logs, pipes) ``LOG_WIDTH`` columns."""
     from rich.console import Console
+
+    if console is not None:
+        return console
+    console = Console()
+    return console if console.is_terminal else Console(width=LOG_WIDTH)
+
+
+def print_fitted(console, title: str, forms: list[tuple[list[str], list[list[str]], str | None]],
+                 left: int) -> None:
+    """The first of ``forms`` (``(header, rows, note)``, the fullest first) whose table fits the
+    console's width, else the last, folded where it must be but never cut with "…", and its
+    note (what it leaves out and where that is) under it; ``left``: the columns aligned left."""
+    from rich import box
+    from rich.measure import Measurement
     from rich.table import Table
 
-    if console is None:
-        console = Console()
-        if not console.is_terminal:  # logs: wide enough that the CIs are not folded
-            console = Console(width=160)
+    for header, rows, note in forms:
+        table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False,
+                      collapse_padding=True)
+        for i, h in enumerate(header):
+            table.add_column(h, justify="left" if i < left else "right", overflow="fold")
+        for row in rows:
+            table.add_row(*row)
+        if Measurement.get(console, console.options.update_width(10_000), table).maximum <= console.width:
+            break
+    console.print(table)
+    if note:
+        console.print(note)
+
+
+# the per-agent table's headers in its compact forms (its title says what RC and ctrl are)
+SHORT = {"RC-MADDPG\nvor": "RC\nvor", "RC-MADDPG\nreturn": "RC\nreturn", "control\nreturn": "ctrl\nreturn",
+         "control\nvor": "ctrl\nvor", "satisfied\n(95%)": "within\n(95%)"}
+
+
+def _without(header: list[str], rows: list[list[str]], note: str | None, drop: tuple[str, ...] = ()):
+    """The form ``(header, rows, note)`` less the columns named in ``drop``, its headers
+    shortened (``SHORT``)."""
+    keep = [i for i, h in enumerate(header) if h not in drop]
+    return [SHORT.get(header[i], header[i]) for i in keep], [[r[i] for i in keep] for r in rows], note
+
+
+def print_report(report: Report, console=None) -> None:
+    """Table 1 and the per-agent table on the terminal (rich), each in the fullest form that
+    fits its width (an 80-column terminal: means without their CIs, fewer columns; the full
+    tables are in table1.md), the note on the VOR scale, the agents whose return fell far below
+    their control's (:func:`~riskmarl.experiments.tables.left_the_game`), then where the files are."""
+    console = screen_console(console)
     seeds = " or ".join(dict.fromkeys(str(r["seeds"]) for r in report.rows)) or report.protocol.seeds
-    table = Table(title=f"Table 1 (preset {report.preset}): ours = mean [95% CI] over {seeds} seeds, "
-                        "paper's below; bold = vor <= delta", title_justify="left")
     ours = [i for i, h in enumerate(TABLE1_HEADER) if h != "paper"]  # each "paper" column goes under ours
     has_paper = [TABLE1_HEADER[i + 1:i + 2] == ["paper"] for i in ours]
-    for i in ours:
-        table.add_column(TABLE1_HEADER[i], justify="left" if i < 2 else "right")
-    for r in report.rows:
-        cells = table1_cells(r, mark=("[bold]", "[/bold]"), sep="\n")
-        table.add_row(*(cells[i] + (f"\n[dim]paper {cells[i + 1]}[/dim]" if p else "")
-                        for i, p in zip(ours, has_paper)))
-    console.print(table)
+    header = [TABLE1_HEADER[i].replace(" ", "\n", 1) for i in ours]
+
+    def table1_rows(sep):
+        rows = []
+        for r in report.rows:
+            cells = table1_cells(r, mark=("[bold]", "[/bold]"), sep=sep)
+            rows.append([cells[i] + (f"\n[dim]paper {cells[i + 1]}[/dim]" if p else "") for i, p in zip(ours, has_paper)])
+        return rows
+
+    control = ("control\nvor", "control\nreward")
+    cut = f"(on this screen: means only; the full tables with 95% CIs: {report.out / TABLE_MD})"
+    print_fitted(console, f"Table 1 (preset {report.preset}): ours = mean [95% CI] over {seeds} seeds, paper's below; "
+                          "bold = vor <= delta",
+                 [(header, table1_rows("\n"), None), (header, table1_rows(None), cut),
+                  _without(header, table1_rows(None), cut, control)], left=2)
     console.print("reward = good team's summed undiscounted episode return; vor = per-agent vor summed over "
                   f"the good agents; notes in {report.out / TABLE_MD}")
-    agents = Table(title="Every agent (the adversaries are constrained too): mean [95% CI]; bold = vor <= delta",
-                   title_justify="left")
-    for i, h in enumerate(PER_AGENT_HEADER):
-        agents.add_column(h, justify="left" if i < 3 else "right")
+    console.print(VOR_SCALE_NOTE)
+    flagged = []
+
+    def agent_rows(sep):
+        rows = []
+        for r in report.rows:
+            for a in r["agents"]:
+                cells = per_agent_cells(r, a, mark=("[bold]", "[/bold]"), sep=sep)
+                if left_the_game(a):
+                    cells[PER_AGENT_HEADER.index("RC-MADDPG return")] += "!"
+                rows.append(cells)
+        return rows
+
     for r in report.rows:
         for a in r["agents"]:
-            agents.add_row(*per_agent_cells(r, a, mark=("[bold]", "[/bold]"), sep="\n"))
-    console.print(agents)
+            if (low := left_the_game(a)) is not None:
+                flagged.append(f"! {a['agent']} ({r['scenario'][0]},{r['scenario'][1]} {r['method']}): own return "
+                               f"far below its {low[2]}'s ({low[0]:.2f} vs {low[1]:.2f}): it may have left the game")
+    header = [h.replace(" ", "\n", 1) for h in PER_AGENT_HEADER]
+    full = (header, agent_rows("\n"), None)
+    means = _without(header, agent_rows(None), cut, ("own\nfrontier",))
+    print_fitted(console, "Every agent (the adversaries are constrained too): mean [95% CI]; bold = vor <= delta; "
+                          "RC = RC-MADDPG, ctrl = its control (lambda held at 0)",
+                 [full, means, _without(*means, ("ctrl\nvor",))], left=3)
+    for line in flagged:
+        console.print(line)
     for f in report.files:
         console.print(f"wrote {f}")
 

@@ -134,7 +134,31 @@ def frontier_text(v: dict | None) -> str:
     return f"reached at lambda {c['lambda']:g}, good-team cost {100 * c['good_team_cost']:.1f}%{paper} ({held})"
 
 
-def per_agent_cells(row: dict, agent: dict, mark=("**", "**"), sep: str = " ") -> list[str]:
+FAR_BELOW = 1.0  # an agent's flagged return is lower than its reference's by more than max(|reference|, this)
+
+
+def left_the_game(agent: dict) -> tuple[float, float, str] | None:
+    """(its RC-MADDPG return, its reference's, the reference's name) where a constrained agent's
+    own mean return falls far below its reference's, the control's (else MADDPG's): under the
+    reference's 95% CI and lower by more than max(|the reference's mean|, ``FAR_BELOW``), i.e. an
+    agent at least twice as badly off, which may have stopped playing the game to keep its
+    variance low (docs/usage.md, "Reading the tables"); else None."""
+    con = agent["con_return"]
+    name, ref = ("control", agent["ctrl_return"]) if agent["ctrl_return"] is not None else ("MADDPG", agent["uncon_return"])
+    if con is None or ref is None or not (np.isfinite(con[0]) and np.isfinite(ref[0])):
+        return None
+    if con[0] < ref[1] and ref[0] - con[0] > max(abs(ref[0]), FAR_BELOW):
+        return con[0], ref[0], name
+    return None
+
+
+# what the terminal says beside the paper's VOR (docs/results.md, "Readings of the paper's VOR scale")
+VOR_SCALE_NOTE = ("vor: ours is E_s0[Var(R|s0)] of the discounted 25-step return; the paper's VOR, undefined, "
+                  "is 10-70x larger and matches no reading of ours (docs/results.md, \"Readings of the paper's "
+                  "VOR scale\")")
+
+
+def per_agent_cells(row: dict, agent: dict, mark=("**", "**"), sep: str | None = " ") -> list[str]:
     """N,M, mode, agent, MADDPG vor, delta, RC-MADDPG vor (bold if its mean <= delta), seeds
     satisfied (point; at 95% confidence), the control's vor, the three returns, the own frontier's verdict."""
     con = agent["con_vor"]
@@ -242,14 +266,16 @@ def collect_combined(out: Path) -> tuple[str, str, Protocol, list[dict]]:
 
 
 # ---------------------------------------------------------------------- tables
-def ci_text(x, digits: int = 3, bold: bool = False, mark=("**", "**"), sep: str = " ") -> str:
+def ci_text(x, digits: int = 3, bold: bool = False, mark=("**", "**"), sep: str | None = " ") -> str:
+    """``mean [lo, hi]`` of ``x = (mean, lo, hi)``, ``sep`` between them; the mean alone where
+    ``sep`` is None (the compact terminal tables)."""
     if x is None or not np.isfinite(x[0]):
         return "n/a"
     m, lo, hi = x
     head = f"{m:.{digits}f}"
     if bold:
         head = f"{mark[0]}{head}{mark[1]}"
-    return f"{head}{sep}[{lo:.{digits}f}, {hi:.{digits}f}]"
+    return head if sep is None else f"{head}{sep}[{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 def _num(v, digits: int = 3, bold: bool = False, mark=("**", "**")) -> str:
