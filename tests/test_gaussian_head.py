@@ -120,3 +120,14 @@ def test_a_learned_std_lets_a_held_multiplier_lower_vor():
     np.testing.assert_allclose(std_free, 0.1, rtol=0.3)
     assert np.all(vor_held < 0.5 * vor_free), (vor_free, vor_held)
     assert np.all(std_held < 0.5 * std_free), (std_free, std_held)
+
+
+def test_the_command_line_refuses_the_gaussian_head_with_the_classic_dynamics(tmp_path, capsys):
+    """Its help says to use it with mpe2: with the classic dynamics, exit 2 and one sentence, nothing written."""
+    from riskmarl.cli import main
+
+    out = tmp_path / "run"
+    assert main(["train", "--action-head", "gaussian", "--episodes", "10", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--action-head gaussian needs --dynamics mpe2" in err and "Traceback" not in err
+    assert not out.exists()

@@ -20,6 +20,19 @@ import tyro
 
 from riskmarl.algos import Config
 from riskmarl.algos.config import METHOD_FIELDS
+from riskmarl.errors import ConfigError
+
+def check_command_line(cfg: Config) -> Config:
+    """``cfg``, unless it combines options that the command line refuses: the Gaussian head
+    with the classic dynamics (its help says: use with mpe2). The head's actions in [0,1]^5
+    are mpe2's continuous action space; the classic dynamics are the paper's, driven by the
+    gumbel head's soft one-hot actions (docs/algorithm.md, "Gaussian head"). Python code may
+    still build that Config."""
+    if cfg.action_head == "gaussian" and cfg.dynamics == "classic":
+        raise ConfigError("--action-head gaussian needs --dynamics mpe2: its actions in [0,1]^5 are mpe2's "
+                          "continuous ones; the classic dynamics take the gumbel head's soft one-hot actions")
+    return cfg
+
 
 # shown in the command's main option box, beside --out and the run's own options
 RUN = ("algo", "method", "delta", "episodes", "seeds", "seed")
@@ -91,11 +104,12 @@ def _train_config():
         options.append((title, Annotated[(group, *marks)], dataclasses.field(default_factory=group)))
 
     def config(self) -> Config:
-        """The Config these options give."""
+        """The Config these options give; ConfigError for a combination the command refuses
+        though Config allows it (:func:`check_command_line`)."""
         values = {n: getattr(self, n) for n in RUN}
         for title in groups:
             values.update(dataclasses.asdict(getattr(self, title)))
-        return Config(**values)
+        return check_command_line(Config(**values))
 
     return dataclasses.make_dataclass("TrainConfig", options, frozen=True, namespace={"config": config})
 
