@@ -81,3 +81,35 @@ def test_write_gif_checks_lengths(tmp_path):
     states = env.make_state(np.zeros((4, 2, 2)), np.zeros((4, 2, 2)), np.zeros(4, int))
     with pytest.raises(ValueError):
         write_gif(env, states, np.zeros((2, 2)), tmp_path / "x.gif")
+
+
+def test_labels_overlap_no_other_label_or_disc():
+    """Predator-Prey's "L1" sat under "adv 0" when the adversary passed just below the obstacle."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from riskmarl.envs.render import _disc_box, place_labels
+
+    fig = Figure(figsize=(4, 4), dpi=100)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.02, 0.12, 0.96, 0.8))
+    ax.set_xlim(-1.2, 1.2)
+    ax.set_ylim(-1.2, 1.2)
+    discs = [(np.array([-0.3, 0.15]), 0.075, "adv 0"), (np.array([-0.3, 0.45]), 0.2, "L1"),
+             (np.array([0.5, 0.5]), 0.05, "good 0"), (np.array([0.5, 0.62]), 0.05, "good 1")]
+    texts = place_labels(ax, canvas.get_renderer(), [(c, r, t, {"fontsize": 8}) for c, r, t in discs])
+    renderer = canvas.get_renderer()
+    boxes = [t.get_window_extent(renderer) for t in texts]
+    for i, box in enumerate(boxes):
+        assert not any(box.overlaps(b) for b in boxes[i + 1:]), texts[i].get_text()
+        assert not any(box.overlaps(ax.transData.transform_bbox(_disc_box(c, r)))
+                       for j, (c, r, _) in enumerate(discs) if j != i), texts[i].get_text()
+
+
+def test_the_dashed_box_is_named():
+    from riskmarl.envs.render import BOX_NOTE
+
+    env = PredatorPrey(1, 1)
+    state = env.make_state([[0.5, -0.5], [0.6, -0.6]], [[0.5, 0.0], [-0.5, -0.5]])
+    frame = render_frame(env, state, extent=1.2)  # the box's top-left corner at about (row 59, column 67)
+    assert "start box" in BOX_NOTE and (frame[44:56, 66:150] < 200).any()  # its words above that corner

@@ -2,8 +2,10 @@
 
 Drawn with matplotlib's Agg canvas (no display, no pyplot global state); GIFs are
 written with Pillow. Everything is drawn to scale: the reset box [-1,1]^2 is the
-dashed square, and landmarks (or obstacles) and agents are discs of their MPE sizes in
-their MPE colours (the task's ``agent_size``, ``landmark_size`` and ``palette``).
+dashed square (its corner says so), and landmarks (or obstacles) and agents are discs of
+their MPE sizes in their MPE colours (the task's ``agent_size``, ``landmark_size`` and
+``palette``). Each disc's label goes below, above, right or left of it, the first of these
+that overlaps no other label or disc (:func:`place_labels`).
 """
 
 from __future__ import annotations
@@ -27,6 +29,42 @@ FRAME_PIXELS = 400
 _MIN_HALF_WIDTH = 1.2  # the reset box plus a margin; widened when agents wander further
 _LABEL_GAP = 0.06  # between a disc and its label, in world units
 _CAPTION_ENTRIES = 4  # rewards per caption line, so that the line fits the frame
+BOX_NOTE = "start box [-1,1]²"  # written at the dashed square's corner
+# where a label may go: (direction from the disc's centre, alignment)
+_SIDES = (((0, -1), "center", "top"), ((0, 1), "center", "bottom"), ((1, 0), "left", "center"),
+          ((-1, 0), "right", "center"))
+
+
+def place_labels(ax, renderer, labels: list[tuple[np.ndarray, float, str, dict]]) -> list:
+    """Write each ``(centre, radius, text, text_kwargs)`` beside its disc on the first side of
+    ``_SIDES`` where it overlaps no label written before it and no disc but its own (below
+    it if none is free); returns the texts. The extents are the renderer's own."""
+    discs = [ax.transData.transform_bbox(_disc_box(c, r)) for c, r, _, _ in labels]
+    placed, texts = [], []
+
+    def write(c, r, text, kw, side):
+        (dx, dy), ha, va = side
+        t = ax.text(c[0] + dx * (r + _LABEL_GAP), c[1] + dy * (r + _LABEL_GAP), text, ha=ha, va=va, **kw)
+        return t, t.get_window_extent(renderer)
+
+    for k, (c, r, text, kw) in enumerate(labels):
+        for side in _SIDES:
+            t, box = write(c, r, text, kw, side)
+            others = placed + [d for j, d in enumerate(discs) if j != k]
+            if not any(box.overlaps(o) for o in others):
+                break
+            t.remove()
+        else:
+            t, box = write(c, r, text, kw, _SIDES[0])
+        placed.append(box)
+        texts.append(t)
+    return texts
+
+
+def _disc_box(centre, radius):
+    from matplotlib.transforms import Bbox
+
+    return Bbox.from_extents(centre[0] - radius, centre[1] - radius, centre[0] + radius, centre[1] + radius)
 
 
 def _extent(env: ParticleTask, agent_pos: np.ndarray, landmark_pos: np.ndarray) -> float:
@@ -63,20 +101,21 @@ def render_frame(
     ax.set_xticks([])
     ax.set_yticks([])
     ax.add_patch(Rectangle((-1, -1), 2, 2, fill=False, ls="--", lw=0.8, ec="0.6"))
+    ax.text(-1, 1 + 0.01 * half, BOX_NOTE, ha="left", va="bottom", fontsize=7, color="0.5")
 
+    labels = []  # the agents' first: they move, so their labels keep their side more often
+    names = [f"adv {i}" for i in range(n)] + [f"good {j}" for j in range(env.n_good)]
+    for p, name, color, size in zip(pos, names, agent_colors, env.agent_size):
+        ax.add_patch(Circle(p, size, fc=color, ec="black", lw=0.8, zorder=3))
+        labels.append((p, size, name, {"fontsize": 8, "zorder": 4}))
     for k, (p, color, size) in enumerate(zip(landmarks, landmark_colors, env.landmark_size)):
         ax.add_patch(Circle(p, size, fc=color, ec="black", lw=0.8))
         if k == goal:
             ax.add_patch(Circle(p, 2.2 * size, fill=False, ec=color, lw=1.5, ls="--"))
             ax.plot(*p, marker="*", ms=7, color="white", mec="black", mew=0.5)
-        text = f"L{k} goal" if k == goal else f"L{k}"
-        ax.text(p[0], p[1] - size - _LABEL_GAP, text, ha="center", va="top", fontsize=8,
-                fontweight="bold" if k == goal else "normal", color=color * 0.7)
-
-    names = [f"adv {i}" for i in range(n)] + [f"good {j}" for j in range(env.n_good)]
-    for p, name, color, size in zip(pos, names, agent_colors, env.agent_size):
-        ax.add_patch(Circle(p, size, fc=color, ec="black", lw=0.8, zorder=3))
-        ax.text(p[0], p[1] + size + _LABEL_GAP, name, ha="center", va="bottom", fontsize=8, zorder=4)
+        labels.append((p, 2.2 * size if k == goal else size, f"L{k} goal" if k == goal else f"L{k}",
+                       {"fontsize": 8, "fontweight": "bold" if k == goal else "normal", "color": color * 0.7}))
+    place_labels(ax, canvas.get_renderer(), labels)
 
     if title is not None:
         fig.text(0.5, 0.975, title, ha="center", va="top", fontsize=9)
