@@ -303,3 +303,42 @@ def test_printed_table_names_the_bounds_the_seeds_within_them_and_few_seeds(caps
     _print_eval({**summary, "seeds": list(range(5)), "satisfied": [[True, True]] * 5})
     out = capsys.readouterr().out
     assert "fewer than 5" not in out and "5/5: 0, 1, 2, 3, 4" in out
+
+
+def test_a_fresh_eval_json_follows_its_schema(tmp_path, sampled):
+    """eval.json as written, parsed back, against eval.schema.json; and what the validator refuses."""
+    from riskmarl.experiments.schema import check_eval, errors, eval_schema
+
+    summary, raw = sampled
+    path, _ = write_eval(tmp_path, {**summary, "trained_frames": 200}, raw)
+    written = json.loads(path.read_text())
+    assert errors(written, eval_schema()) == []
+    assert "vor_critic" in written["per_seed"] and "delta" in written  # rc-maddpg: its optional fields too
+    bad = {**written, "per_seed": {**written["per_seed"], "vor": [["x"] * 3] * 2}}
+    assert errors(bad, eval_schema())[0].startswith("$.per_seed.vor[0][0]: str")
+    no_agents = {k: v for k, v in written.items() if k != "agents"}
+    with pytest.raises(ValueError, match=r"\$: no 'agents'"):
+        check_eval(no_agents)
+    with pytest.raises(ValueError, match="does not follow"):  # write_eval refuses to write it
+        write_eval(tmp_path / "bad", bad, raw)
+    assert not (tmp_path / "bad" / "eval.json").exists()
+    from riskmarl.errors import UsageError
+    from riskmarl.experiments.layout import read_summary
+
+    (tmp_path / "hand").mkdir()
+    (tmp_path / "hand" / "eval.json").write_text(json.dumps(bad))
+    with pytest.raises(UsageError, match="per_seed.vor"):  # report, compare and the plots read it so
+        read_summary(tmp_path / "hand")
+
+
+def test_every_kept_eval_json_follows_the_schema_that_the_docs_and_the_package_name():
+    from pathlib import Path
+
+    from riskmarl.experiments.schema import errors, eval_schema
+
+    root = Path(__file__).parent.parent
+    kept = sorted((root / "results").glob("**/eval.json"))
+    assert kept and all(errors(json.loads(p.read_text()), eval_schema()) == [] for p in kept)
+    assert eval_schema()["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+    assert "src/riskmarl/experiments/eval.schema.json" in (root / "docs" / "eval-schema.md").read_text()
+    assert '"eval.schema.json"' in (root / "pyproject.toml").read_text()  # shipped as package data

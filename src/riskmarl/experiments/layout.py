@@ -121,7 +121,11 @@ def write_protocol(out: Path, record: dict) -> None:
 
 # ---------------------------------------------------------------------- eval.json, eval_returns.npz
 def write_eval(out_dir, summary: dict, raw: dict[str, np.ndarray]) -> tuple[Path, Path]:
-    """Write ``eval.json`` (strict JSON) and ``eval_returns.npz`` atomically; returns their paths."""
+    """Write ``eval.json`` (strict JSON, checked against eval.schema.json) and ``eval_returns.npz``
+    atomically; returns their paths."""
+    from riskmarl.experiments.schema import check_eval
+
+    check_eval(summary)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     text = json.dumps(summary, indent=1, allow_nan=False)
@@ -150,9 +154,19 @@ def evaluated(path) -> bool:
 
 def read_summary(stage_dir: Path) -> dict | None:
     """A stage's eval.json, None before its evaluation: the report needs no raw returns, so
-    results kept without them (eval_returns.npz) rebuild it."""
+    results kept without them (eval_returns.npz) rebuild it. UsageError for one that does not
+    follow eval.schema.json (edited by hand, or cut short)."""
+    from riskmarl.experiments.schema import check_eval
+
     path = stage_dir / EVAL_JSON
-    return json.loads(path.read_text()) if path.exists() else None
+    if not path.exists():
+        return None
+    try:
+        summary = json.loads(path.read_text())
+        check_eval(summary)
+    except ValueError as e:  # json.JSONDecodeError is one
+        raise UsageError(f"{path}: {e}") from None
+    return summary
 
 
 def good_indices(summary: dict) -> list[int]:
