@@ -1,6 +1,11 @@
 """Every plot (matplotlib, file-only Agg backend): a reproduction's learning curves per scenario and
 its reward against vor, a training run's learning curves, and a frontier's reward against risk
-per agent. Reads the saved results through :mod:`riskmarl.experiments.layout`."""
+per agent. Reads the saved results through :mod:`riskmarl.experiments.layout`.
+
+Made for a paper: titles name no absolute path and fit their panels, one legend per figure
+below its panels (never on the data), each stage's curve with its own colour, line style and
+markers (curves that coincide stay apart), and a symmetric-log axis with at most
+``SYMLOG_TICKS`` labelled ticks, whatever the range of the values."""
 
 from __future__ import annotations
 
@@ -27,6 +32,12 @@ STAGE_STYLE = {"maddpg": ("MADDPG", "tab:blue"), "rc-maddpg-target": ("RC-MADDPG
                "rc-maddpg-cvar": ("RC-MADDPG CVaR", "tab:purple"), "rc-maddpg-cvar-lambda0": ("control, CVaR", "tab:gray"),
                "rc-maddpg-literal": ("RC-MADDPG literal", "tab:orange"),
                "rc-maddpg-literal-lambda0": ("control (lambda = 0), literal", "tab:brown")}
+
+
+# each stage's line style and marker, in the order of the stages drawn: curves that lie on top
+# of one another (MADDPG and the control often do) stay distinguishable
+LINE_STYLES = (("-", None), ("--", "o"), (":", "s"), ("-.", "^"), ((0, (5, 1, 1, 1)), "D"))
+SYMLOG_TICKS = 7
 
 
 def pyplot():
@@ -59,14 +70,47 @@ def run_curves(run_dirs: list[Path]) -> dict:
     return {**read_curves(run_dirs, [c.warmup for c in cfgs]), "estimate": estimate, "measure": measure}
 
 
-def _band(ax, x, per_seed, label, color):
-    """Mean over seeds with its 95% bootstrap CI as a band (seeds on axis 0)."""
+def _band(ax, x, per_seed, label, color, style=LINE_STYLES[0]):
+    """Mean over seeds with its 95% bootstrap CI as a band (seeds on axis 0), in ``style``
+    (line style, marker: about ten markers along the curve)."""
     ok = np.isfinite(per_seed).all(axis=0)
     if not ok.any():
         return
     mean, lo, hi = bootstrap_ci(per_seed[:, ok], n_resamples=2000)
-    ax.plot(x[ok], mean, color=color, label=label, lw=1.6)
+    ls, marker = style
+    ax.plot(x[ok], mean, color=color, label=label, lw=1.6, ls=ls, marker=marker, ms=4,
+            markevery=max(1, int(ok.sum()) // 10))
     ax.fill_between(x[ok], lo, hi, color=color, alpha=0.2, lw=0)
+
+
+def symlog_axis(ax, values: np.ndarray, delta: float) -> None:
+    """A symmetric-log y axis for values of both signs: linear within the decade of ``delta``
+    (a round ``linthresh``), ticks at 0 and every k-th decade either side, k such that at most
+    ``SYMLOG_TICKS`` are labelled (1e-2, 0 and -1e-2 ran together over eight decades)."""
+    from matplotlib.ticker import FixedLocator, NullLocator
+
+    linthresh = 10.0 ** np.floor(np.log10(max(delta, 1e-6)))
+    ax.set_yscale("symlog", linthresh=linthresh)
+    v = np.abs(values[np.isfinite(values)])
+    top = max(float(v.max(initial=0.0)), linthresh)
+    decades = np.arange(np.log10(linthresh), np.ceil(np.log10(top)) + 1)
+    both = bool((values < 0).any()) + bool((values > 0).any())
+    step = max(1, int(np.ceil(len(decades) * both / (SYMLOG_TICKS - 1))))
+    kept = 10.0 ** decades[::-1][::step]  # from the largest, which the data reach
+    ticks = [0.0] + [t for t in kept if (values > 0).any()] + [-t for t in kept if (values < 0).any()]
+    ax.yaxis.set_major_locator(FixedLocator(sorted(ticks)))
+    ax.yaxis.set_minor_locator(NullLocator())
+
+
+def figure_legend(fig, axes) -> None:
+    """One legend for the figure below its panels (outside the data), each label once."""
+    found = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            found.setdefault(label, handle)
+    if found:
+        fig.legend(found.values(), found.keys(), loc="outside lower center", ncol=min(len(found), 4), fontsize=8,
+                   frameon=False)
 
 
 def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
@@ -86,8 +130,8 @@ def plot_run(run_dir: Path) -> Path:
     if not (run_dir / METRICS).exists():
         raise UsageError(f"{run_dir} has no {METRICS} yet: it has not finished its first chunk")
     name = Stage(cfg.algo, cfg.method).name
-    title = (f"{run_dir}: {STAGE_STYLE[name][0]}, {TASKS[cfg.task].title} {cfg.adversaries},{cfg.good}, "
-             f"training curves\nmean over {cfg.seeds} seeds, band: 95% bootstrap CI")
+    title = (f"{run_dir.resolve().name}: {STAGE_STYLE[name][0]}, {TASKS[cfg.task].title} {cfg.adversaries},"
+             f"{cfg.good}, training curves\nmean over {cfg.seeds} seeds, band: 95% bootstrap CI")
     return _plot_curves([(name, run_curves([run_dir]))], cfg.adversaries, cfg.good, cfg.episodes, title,
                         run_dir / PLOTS / RUN_PLOT, risk_rows=cfg.constrained)
 
@@ -105,26 +149,25 @@ def _plot_curves(drawn: list[tuple[str, dict]], n: int, m: int, episodes: int, t
     fig, axes = plt.subplots(n_rows, cols, figsize=(3.6 * cols, 3.0 * n_rows), squeeze=False,
                              constrained_layout=True)
     first_rc = next((name for name, _ in drawn if name != "maddpg"), None)
-    for name, curves in drawn:
+    for (name, curves), style in zip(drawn, LINE_STYLES * len(drawn)):
         label, color = STAGE_STYLE[name]
         x, ret = curves["episode"], curves["return_mean"]
         for j, (team, members) in enumerate((("good team", slice(n, A)), ("adversary team", slice(0, n)))):
-            _band(axes[0, j], x, ret[:, :, members].sum(axis=2), label, color)
+            _band(axes[0, j], x, ret[:, :, members].sum(axis=2), label, color, style)
             axes[0, j].set_title(f"{team}: summed episode return", fontsize=10)
         if name == "maddpg" or not risk_rows:
             continue
         for i, agent in enumerate(curves["agents"]):
-            _band(axes[1, i], x, curves["risk_s0"][:, :, i], label, color)
-            _band(axes[2, i], x, curves["lambda"][:, :, i], label, color)
+            _band(axes[1, i], x, curves["risk_s0"][:, :, i], label, color, style)
+            _band(axes[2, i], x, curves["lambda"][:, :, i], label, color, style)
             delta = np.nanmean(curves["delta"][:, :, i])
             axes[1, i].axhline(delta, color="black", ls="--", lw=1.2, label="delta" if name == first_rc else None)
-            axes[1, i].set_title(f"{agent}: {curves['measure']}\n(the multiplier's estimate; {curves['estimate']})",
-                                 fontsize=10)
+            axes[1, i].set_title(f"{agent}: {curves['measure']}\n(multiplier's estimate: {curves['estimate']})", fontsize=10)
             v = curves["risk_s0"][:, :, i]
             if np.nanmin(v, initial=np.inf) > 0:  # early values are 100x delta
                 axes[1, i].set_yscale("log")
             else:  # a critics' estimate W - Q^2 can be negative
-                axes[1, i].set_yscale("symlog", linthresh=max(delta, 1e-6))
+                symlog_axis(axes[1, i], v, delta)
             axes[2, i].set_title(f"{agent}: lambda (multiplier)", fontsize=10)
     for j in range(2, cols):
         axes[0, j].axis("off")
@@ -137,8 +180,7 @@ def _plot_curves(drawn: list[tuple[str, dict]], n: int, m: int, episodes: int, t
             ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 60k: five-digit ticks run together
             ax.set_xlabel("training episode")
             ax.grid(alpha=0.3)
-            if ax.get_legend_handles_labels()[0]:
-                ax.legend(fontsize=8)
+    figure_legend(fig, axes.ravel())
     fig.suptitle(title, fontsize=11)
     return save_figure(fig, path)
 
@@ -177,9 +219,9 @@ def plot_scatter(out: Path, protocol: Protocol, path: Path) -> Path:
         ax.set_xlabel("vor of the good agents (summed; log scale)")
         ax.set_ylabel("good team's episode return")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
     for ax in axes.ravel()[k:]:
         ax.axis("off")
+    figure_legend(fig, axes.ravel())
     fig.suptitle("Reward against vor, every seed (evaluation)", fontsize=11)
     return save_figure(fig, path)
 
@@ -211,6 +253,6 @@ def plot_frontier(points: list[dict], title: str, scenario: str, mode: str, path
         ax.set_xlabel("vor (log scale)")
         ax.set_ylabel("episode return")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+    figure_legend(fig, axes[0])
     fig.suptitle(f"{title} {scenario}, {mode} mode: reward against risk (mean, 95% CI over seeds)", fontsize=11)
     return save_figure(fig, path)
