@@ -314,6 +314,8 @@ def test_a_fresh_eval_json_follows_its_schema(tmp_path, sampled):
     written = json.loads(path.read_text())
     assert errors(written, eval_schema()) == []
     assert "vor_critic" in written["per_seed"] and "delta" in written  # rc-maddpg: its optional fields too
+    maddpg = {**written, "settings": {**written["settings"], "algo": "maddpg", "variance_critic": None, "key": None}}
+    assert errors(maddpg, eval_schema()) == []  # what a MADDPG stage writes
     bad = {**written, "per_seed": {**written["per_seed"], "vor": [["x"] * 3] * 2}}
     assert errors(bad, eval_schema())[0].startswith("$.per_seed.vor[0][0]: str")
     no_agents = {k: v for k, v in written.items() if k != "agents"}
