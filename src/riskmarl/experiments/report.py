@@ -66,6 +66,7 @@ def write_combined_report(out: Path) -> Report:
 
 
 LOG_WIDTH = 180  # the width of the tables off a terminal (logs): wide enough for their full form
+NAME_WIDTH = 16  # the widest a name column is kept whole (adversary_0, literal: target)
 
 
 def screen_console(console=None):
@@ -86,16 +87,29 @@ def print_fitted(console, title: str, forms: list[tuple[list[str], list[list[str
     from rich import box
     from rich.measure import Measurement
     from rich.table import Table
+    from rich.text import Text
 
-    for header, rows, note in forms:
+    def build(header, rows, whole: bool):
         table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False,
-                      collapse_padding=True)
-        for i, h in enumerate(header):
-            table.add_column(h, justify="left" if i < left else "right", overflow="fold")
+                      padding=0)
+        for i, h in enumerate(header):  # with ``whole``, a left column (names) keeps its longest word whole
+            words = [len(w) for r in rows for w in Text.from_markup(r[i]).plain.split()] if whole and i < left else []
+            table.add_column(h, justify="left" if i < left else "right", overflow="fold",
+                             min_width=min(max(words, default=0), NAME_WIDTH) or None)
         for row in rows:
             table.add_row(*row)
-        if Measurement.get(console, console.options.update_width(10_000), table).maximum <= console.width:
+        return table
+
+    def measure(table):
+        return Measurement.get(console, console.options.update_width(10_000), table)
+
+    for header, rows, note in forms:
+        table = build(header, rows, whole=True)
+        if measure(table).maximum <= console.width:
             break
+    else:  # the last form, squeezed: its names whole where the other columns leave room
+        if measure(table).minimum > console.width:
+            table = build(header, rows, whole=False)
     console.print(table)
     if note:
         console.print(note)
