@@ -162,7 +162,8 @@ def _plot_curves(drawn: list[tuple[str, dict]], n: int, m: int, episodes: int, t
             _band(axes[2, i], x, curves["lambda"][:, :, i], label, color, style)
             delta = np.nanmean(curves["delta"][:, :, i])
             axes[1, i].axhline(delta, color="black", ls="--", lw=1.2, label="delta" if name == first_rc else None)
-            axes[1, i].set_title(f"{agent}: {curves['measure']}\n(multiplier's estimate: {curves['estimate']})", fontsize=10)
+            axes[1, i].set_title(f"{agent}: {curves['measure']}\n(multiplier's estimate: {curves['estimate']})",
+                                 fontsize=10)
             v = curves["risk_s0"][:, :, i]
             if np.nanmin(v, initial=np.inf) > 0:  # early values are 100x delta
                 axes[1, i].set_yscale("log")

@@ -142,7 +142,8 @@ def print_report(report: Report, console=None) -> None:
         rows = []
         for r in report.rows:
             cells = table1_cells(r, mark=("[bold]", "[/bold]"), sep=sep)
-            rows.append([cells[i] + (f"\n[dim]paper {cells[i + 1]}[/dim]" if p else "") for i, p in zip(ours, has_paper)])
+            rows.append([cells[i] + (f"\n[dim]paper {cells[i + 1]}[/dim]" if p else "")
+                         for i, p in zip(ours, has_paper)])
         return rows
 
     control = ("control\nvor", "control\nreward")

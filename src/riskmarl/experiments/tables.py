@@ -144,7 +144,8 @@ def left_the_game(agent: dict) -> tuple[float, float, str] | None:
     agent at least twice as badly off, which may have stopped playing the game to keep its
     variance low (docs/usage.md, "Reading the tables"); else None."""
     con = agent["con_return"]
-    name, ref = ("control", agent["ctrl_return"]) if agent["ctrl_return"] is not None else ("MADDPG", agent["uncon_return"])
+    has_control = agent["ctrl_return"] is not None
+    name, ref = ("control", agent["ctrl_return"]) if has_control else ("MADDPG", agent["uncon_return"])
     if con is None or ref is None or not (np.isfinite(con[0]) and np.isfinite(ref[0])):
         return None
     if con[0] < ref[1] and ref[0] - con[0] > max(abs(ref[0]), FAR_BELOW):
