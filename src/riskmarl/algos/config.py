@@ -279,13 +279,19 @@ class Config:
 
     def check_cadence(self, episode_steps: int) -> None:
         """Raise ConfigError unless rounds of ``train_every`` frames tile episodes of
-        ``episode_steps`` frames and the run's length (the environment's episode length)."""
+        ``episode_steps`` frames and the run's length (the environment's episode length), and
+        the run outlasts its warm-up: a run that never updates would end "trained" with nothing learned."""
         if not (self.train_every % episode_steps == 0 or episode_steps % self.train_every == 0):
             raise ConfigError(f"--train-every must divide the episode length {episode_steps} or be a multiple "
                               f"of it, got {self.train_every}")
         if (self.episodes * episode_steps) % self.train_every:
             raise ConfigError(f"--episodes x {episode_steps} (the episode length) must be a multiple of "
                               f"--train-every ({self.train_every}); got {self.episodes} episodes")
+        if self.episodes * episode_steps < self.warmup:  # the first update comes at frame >= warmup
+            raise ConfigError(f"--episodes {self.episodes} x {episode_steps} (the episode length) = "
+                              f"{self.episodes * episode_steps:,} frames is within --warmup ({self.warmup:,} frames), "
+                              f"so the run would train nothing: give at least "
+                              f"{-(-self.warmup // episode_steps):,} episodes or a smaller --warmup")
 
 
 METHOD_FIELDS = tuple(f for f in dataclasses.fields(Config) if f.default is None
