@@ -408,6 +408,8 @@ def frontier(
     from riskmarl.experiments.files import check_output_dir
     from riskmarl.experiments.reproduce import reproduce as run_protocol
 
+    if not lambdas:  # an empty frontier would mean none at all: a full reproduction instead
+        raise UsageError("--lambdas needs at least one value, e.g. --lambdas 0 1 10")
     check_output_dir(out)
     overrides |= {"scenarios": (f"{adversaries},{good}",), "frontier": tuple(lambdas), "held_for": held_for,
                   "control": False, "methods": methods or PRESETS[preset].methods[:1]}
