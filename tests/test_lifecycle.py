@@ -3,9 +3,15 @@ evaluation that a resumed run makes stale goes, an unfinished run's is said part
 cannot learn or cannot fit is refused before anything is written, an empty --lambdas is a
 usage error, and an --out in use by a live run is refused."""
 
+import re
 from pathlib import Path
 
+import pytest
+
+from riskmarl.algos import Config
 from riskmarl.cli import main
+from riskmarl.experiments.files import write_json
+from riskmarl.experiments.run import config_to_dict, read_run_config
 
 # a run of 1 seed that trains in seconds: 40 episodes = 1,000 frames, updates from frame 400
 SMALL = ["--episodes", "40", "--buffer-size", "2000", "--warmup", "400", "--batch-size", "32", "--hidden", "16",
@@ -32,3 +38,30 @@ def test_an_empty_lambdas_is_a_usage_error(tmp_path, capsys):
     assert main(["frontier", "--preset", "tiny", "--quiet", "--out", str(out), "--lambdas"]) == 2
     assert "--lambdas needs at least one value" in _error(capsys)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("extra,says", [
+    (["--seeds", "100000"], "this run needs about"),
+    (["--buffer-size", "2000000000", "--warmup", "100"], "this run needs about"),
+    (["--buffer-size", "1000000000000"], "--buffer-size must be at most 2,147,483,647"),
+    (["--episodes", "100000000"], "must be at most 2,147,483,647 frames"),
+])
+def test_a_run_that_cannot_fit_is_refused_leaving_nothing_behind(tmp_path, capsys, extra, says):
+    out = tmp_path / "r"
+    assert main(["train", "--out", str(out), *extra]) == 2
+    err = _error(capsys)
+    assert says in err, err
+    if "needs about" in says:
+        assert re.search(r"needs about [\d,.]+ GB of memory .* this machine has [\d,.]+ GB", err), err
+    assert not out.exists()
+
+
+def test_a_folder_where_nothing_was_trained_takes_another_configuration(tmp_path, capsys):
+    """A crash after config.json (out of memory, before 0.4) left a folder that nothing trained
+    in: a rerun with other options starts afresh instead of "trained with a different configuration"."""
+    out = tmp_path / "r"
+    out.mkdir()
+    write_json(out / "config.json", {"config": config_to_dict(Config(seeds=100000)), "run": {"chunk_episodes": 400}})
+    assert main(["train", *SMALL, "--out", str(out)]) == 0
+    assert "starting it afresh" in capsys.readouterr().err
+    assert read_run_config(out)[0].seeds == 1 and (out / "params.npz").exists()

@@ -19,6 +19,9 @@ from riskmarl.algos.methods import METHODS, default_method
 from riskmarl.envs import TASKS
 from riskmarl.errors import ConfigError
 
+INT32_MAX = 2**31 - 1
+"""The largest replay slot and frame count: the training program counts both in int32."""
+
 Task = Literal[tuple(TASKS)]
 """The environments (``riskmarl.envs.TASKS``)."""
 Algo = Literal["maddpg", "rc-maddpg"]
@@ -235,6 +238,8 @@ class Config:
         need(c.rollout_samples >= 2, f"--rollout-samples must be >= 2 (a variance needs two rollouts), "
              f"got {c.rollout_samples}")
         need(c.gaussian_std == "fixed" or c.action_head == "gaussian", "--gaussian-std learned needs --action-head gaussian")
+        need(c.buffer_size <= INT32_MAX, f"--buffer-size must be at most {INT32_MAX:,} (replay slots are counted "
+             f"in int32), got {c.buffer_size:,}")
         need(c.warmup >= 0, f"--warmup must be >= 0, got {c.warmup}")
         need(c.warmup <= c.buffer_size, f"--warmup ({c.warmup}) cannot exceed --buffer-size ({c.buffer_size})")
         need(c.train_every <= c.buffer_size, f"--buffer-size ({c.buffer_size}) must hold at least one round "
@@ -287,6 +292,9 @@ class Config:
         if (self.episodes * episode_steps) % self.train_every:
             raise ConfigError(f"--episodes x {episode_steps} (the episode length) must be a multiple of "
                               f"--train-every ({self.train_every}); got {self.episodes} episodes")
+        if self.episodes * episode_steps > INT32_MAX:
+            raise ConfigError(f"--episodes x {episode_steps} (the episode length) must be at most {INT32_MAX:,} frames "
+                              f"(frames are counted in int32), got {self.episodes * episode_steps:,}")
         if self.episodes * episode_steps < self.warmup:  # the first update comes at frame >= warmup
             raise ConfigError(f"--episodes {self.episodes} x {episode_steps} (the episode length) = "
                               f"{self.episodes * episode_steps:,} frames is within --warmup ({self.warmup:,} frames), "

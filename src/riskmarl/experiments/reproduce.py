@@ -70,26 +70,11 @@ from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.protocol import Protocol, resolve
 from riskmarl.experiments.report import write_results
 from riskmarl.experiments.run import (
-    config_from_dict, config_to_dict, load_run, read_run_config, run_template, train, trained_frame, wall_record,
+    PROCESS_BYTES, config_from_dict, config_to_dict, load_run, machine_memory_bytes, read_run_config, seed_bytes, train,
+    trained_frame, wall_record,
 )
 
-# Memory model of one job (see seed_bytes). Measured peak RSS, 1e6-transition buffers: 1.3 GiB for the
-# whole 3-seed 1v1 demo (estimate 1.8), 1.7 GiB for 8 seeds of 2v2 MADDPG (4.1), 2.5 GiB for 2v2
-# RC-MADDPG target (4.1): the estimate errs on the safe side.
-PROCESS_BYTES = 1 << 30  # JAX runtime, compiled programs, what earlier jobs of the process leave behind
-SEED_WORK_BYTES = 64 << 20  # a seed's batch activations, gradients and optimiser temporaries
-
-
-# ---------------------------------------------------------------------- memory and jobs
-def seed_bytes(cfg: Config) -> int:
-    """Memory one seed of ``cfg`` needs: its whole run state (replay buffer: the compact
-    states and actions times buffer_size; networks; optimiser states) twice, because a
-    checkpoint copies it to the host, plus working memory."""
-    one = run_template(make(dataclasses.replace(cfg, seed=0, seeds=1)))
-    state = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(one))
-    return 2 * state + SEED_WORK_BYTES
-
-
+# ---------------------------------------------------------------------- jobs
 def split_seeds(n_seeds: int, per_job: int) -> list[list[int]]:
     """Contiguous [first, last] seed groups of at most ``per_job`` seeds, sizes as equal as possible."""
     n_jobs = -(-n_seeds // max(1, per_job))
@@ -120,7 +105,7 @@ def stage_config(protocol: Protocol, scenario, stage: Stage, delta=()) -> Config
 
 def default_memory_gb() -> float:
     """60% of this machine's RAM."""
-    return 0.6 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    return 0.6 * machine_memory_bytes() / 2**30
 
 
 @dataclasses.dataclass(frozen=True)

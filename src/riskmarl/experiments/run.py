@@ -112,6 +112,41 @@ def run_template(trainer: Algorithm) -> tuple[RunState, Any]:
     return jax.eval_shape(lambda: (jax.vmap(trainer.init)(seeds), jnp.int32(0)))
 
 
+# ---------------------------------------------------------------------- memory
+# Memory model of one process (see seed_bytes), used by train to refuse a run that cannot fit and by
+# reproduce to split seeds into jobs. Measured peak RSS, 1e6-transition buffers: 1.3 GiB for the
+# whole 3-seed 1v1 demo (estimate 1.8), 1.7 GiB for 8 seeds of 2v2 MADDPG (4.1), 2.5 GiB for 2v2
+# RC-MADDPG target (4.1): the estimate errs on the safe side.
+PROCESS_BYTES = 1 << 30  # JAX runtime, compiled programs, what earlier jobs of the process leave behind
+SEED_WORK_BYTES = 64 << 20  # a seed's batch activations, gradients and optimiser temporaries
+
+
+def seed_bytes(cfg: Config) -> int:
+    """Memory one seed of ``cfg`` needs: its whole run state (replay buffer: the compact
+    states and actions times buffer_size; networks; optimiser states) twice, because a
+    checkpoint copies it to the host, plus working memory."""
+    one = run_template(make(dataclasses.replace(cfg, seed=0, seeds=1)))
+    state = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(one))
+    return 2 * state + SEED_WORK_BYTES
+
+
+def machine_memory_bytes() -> int:
+    """This machine's physical memory (RAM)."""
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_fits(cfg: Config) -> None:
+    """Raise UsageError, before anything is allocated or written, when the run's estimated memory
+    exceeds this machine's: it would otherwise end in an out-of-memory traceback after making its folder."""
+    per_seed, have = seed_bytes(cfg), machine_memory_bytes()
+    need = PROCESS_BYTES + cfg.seeds * per_seed
+    if need > have:
+        gb = lambda b: f"{b / 2**30:,.1f} GB"  # noqa: E731
+        raise UsageError(f"this run needs about {gb(need)} of memory ({cfg.seeds:,} seed(s) x {gb(per_seed)}, mostly "
+                         f"the replay buffer of --buffer-size {cfg.buffer_size:,}, plus {gb(PROCESS_BYTES)}) but this "
+                         f"machine has {gb(have)}: use fewer --seeds or a smaller --buffer-size")
+
+
 def _replay_prefix(runs: RunState, n: int) -> RunState:
     """``runs`` with only the first ``n`` slots of every seed's replay buffer: the filled part,
     as a buffer fills from slot 0 and every seed has stored the same number of frames."""
@@ -241,7 +276,8 @@ def _note(text: str) -> None:
 
 def _open_dir(out: Path, cfg: Config, resume: bool) -> str:
     """What ``train`` does with ``out``: ``new`` (make it), ``restart`` (it holds no checkpoint
-    yet: a run stopped before its first, or an empty folder), ``resume`` or ``finished``.
+    yet: a run stopped before its first, or an empty folder; with another configuration too
+    when no metrics row says it trained), ``resume`` or ``finished``.
     Raises UsageError where it must not touch ``out``."""
     if resume and not out.exists():
         raise UsageError(f"--resume: {out} does not exist (nothing to resume)")
@@ -258,7 +294,7 @@ def _open_dir(out: Path, cfg: Config, resume: bool) -> str:
     if foreign and not started:  # a run directory gets more files (eval.json, ...) only once it has a checkpoint
         raise UsageError(f"{out} exists and is not a riskmarl run directory (it holds {foreign[0]}); "
                          "choose another --out")
-    if started or (out / CONFIG).exists():
+    if started or read_metrics(out / METRICS, upto_frame=sys.maxsize):  # else nothing was trained: start afresh
         diff = config_diff(read_run_config(out)[0], cfg)
         if diff:
             raise UsageError(f"{out} was trained with a different configuration:\n  " + "\n  ".join(diff))
@@ -286,6 +322,7 @@ def train(
     except ConfigError as e:
         raise UsageError(str(e)) from None
     cfg = trainer.cfg  # resolved: the method's values written out
+    check_fits(cfg)
     T = trainer.T
     total_frames = cfg.episodes * T
     how = _open_dir(out, cfg, resume)
