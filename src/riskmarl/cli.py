@@ -73,10 +73,13 @@ def evaluate(
     actions: Literal["sample", "argmax"] = "sample",
     seed: int = 12345,
     force: bool = False,
+    partial: bool = False,
 ) -> None:
     """Evaluate a trained run: returns, total variance and vor per agent and team, with 95% CIs.
 
     Writes RUN_DIR/eval.json (summary) and RUN_DIR/eval_returns.npz (raw per-episode returns).
+    An unfinished run (stopped, or still training) is refused unless --partial; training it
+    further (train --resume) removes that evaluation.
 
     Args:
         run_dir: a directory written by riskmarl train.
@@ -87,6 +90,7 @@ def evaluate(
         actions: sample the stochastic policy (reference) or take its argmax.
         seed: seed of the evaluation's randomness.
         force: overwrite an existing eval.json.
+        partial: evaluate an unfinished run's checkpoint (eval.json then records "partial": true and how much it trained).
     """
     import jax
 
@@ -105,6 +109,7 @@ def evaluate(
     if (run_dir / EVAL_JSON).exists() and not force:
         raise UsageError(f"{run_dir / EVAL_JSON} exists; pass --force to overwrite it")
     trainer, runs, frame = load_run(run_dir)
+    unfinished = _unfinished(run_dir, frame, trainer.cfg.episodes, trainer.T, partial)
     check_output_dir(run_dir, "RUN_DIR")
     clock = time.monotonic()
     with Progress("evaluate") as progress:
@@ -112,10 +117,23 @@ def evaluate(
                                      start_states=start_states, rollouts=rollouts,
                                      continuing_steps=continuing_steps, actions=actions)
     summary["trained_frames"] = frame
+    summary |= unfinished
     summary["wall"] = wall_record(run_dir, time.monotonic() - clock)
     write_eval(run_dir, summary, raw)
     _print_eval(summary)
     print(f"wrote {run_dir / EVAL_JSON} and {run_dir / EVAL_NPZ}")
+
+
+def _unfinished(run_dir: Path, frame: int, episodes: int, episode_steps: int, partial: bool) -> dict:
+    """eval.json's record of an unfinished run (none for a finished one), or UsageError without
+    --partial: figures of a checkpoint read as the run's would report a run that was not trained."""
+    if frame >= episodes * episode_steps:
+        return {}
+    done = frame // episode_steps
+    if not partial:
+        raise UsageError(f"{run_dir} is unfinished: trained {done:,} of {episodes:,} episodes ({done / episodes:.0%}); "
+                         "finish it with riskmarl train ... --resume, or pass --partial to evaluate its checkpoint")
+    return {"partial": True, "trained_episodes": done, "training_episodes": episodes, "trained_fraction": done / episodes}
 
 
 def _print_eval(summary: dict) -> None:
@@ -123,7 +141,9 @@ def _print_eval(summary: dict) -> None:
     from rich.table import Table
 
     seeds = summary["seeds"]
-    table = Table(title=f"evaluation: mean over {len(seeds)} seeds [95% bootstrap CI across seeds]")
+    partial = (f" (partial: {summary['trained_episodes']:,} of {summary['training_episodes']:,} episodes)"
+               if summary.get("partial") else "")
+    table = Table(title=f"evaluation{partial}: mean over {len(seeds)} seeds [95% bootstrap CI across seeds]")
     table.add_column("agent")
     cvar_bound = summary.get("settings", {}).get("risk") == "cvar" and "delta" in summary
     metrics = [m for m in ("return_mean", "return_var_total", "vor", "vor_continuing", "vor_critic")
