@@ -3,13 +3,16 @@ evaluation that a resumed run makes stale goes, an unfinished run's is said part
 cannot learn or cannot fit is refused before anything is written, an empty --lambdas is a
 usage error, and an --out in use by a live run is refused."""
 
+import json
 import re
+import signal
 from pathlib import Path
 
 import pytest
 
 from riskmarl.algos import Config
 from riskmarl.cli import main
+from riskmarl.experiments import stop
 from riskmarl.experiments.files import write_json
 from riskmarl.experiments.run import config_to_dict, read_run_config
 
@@ -65,3 +68,41 @@ def test_a_folder_where_nothing_was_trained_takes_another_configuration(tmp_path
     assert main(["train", *SMALL, "--out", str(out)]) == 0
     assert "starting it afresh" in capsys.readouterr().err
     assert read_run_config(out)[0].seeds == 1 and (out / "params.npz").exists()
+
+
+EVAL = ["--episodes", "4", "--start-states", "2", "--rollouts", "2", "--continuing-steps", "25"]
+
+
+@pytest.fixture
+def stopped_run(tmp_path, monkeypatch):
+    """A run stopped (as by Ctrl-C) after its first chunk: a checkpoint at episode 20 of 40, no params.npz."""
+    out = tmp_path / "r"
+    with monkeypatch.context() as m:
+        m.setattr(stop, "requested", lambda: signal.SIGINT)
+        assert main(["train", *SMALL, "--out", str(out)]) == 130
+    assert (out / "checkpoint.npz").exists() and not (out / "params.npz").exists()
+    return out
+
+
+def test_evaluate_of_an_unfinished_run_needs_partial_and_says_so(stopped_run, capsys):
+    capsys.readouterr()
+    assert main(["evaluate", str(stopped_run), *EVAL]) == 2
+    err = _error(capsys)
+    assert f"{stopped_run} is unfinished: trained 20 of 40 episodes (50%)" in err and "--partial" in err, err
+    assert not (stopped_run / "eval.json").exists()
+    assert main(["evaluate", str(stopped_run), *EVAL, "--partial"]) == 0
+    assert "evaluation (partial: 20 of 40 episodes)" in " ".join(capsys.readouterr().out.split())
+    summary = json.loads((stopped_run / "eval.json").read_text())
+    assert summary["partial"] is True and summary["trained_fraction"] == 0.5 and summary["trained_frames"] == 500
+
+
+def test_resuming_a_run_removes_its_evaluation_of_the_checkpoint(stopped_run, capsys):
+    assert main(["evaluate", str(stopped_run), *EVAL, "--partial"]) == 0
+    capsys.readouterr()
+    assert main(["train", *SMALL, "--out", str(stopped_run), "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert ("removed eval.json and eval_returns.npz: they evaluated the checkpoint at episode 20, which training now "
+            "replaces") in err, err
+    assert main(["evaluate", str(stopped_run), *EVAL]) == 0  # no --force: the stale one is gone
+    summary = json.loads((stopped_run / "eval.json").read_text())
+    assert summary["trained_frames"] == 1000 and "partial" not in summary

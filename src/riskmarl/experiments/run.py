@@ -45,7 +45,9 @@ from riskmarl.errors import CheckpointError, ConfigError, Interrupted, TrainingD
 from riskmarl.experiments import stop
 from riskmarl.atomic import TEMP_GLOB, remove_temp_files
 from riskmarl.experiments.files import check_output_dir, load_pytree, read_meta, save_pytree, write_json
-from riskmarl.experiments.layout import CHECKPOINT, CONFIG, CRITICS, METRICS, PARAMS, read_metrics, write_metrics
+from riskmarl.experiments.layout import (
+    CHECKPOINT, CONFIG, CRITICS, EVAL_JSON, EVAL_NPZ, METRICS, PARAMS, read_metrics, read_summary, write_metrics,
+)
 from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.xla_options import training_compiler_options
 
@@ -330,6 +332,7 @@ def train(
         _note(f"{out} has finished training already; nothing to do")
         return out
     if how == "resume":
+        _drop_evaluation(out, T)
         chunk_episodes = int(read_run_config(out)[1]["chunk_episodes"])
         runs, frame = load_checkpoint(out, trainer)
         before = float(read_meta(out / CHECKPOINT).get("train_seconds", 0.0))
@@ -403,6 +406,21 @@ def train(
     if stopped is not None:
         raise Interrupted(stopped, f"{signal.Signals(stopped).name}: training stopped; {saved()}")
     return out
+
+
+def _drop_evaluation(out: Path, episode_steps: int) -> None:
+    """Remove the evaluation of a checkpoint (riskmarl evaluate --partial) before training goes
+    on: it would describe a run that no longer exists, and make a later evaluate ask for --force.
+    eval.json first: its presence marks a finished evaluation, so no reader sees half of one."""
+    found = [name for name in (EVAL_JSON, EVAL_NPZ) if (out / name).exists()]
+    if not found:
+        return
+    summary = read_summary(out)
+    at = "" if summary is None else f" at episode {summary['trained_frames'] // episode_steps:,}"
+    for name in (EVAL_JSON, EVAL_NPZ):
+        (out / name).unlink(missing_ok=True)
+    _note(f"removed {' and '.join(found)}: they evaluated the checkpoint{at}, which training now replaces; "
+          f"evaluate the run again when it is done")
 
 
 def _finish(out: Path, runs: RunState, frame: int, keep_checkpoint: bool, seconds: float) -> None:
