@@ -4,16 +4,20 @@ cannot learn or cannot fit is refused before anything is written, an empty --lam
 usage error, and an --out in use by a live run is refused."""
 
 import json
+import os
 import re
 import signal
-from pathlib import Path
+import subprocess
+import sys
+import time
 
 import pytest
 
 from riskmarl.algos import Config
 from riskmarl.cli import main
 from riskmarl.experiments import stop
-from riskmarl.experiments.files import write_json
+from riskmarl.experiments.files import folder_lock, write_json
+from riskmarl.experiments.layout import LOCK
 from riskmarl.experiments.run import config_to_dict, read_run_config
 
 # a run of 1 seed that trains in seconds: 40 episodes = 1,000 frames, updates from frame 400
@@ -106,3 +110,38 @@ def test_resuming_a_run_removes_its_evaluation_of_the_checkpoint(stopped_run, ca
     assert main(["evaluate", str(stopped_run), *EVAL]) == 0  # no --force: the stale one is gone
     summary = json.loads((stopped_run / "eval.json").read_text())
     assert summary["trained_frames"] == 1000 and "partial" not in summary
+
+
+def test_an_out_in_use_by_a_live_run_is_refused_and_a_killed_run_leaves_no_lock(tmp_path, capsys):
+    """A second training into a running one's --out (or --resume of it) is refused with the
+    holder's pid; SIGKILL releases the lock (flock), so the folder can be taken again."""
+    out = tmp_path / "r"
+    args = ["train", *SMALL, "--episodes", "40000", "--out", str(out)]  # runs far longer than this test
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.Popen([sys.executable, "-m", "riskmarl.cli", *args], env=env, text=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while not ((out / LOCK).exists() and (out / LOCK).read_text().strip()):
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline, "no lock file in 120 s"
+            time.sleep(0.01)
+        for extra in ([], ["--resume"]):
+            assert main([*args, *extra]) == 2
+            assert f"{out} is in use by a running riskmarl (pid {proc.pid})" in _error(capsys)
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert (out / LOCK).exists()  # left by the killed run, but no longer held
+    with folder_lock(out, LOCK):
+        assert (out / LOCK).read_text().strip() == str(os.getpid())
+    assert not (out / LOCK).exists()
+
+
+def test_a_reproduction_in_use_is_refused(tmp_path, capsys):
+    out = tmp_path / "repro"
+    with folder_lock(out, LOCK):  # as a running reproduce holds it
+        assert main(["reproduce", "--preset", "tiny", "--quiet", "--out", str(out)]) == 2
+        assert f"{out} is in use by a running riskmarl (pid {os.getpid()})" in _error(capsys)
+        assert [p.name for p in out.iterdir()] == [LOCK]
+    assert not out.exists()  # the folder made for the lock goes with it

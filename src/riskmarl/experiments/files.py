@@ -4,6 +4,8 @@ made before any work."""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import tempfile
@@ -14,7 +16,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from riskmarl.atomic import atomic_write
+from riskmarl.atomic import FILE_MODE, atomic_write
 from riskmarl.errors import CheckpointError, UsageError
 
 
@@ -109,3 +111,55 @@ def _probe(folder: Path, path: Path, option: str) -> None:
         raise UsageError(f"{option} {path}: cannot write in {folder} ({e.strerror})") from None
     os.close(fd)
     os.unlink(tmp)
+
+
+# ---------------------------------------------------------------------- a folder in use
+@contextlib.contextmanager
+def folder_lock(folder: Path, name: str):
+    """Hold ``folder/name`` locked (fcntl.flock) for the block, so that a second riskmarl given
+    the same folder is refused (UsageError naming the holder's pid) instead of both writing it.
+    The OS releases a flock when its process dies, so a killed run leaves no stale lock; the
+    file itself goes when the block ends. A folder the lock had to make, and left empty, goes too
+    (a refused run leaves nothing behind)."""
+    folder = Path(folder)
+    made = not folder.exists()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    try:
+        fd = _take_lock(path)
+    except BaseException:
+        _remove_if_made_empty(folder, made)
+        raise
+    try:
+        yield
+    finally:
+        path.unlink(missing_ok=True)  # while still held: no one else can have it now
+        os.close(fd)
+        _remove_if_made_empty(folder, made)
+
+
+def _take_lock(path: Path) -> int:
+    """The open, flocked, lock file with this process's pid in it; UsageError if a live process holds it."""
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, FILE_MODE)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            pid = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise UsageError(f"{path.parent} is in use by a running riskmarl (pid {pid})") from None
+        try:  # the holder may have removed the file between our open and flock: lock the one now there
+            if os.stat(path).st_ino == os.fstat(fd).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    return fd
+
+
+def _remove_if_made_empty(folder: Path, made: bool) -> None:
+    if made:
+        with contextlib.suppress(OSError):  # not empty: the run wrote there
+            folder.rmdir()

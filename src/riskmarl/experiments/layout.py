@@ -39,6 +39,7 @@ METRIC_COLUMNS = [
     "frame", "episode", "seed", "agent", "return_mean", "q_loss", "moment_loss", "penalised_loss",
     "actor_loss", "q_mean", "lambda", "risk_s0", "delta",
 ]
+LOCK = ".riskmarl.lock"  # held by the riskmarl training into the folder (and a reproduction's)
 # its evaluation, and a stage's over all its jobs
 EVAL_JSON = "eval.json"
 EVAL_NPZ = "eval_returns.npz"

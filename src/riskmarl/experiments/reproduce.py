@@ -62,8 +62,9 @@ from riskmarl.errors import UsageError
 from riskmarl.experiments import stop
 from riskmarl.experiments.eval_stats import summarise_returns
 from riskmarl.experiments.evaluate import EvalSettings, evaluate_runs
+from riskmarl.experiments.files import folder_lock
 from riskmarl.experiments.layout import (
-    CACHE_DIR, CHECKPOINT, DELTA_JSON, EVAL_JSON, EVAL_NPZ, PROTOCOL_JSON, Stage, evaluated, group_name, merged_wall,
+    CACHE_DIR, CHECKPOINT, DELTA_JSON, EVAL_JSON, EVAL_NPZ, LOCK, PROTOCOL_JSON, Stage, evaluated, group_name, merged_wall,
     read_delta, read_eval, read_protocol, read_summary, scenario_name, stages, write_delta, write_eval, write_protocol,
 )
 from riskmarl.experiments.progress import Progress
@@ -228,7 +229,7 @@ def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory
         if memory_gb is not None and memory_gb != saved["memory_gb"]:
             _say(quiet, f"keeping the job split of {path} (made for --memory-gb {saved['memory_gb']:.2f})")
         return saved
-    if out.exists() and any(out.iterdir()):
+    if out.exists() and any(p.name != LOCK for p in out.iterdir()):  # LOCK: this process's
         raise UsageError(f"{out} exists and is not a reproduction (no {PROTOCOL_JSON}); choose another --out")
     memory_gb = default_memory_gb() if memory_gb is None else memory_gb
     record = {
@@ -413,27 +414,28 @@ def reproduce(
     if checkpoint_minutes < 0:
         raise UsageError(f"--checkpoint-minutes must be >= 0, got {checkpoint_minutes}")
     taken = {} if delta_from is None else delta_sources(Path(delta_from), preset, protocol)
-    record = open_dir(out, preset, protocol, overrides, memory_gb, quiet, delta_from)
+    with folder_lock(out, LOCK):  # one riskmarl at a time decides and changes what is in out
+        record = open_dir(out, preset, protocol, overrides, memory_gb, quiet, delta_from)
 
-    def run_stage(specs):
-        """The jobs of these (scenario, stage, delta), then each stage's merge: on Ray all in one
-        batch; locally one stage after another, each merged (and so reported) when it is done."""
-        jobs = {spec: stage_jobs(out, record, protocol, checkpoint_minutes * 60, *spec) for spec in specs}
-        batches = [[spec] for spec in jobs] if backend == "local" else [list(jobs)]
-        merged = {}
-        for batch in batches:
-            run_jobs([j for spec in batch for j in jobs[spec]], backend, ray_address, quiet)
-            for spec in batch:
-                merged[spec[:2]] = merge_evaluations(out / scenario_name(spec[0]) / spec[1].name, jobs[spec], protocol)
-        return merged
+        def run_stage(specs):
+            """The jobs of these (scenario, stage, delta), then each stage's merge: on Ray all in one
+            batch; locally one stage after another, each merged (and so reported) when it is done."""
+            jobs = {spec: stage_jobs(out, record, protocol, checkpoint_minutes * 60, *spec) for spec in specs}
+            batches = [[spec] for spec in jobs] if backend == "local" else [list(jobs)]
+            merged = {}
+            for batch in batches:
+                run_jobs([j for spec in batch for j in jobs[spec]], backend, ray_address, quiet)
+                for spec in batch:
+                    merged[spec[:2]] = merge_evaluations(out / scenario_name(spec[0]) / spec[1].name, jobs[spec], protocol)
+            return merged
 
-    maddpg, *rc = stages(protocol)
-    if maddpg_from is not None:
-        adopt_maddpg(Path(maddpg_from), out, [j for s in protocol.scenarios
-                                         for j in stage_jobs(out, record, protocol, checkpoint_minutes * 60, s, maddpg)],
-                     protocol, quiet)
-    firsts = run_stage([(s, maddpg) for s in protocol.scenarios])
-    deltas = {s: write_deltas(out / scenario_name(s), firsts[(s, maddpg)], taken.get(s)) for s in protocol.scenarios}
-    run_stage([(s, st, tuple(deltas[s])) for s in protocol.scenarios for st in rc])
-    return write_results(out)
+        maddpg, *rc = stages(protocol)
+        if maddpg_from is not None:
+            adopt_maddpg(Path(maddpg_from), out, [j for s in protocol.scenarios
+                                             for j in stage_jobs(out, record, protocol, checkpoint_minutes * 60, s, maddpg)],
+                         protocol, quiet)
+        firsts = run_stage([(s, maddpg) for s in protocol.scenarios])
+        deltas = {s: write_deltas(out / scenario_name(s), firsts[(s, maddpg)], taken.get(s)) for s in protocol.scenarios}
+        run_stage([(s, st, tuple(deltas[s])) for s in protocol.scenarios for st in rc])
+        return write_results(out)
 

@@ -44,9 +44,9 @@ from riskmarl.algos.replay import replay_map_slots
 from riskmarl.errors import CheckpointError, ConfigError, Interrupted, TrainingDiverged, UsageError
 from riskmarl.experiments import stop
 from riskmarl.atomic import TEMP_GLOB, remove_temp_files
-from riskmarl.experiments.files import check_output_dir, load_pytree, read_meta, save_pytree, write_json
+from riskmarl.experiments.files import check_output_dir, folder_lock, load_pytree, read_meta, save_pytree, write_json
 from riskmarl.experiments.layout import (
-    CHECKPOINT, CONFIG, CRITICS, EVAL_JSON, EVAL_NPZ, METRICS, PARAMS, read_metrics, read_summary, write_metrics,
+    CHECKPOINT, CONFIG, CRITICS, EVAL_JSON, EVAL_NPZ, LOCK, METRICS, PARAMS, read_metrics, read_summary, write_metrics,
 )
 from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.xla_options import training_compiler_options
@@ -281,17 +281,14 @@ def _open_dir(out: Path, cfg: Config, resume: bool) -> str:
     yet: a run stopped before its first, or an empty folder; with another configuration too
     when no metrics row says it trained), ``resume`` or ``finished``.
     Raises UsageError where it must not touch ``out``."""
-    if resume and not out.exists():
-        raise UsageError(f"--resume: {out} does not exist (nothing to resume)")
-    check_output_dir(out)
-    if not out.exists():
+    if not any(p.name != LOCK for p in out.iterdir()):  # made for the lock, or an empty folder
         return "new"
     finished = (out / PARAMS).exists()
     started = finished or (out / CHECKPOINT).exists()
     if started and not resume:
         raise UsageError(f"{out} already exists and holds a finished run; choose another --out" if finished else
                          f"{out} already exists; pass --resume to continue it, or choose another --out")
-    foreign = sorted(p.name for p in out.iterdir() if p.name not in (CONFIG, METRICS, CHECKPOINT, PARAMS)
+    foreign = sorted(p.name for p in out.iterdir() if p.name not in (CONFIG, METRICS, CHECKPOINT, PARAMS, LOCK)
                      and not fnmatch.fnmatch(p.name, TEMP_GLOB))
     if foreign and not started:  # a run directory gets more files (eval.json, ...) only once it has a checkpoint
         raise UsageError(f"{out} exists and is not a riskmarl run directory (it holds {foreign[0]}); "
@@ -323,8 +320,18 @@ def train(
         trainer = make(cfg)
     except ConfigError as e:
         raise UsageError(str(e)) from None
+    check_fits(trainer.cfg)
+    if resume and not out.exists():
+        raise UsageError(f"--resume: {out} does not exist (nothing to resume)")
+    check_output_dir(out)
+    with folder_lock(out, LOCK):  # what is in out is decided and changed by one riskmarl at a time
+        return _train(trainer, out, resume, chunk_episodes, checkpoint_seconds, keep_checkpoint, quiet)
+
+
+def _train(trainer: Algorithm, out: Path, resume: bool, chunk_episodes: int, checkpoint_seconds: float,
+           keep_checkpoint: bool, quiet: bool) -> Path:
+    """:func:`train`'s work, with ``out`` locked."""
     cfg = trainer.cfg  # resolved: the method's values written out
-    check_fits(cfg)
     T = trainer.T
     total_frames = cfg.episodes * T
     how = _open_dir(out, cfg, resume)
