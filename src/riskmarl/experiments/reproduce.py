@@ -64,8 +64,9 @@ from riskmarl.experiments.eval_stats import summarise_returns
 from riskmarl.experiments.evaluate import EvalSettings, evaluate_runs
 from riskmarl.experiments.files import folder_lock
 from riskmarl.experiments.layout import (
-    CACHE_DIR, CHECKPOINT, DELTA_JSON, EVAL_JSON, EVAL_NPZ, LOCK, PROTOCOL_JSON, Stage, evaluated, group_name, merged_wall,
-    read_delta, read_eval, read_protocol, read_summary, scenario_name, stages, write_delta, write_eval, write_protocol,
+    CACHE_DIR, CHECKPOINT, DELTA_JSON, EVAL_JSON, EVAL_NPZ, LOCK, PROTOCOL_JSON, Stage, evaluated, group_name,
+    merged_wall, read_delta, read_eval, read_protocol, read_summary, scenario_name, stages, write_delta, write_eval,
+    write_protocol,
 )
 from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.protocol import Protocol, resolve
@@ -426,16 +427,19 @@ def reproduce(
             for batch in batches:
                 run_jobs([j for spec in batch for j in jobs[spec]], backend, ray_address, quiet)
                 for spec in batch:
-                    merged[spec[:2]] = merge_evaluations(out / scenario_name(spec[0]) / spec[1].name, jobs[spec], protocol)
+                    stage_dir = out / scenario_name(spec[0]) / spec[1].name
+                    merged[spec[:2]] = merge_evaluations(stage_dir, jobs[spec], protocol)
             return merged
 
         maddpg, *rc = stages(protocol)
         if maddpg_from is not None:
-            adopt_maddpg(Path(maddpg_from), out, [j for s in protocol.scenarios
-                                             for j in stage_jobs(out, record, protocol, checkpoint_minutes * 60, s, maddpg)],
+            adopt_maddpg(Path(maddpg_from), out,
+                         [j for s in protocol.scenarios
+                          for j in stage_jobs(out, record, protocol, checkpoint_minutes * 60, s, maddpg)],
                          protocol, quiet)
         firsts = run_stage([(s, maddpg) for s in protocol.scenarios])
-        deltas = {s: write_deltas(out / scenario_name(s), firsts[(s, maddpg)], taken.get(s)) for s in protocol.scenarios}
+        deltas = {s: write_deltas(out / scenario_name(s), firsts[(s, maddpg)], taken.get(s))
+                  for s in protocol.scenarios}
         run_stage([(s, st, tuple(deltas[s])) for s in protocol.scenarios for st in rc])
         return write_results(out)
 

@@ -277,9 +277,9 @@ def _note(text: str) -> None:
 
 
 def _open_dir(out: Path, cfg: Config, resume: bool) -> str:
-    """What ``train`` does with ``out``: ``new`` (make it), ``restart`` (it holds no checkpoint
-    yet: a run stopped before its first, or an empty folder; with another configuration too
-    when no metrics row says it trained), ``resume`` or ``finished``.
+    """What ``train`` does with ``out`` (which exists: the lock made it): ``new`` (it is empty),
+    ``restart`` (it holds no checkpoint yet: a run stopped before its first; with another
+    configuration too when no metrics row says it trained), ``resume`` or ``finished``.
     Raises UsageError where it must not touch ``out``."""
     if not any(p.name != LOCK for p in out.iterdir()):  # made for the lock, or an empty folder
         return "new"
