@@ -15,7 +15,7 @@ import pytest
 
 from riskmarl.algos import Config
 from riskmarl.cli import main
-from riskmarl.experiments import stop
+from riskmarl.experiments import run, stop
 from riskmarl.experiments.files import folder_lock, write_json
 from riskmarl.experiments.layout import LOCK
 from riskmarl.experiments.run import config_to_dict, read_run_config
@@ -105,8 +105,8 @@ def test_resuming_a_run_removes_its_evaluation_of_the_checkpoint(stopped_run, ca
     capsys.readouterr()
     assert main(["train", *SMALL, "--out", str(stopped_run), "--resume"]) == 0
     err = capsys.readouterr().err
-    assert ("removed eval.json and eval_returns.npz: they evaluated the checkpoint at episode 20, which training now "
-            "replaces") in err, err
+    assert ("removed eval.json and eval_returns.npz, the evaluation of the checkpoint at episode 20: stale once "
+            "training goes on") in err, err
     assert main(["evaluate", str(stopped_run), *EVAL]) == 0  # no --force: the stale one is gone
     summary = json.loads((stopped_run / "eval.json").read_text())
     assert summary["trained_frames"] == 1000 and "partial" not in summary
@@ -145,3 +145,19 @@ def test_a_reproduction_in_use_is_refused(tmp_path, capsys):
         assert f"{out} is in use by a running riskmarl (pid {os.getpid()})" in _error(capsys)
         assert [p.name for p in out.iterdir()] == [LOCK]
     assert not out.exists()  # the folder made for the lock goes with it
+
+
+def test_an_evaluation_made_while_the_run_trains_goes_when_it_finishes(tmp_path, monkeypatch, capsys):
+    """evaluate --partial of a live run's checkpoint (another process) is stale once the run ends."""
+    out = tmp_path / "r"
+    real = run.write_metrics
+
+    def and_evaluate(path, rows):  # after the first chunk, as that evaluate would
+        real(path, rows)
+        if not (path.parent / "params.npz").exists() and not (path.parent / "eval.json").exists() and len(rows) == 2:
+            write_json(path.parent / "eval.json", {"trained_frames": 500, "partial": True})
+
+    monkeypatch.setattr(run, "write_metrics", and_evaluate)
+    assert main(["train", *SMALL, "--out", str(out)]) == 0
+    assert "removed eval.json, the evaluation of the checkpoint at episode 20" in capsys.readouterr().err
+    assert not (out / "eval.json").exists() and (out / "params.npz").exists()

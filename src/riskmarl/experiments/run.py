@@ -407,6 +407,7 @@ def _train(trainer: Algorithm, out: Path, resume: bool, chunk_episodes: int, che
                     stopped = stop.requested()
                     break
             else:
+                _drop_evaluation(out, T)  # one made meanwhile (evaluate --partial) is of a checkpoint
                 _finish(out, runs, frame, keep_checkpoint or start_frame == total_frames, spent())
         except Interrupted as e:  # a second signal: at once
             raise Interrupted(e.signum, f"{e}; {saved()}") from None
@@ -426,7 +427,7 @@ def _drop_evaluation(out: Path, episode_steps: int) -> None:
     at = "" if summary is None else f" at episode {summary['trained_frames'] // episode_steps:,}"
     for name in (EVAL_JSON, EVAL_NPZ):
         (out / name).unlink(missing_ok=True)
-    _note(f"removed {' and '.join(found)}: they evaluated the checkpoint{at}, which training now replaces; "
+    _note(f"removed {' and '.join(found)}, the evaluation of the checkpoint{at}: stale once training goes on; "
           f"evaluate the run again when it is done")
 
 
