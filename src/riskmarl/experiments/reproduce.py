@@ -62,34 +62,21 @@ from riskmarl.errors import UsageError
 from riskmarl.experiments import stop
 from riskmarl.experiments.eval_stats import summarise_returns
 from riskmarl.experiments.evaluate import EvalSettings, evaluate_runs
+from riskmarl.experiments.files import folder_lock
 from riskmarl.experiments.layout import (
-    CACHE_DIR, CHECKPOINT, DELTA_JSON, EVAL_JSON, EVAL_NPZ, PROTOCOL_JSON, Stage, evaluated, group_name, merged_wall,
-    read_delta, read_eval, read_protocol, read_summary, scenario_name, stages, write_delta, write_eval, write_protocol,
+    CACHE_DIR, CHECKPOINT, DELTA_JSON, EVAL_JSON, EVAL_NPZ, LOCK, PROTOCOL_JSON, Stage, evaluated, group_name,
+    merged_wall, read_delta, read_eval, read_protocol, read_summary, scenario_name, stages, write_delta, write_eval,
+    write_protocol,
 )
 from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.protocol import Protocol, resolve
 from riskmarl.experiments.report import write_results
 from riskmarl.experiments.run import (
-    config_from_dict, config_to_dict, load_run, read_run_config, run_template, train, trained_frame, wall_record,
+    PROCESS_BYTES, config_from_dict, config_to_dict, load_run, machine_memory_bytes, read_run_config, seed_bytes, train,
+    trained_frame, wall_record,
 )
 
-# Memory model of one job (see seed_bytes). Measured peak RSS, 1e6-transition buffers: 1.3 GiB for the
-# whole 3-seed 1v1 demo (estimate 1.8), 1.7 GiB for 8 seeds of 2v2 MADDPG (4.1), 2.5 GiB for 2v2
-# RC-MADDPG target (4.1): the estimate errs on the safe side.
-PROCESS_BYTES = 1 << 30  # JAX runtime, compiled programs, what earlier jobs of the process leave behind
-SEED_WORK_BYTES = 64 << 20  # a seed's batch activations, gradients and optimiser temporaries
-
-
-# ---------------------------------------------------------------------- memory and jobs
-def seed_bytes(cfg: Config) -> int:
-    """Memory one seed of ``cfg`` needs: its whole run state (replay buffer: the compact
-    states and actions times buffer_size; networks; optimiser states) twice, because a
-    checkpoint copies it to the host, plus working memory."""
-    one = run_template(make(dataclasses.replace(cfg, seed=0, seeds=1)))
-    state = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(one))
-    return 2 * state + SEED_WORK_BYTES
-
-
+# ---------------------------------------------------------------------- jobs
 def split_seeds(n_seeds: int, per_job: int) -> list[list[int]]:
     """Contiguous [first, last] seed groups of at most ``per_job`` seeds, sizes as equal as possible."""
     n_jobs = -(-n_seeds // max(1, per_job))
@@ -120,7 +107,7 @@ def stage_config(protocol: Protocol, scenario, stage: Stage, delta=()) -> Config
 
 def default_memory_gb() -> float:
     """60% of this machine's RAM."""
-    return 0.6 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    return 0.6 * machine_memory_bytes() / 2**30
 
 
 @dataclasses.dataclass(frozen=True)
@@ -243,7 +230,7 @@ def open_dir(out: Path, preset: str, protocol: Protocol, overrides: dict, memory
         if memory_gb is not None and memory_gb != saved["memory_gb"]:
             _say(quiet, f"keeping the job split of {path} (made for --memory-gb {saved['memory_gb']:.2f})")
         return saved
-    if out.exists() and any(out.iterdir()):
+    if out.exists() and any(p.name != LOCK for p in out.iterdir()):  # LOCK: this process's
         raise UsageError(f"{out} exists and is not a reproduction (no {PROTOCOL_JSON}); choose another --out")
     memory_gb = default_memory_gb() if memory_gb is None else memory_gb
     record = {
@@ -428,27 +415,31 @@ def reproduce(
     if checkpoint_minutes < 0:
         raise UsageError(f"--checkpoint-minutes must be >= 0, got {checkpoint_minutes}")
     taken = {} if delta_from is None else delta_sources(Path(delta_from), preset, protocol)
-    record = open_dir(out, preset, protocol, overrides, memory_gb, quiet, delta_from)
+    with folder_lock(out, LOCK):  # one riskmarl at a time decides and changes what is in out
+        record = open_dir(out, preset, protocol, overrides, memory_gb, quiet, delta_from)
 
-    def run_stage(specs):
-        """The jobs of these (scenario, stage, delta), then each stage's merge: on Ray all in one
-        batch; locally one stage after another, each merged (and so reported) when it is done."""
-        jobs = {spec: stage_jobs(out, record, protocol, checkpoint_minutes * 60, *spec) for spec in specs}
-        batches = [[spec] for spec in jobs] if backend == "local" else [list(jobs)]
-        merged = {}
-        for batch in batches:
-            run_jobs([j for spec in batch for j in jobs[spec]], backend, ray_address, quiet)
-            for spec in batch:
-                merged[spec[:2]] = merge_evaluations(out / scenario_name(spec[0]) / spec[1].name, jobs[spec], protocol)
-        return merged
+        def run_stage(specs):
+            """The jobs of these (scenario, stage, delta), then each stage's merge: on Ray all in one
+            batch; locally one stage after another, each merged (and so reported) when it is done."""
+            jobs = {spec: stage_jobs(out, record, protocol, checkpoint_minutes * 60, *spec) for spec in specs}
+            batches = [[spec] for spec in jobs] if backend == "local" else [list(jobs)]
+            merged = {}
+            for batch in batches:
+                run_jobs([j for spec in batch for j in jobs[spec]], backend, ray_address, quiet)
+                for spec in batch:
+                    stage_dir = out / scenario_name(spec[0]) / spec[1].name
+                    merged[spec[:2]] = merge_evaluations(stage_dir, jobs[spec], protocol)
+            return merged
 
-    maddpg, *rc = stages(protocol)
-    if maddpg_from is not None:
-        adopt_maddpg(Path(maddpg_from), out, [j for s in protocol.scenarios
-                                         for j in stage_jobs(out, record, protocol, checkpoint_minutes * 60, s, maddpg)],
-                     protocol, quiet)
-    firsts = run_stage([(s, maddpg) for s in protocol.scenarios])
-    deltas = {s: write_deltas(out / scenario_name(s), firsts[(s, maddpg)], taken.get(s)) for s in protocol.scenarios}
-    run_stage([(s, st, tuple(deltas[s])) for s in protocol.scenarios for st in rc])
-    return write_results(out)
+        maddpg, *rc = stages(protocol)
+        if maddpg_from is not None:
+            adopt_maddpg(Path(maddpg_from), out,
+                         [j for s in protocol.scenarios
+                          for j in stage_jobs(out, record, protocol, checkpoint_minutes * 60, s, maddpg)],
+                         protocol, quiet)
+        firsts = run_stage([(s, maddpg) for s in protocol.scenarios])
+        deltas = {s: write_deltas(out / scenario_name(s), firsts[(s, maddpg)], taken.get(s))
+                  for s in protocol.scenarios}
+        run_stage([(s, st, tuple(deltas[s])) for s in protocol.scenarios for st in rc])
+        return write_results(out)
 

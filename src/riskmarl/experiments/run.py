@@ -44,8 +44,10 @@ from riskmarl.algos.replay import replay_map_slots
 from riskmarl.errors import CheckpointError, ConfigError, Interrupted, TrainingDiverged, UsageError
 from riskmarl.experiments import stop
 from riskmarl.atomic import TEMP_GLOB, remove_temp_files
-from riskmarl.experiments.files import check_output_dir, load_pytree, read_meta, save_pytree, write_json
-from riskmarl.experiments.layout import CHECKPOINT, CONFIG, CRITICS, METRICS, PARAMS, read_metrics, write_metrics
+from riskmarl.experiments.files import check_output_dir, folder_lock, load_pytree, read_meta, save_pytree, write_json
+from riskmarl.experiments.layout import (
+    CHECKPOINT, CONFIG, CRITICS, EVAL_JSON, EVAL_NPZ, LOCK, METRICS, PARAMS, read_metrics, read_summary, write_metrics,
+)
 from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.xla_options import training_compiler_options
 
@@ -110,6 +112,41 @@ def run_template(trainer: Algorithm) -> tuple[RunState, Any]:
     """Shapes and dtypes of (runs, frame) for this configuration, without computing them."""
     seeds = jnp.arange(trainer.cfg.seeds) + trainer.cfg.seed
     return jax.eval_shape(lambda: (jax.vmap(trainer.init)(seeds), jnp.int32(0)))
+
+
+# ---------------------------------------------------------------------- memory
+# Memory model of one process (see seed_bytes), used by train to refuse a run that cannot fit and by
+# reproduce to split seeds into jobs. Measured peak RSS, 1e6-transition buffers: 1.3 GiB for the
+# whole 3-seed 1v1 demo (estimate 1.8), 1.7 GiB for 8 seeds of 2v2 MADDPG (4.1), 2.5 GiB for 2v2
+# RC-MADDPG target (4.1): the estimate errs on the safe side.
+PROCESS_BYTES = 1 << 30  # JAX runtime, compiled programs, what earlier jobs of the process leave behind
+SEED_WORK_BYTES = 64 << 20  # a seed's batch activations, gradients and optimiser temporaries
+
+
+def seed_bytes(cfg: Config) -> int:
+    """Memory one seed of ``cfg`` needs: its whole run state (replay buffer: the compact
+    states and actions times buffer_size; networks; optimiser states) twice, because a
+    checkpoint copies it to the host, plus working memory."""
+    one = run_template(make(dataclasses.replace(cfg, seed=0, seeds=1)))
+    state = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(one))
+    return 2 * state + SEED_WORK_BYTES
+
+
+def machine_memory_bytes() -> int:
+    """This machine's physical memory (RAM)."""
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_fits(cfg: Config) -> None:
+    """Raise UsageError, before anything is allocated or written, when the run's estimated memory
+    exceeds this machine's: it would otherwise end in an out-of-memory traceback after making its folder."""
+    per_seed, have = seed_bytes(cfg), machine_memory_bytes()
+    need = PROCESS_BYTES + cfg.seeds * per_seed
+    if need > have:
+        gb = lambda b: f"{b / 2**30:,.1f} GB"  # noqa: E731
+        raise UsageError(f"this run needs about {gb(need)} of memory ({cfg.seeds:,} seed(s) x {gb(per_seed)}, mostly "
+                         f"the replay buffer of --buffer-size {cfg.buffer_size:,}, plus {gb(PROCESS_BYTES)}) but this "
+                         f"machine has {gb(have)}: use fewer --seeds or a smaller --buffer-size")
 
 
 def _replay_prefix(runs: RunState, n: int) -> RunState:
@@ -240,25 +277,23 @@ def _note(text: str) -> None:
 
 
 def _open_dir(out: Path, cfg: Config, resume: bool) -> str:
-    """What ``train`` does with ``out``: ``new`` (make it), ``restart`` (it holds no checkpoint
-    yet: a run stopped before its first, or an empty folder), ``resume`` or ``finished``.
+    """What ``train`` does with ``out`` (which exists: the lock made it): ``new`` (it is empty),
+    ``restart`` (it holds no checkpoint yet: a run stopped before its first; with another
+    configuration too when no metrics row says it trained), ``resume`` or ``finished``.
     Raises UsageError where it must not touch ``out``."""
-    if resume and not out.exists():
-        raise UsageError(f"--resume: {out} does not exist (nothing to resume)")
-    check_output_dir(out)
-    if not out.exists():
+    if not any(p.name != LOCK for p in out.iterdir()):  # made for the lock, or an empty folder
         return "new"
     finished = (out / PARAMS).exists()
     started = finished or (out / CHECKPOINT).exists()
     if started and not resume:
         raise UsageError(f"{out} already exists and holds a finished run; choose another --out" if finished else
                          f"{out} already exists; pass --resume to continue it, or choose another --out")
-    foreign = sorted(p.name for p in out.iterdir() if p.name not in (CONFIG, METRICS, CHECKPOINT, PARAMS)
+    foreign = sorted(p.name for p in out.iterdir() if p.name not in (CONFIG, METRICS, CHECKPOINT, PARAMS, LOCK)
                      and not fnmatch.fnmatch(p.name, TEMP_GLOB))
     if foreign and not started:  # a run directory gets more files (eval.json, ...) only once it has a checkpoint
         raise UsageError(f"{out} exists and is not a riskmarl run directory (it holds {foreign[0]}); "
                          "choose another --out")
-    if started or (out / CONFIG).exists():
+    if started or read_metrics(out / METRICS, upto_frame=sys.maxsize):  # else nothing was trained: start afresh
         diff = config_diff(read_run_config(out)[0], cfg)
         if diff:
             raise UsageError(f"{out} was trained with a different configuration:\n  " + "\n  ".join(diff))
@@ -285,6 +320,17 @@ def train(
         trainer = make(cfg)
     except ConfigError as e:
         raise UsageError(str(e)) from None
+    check_fits(trainer.cfg)
+    if resume and not out.exists():
+        raise UsageError(f"--resume: {out} does not exist (nothing to resume)")
+    check_output_dir(out)
+    with folder_lock(out, LOCK):  # what is in out is decided and changed by one riskmarl at a time
+        return _train(trainer, out, resume, chunk_episodes, checkpoint_seconds, keep_checkpoint, quiet)
+
+
+def _train(trainer: Algorithm, out: Path, resume: bool, chunk_episodes: int, checkpoint_seconds: float,
+           keep_checkpoint: bool, quiet: bool) -> Path:
+    """:func:`train`'s work, with ``out`` locked."""
     cfg = trainer.cfg  # resolved: the method's values written out
     T = trainer.T
     total_frames = cfg.episodes * T
@@ -293,6 +339,7 @@ def train(
         _note(f"{out} has finished training already; nothing to do")
         return out
     if how == "resume":
+        _drop_evaluation(out, T)
         chunk_episodes = int(read_run_config(out)[1]["chunk_episodes"])
         runs, frame = load_checkpoint(out, trainer)
         before = float(read_meta(out / CHECKPOINT).get("train_seconds", 0.0))
@@ -360,12 +407,28 @@ def train(
                     stopped = stop.requested()
                     break
             else:
+                _drop_evaluation(out, T)  # one made meanwhile (evaluate --partial) is of a checkpoint
                 _finish(out, runs, frame, keep_checkpoint or start_frame == total_frames, spent())
         except Interrupted as e:  # a second signal: at once
             raise Interrupted(e.signum, f"{e}; {saved()}") from None
     if stopped is not None:
         raise Interrupted(stopped, f"{signal.Signals(stopped).name}: training stopped; {saved()}")
     return out
+
+
+def _drop_evaluation(out: Path, episode_steps: int) -> None:
+    """Remove the evaluation of a checkpoint (riskmarl evaluate --partial) before training goes
+    on: it would describe a run that no longer exists, and make a later evaluate ask for --force.
+    eval.json first: its presence marks a finished evaluation, so no reader sees half of one."""
+    found = [name for name in (EVAL_JSON, EVAL_NPZ) if (out / name).exists()]
+    if not found:
+        return
+    summary = read_summary(out)
+    at = "" if summary is None else f" at episode {summary['trained_frames'] // episode_steps:,}"
+    for name in (EVAL_JSON, EVAL_NPZ):
+        (out / name).unlink(missing_ok=True)
+    _note(f"removed {' and '.join(found)}, the evaluation of the checkpoint{at}: stale once training goes on; "
+          f"evaluate the run again when it is done")
 
 
 def _finish(out: Path, runs: RunState, frame: int, keep_checkpoint: bool, seconds: float) -> None:
