@@ -46,7 +46,7 @@ from riskmarl.experiments import stop
 from riskmarl.atomic import TEMP_GLOB, remove_temp_files
 from riskmarl.experiments.files import check_output_dir, folder_lock, load_pytree, read_meta, save_pytree, write_json
 from riskmarl.experiments.layout import (
-    CHECKPOINT, CONFIG, CRITICS, EVAL_JSON, EVAL_NPZ, LOCK, METRICS, PARAMS, read_metrics, read_summary, write_metrics,
+    CHECKPOINT, CONFIG, CRITICS, EVAL_JSON, EVAL_NPZ, LOCK, METRICS, PARAMS, read_metrics, write_metrics,
 )
 from riskmarl.experiments.progress import Progress
 from riskmarl.experiments.xla_options import training_compiler_options
@@ -423,8 +423,11 @@ def _drop_evaluation(out: Path, episode_steps: int) -> None:
     found = [name for name in (EVAL_JSON, EVAL_NPZ) if (out / name).exists()]
     if not found:
         return
-    summary = read_summary(out)
-    at = "" if summary is None else f" at episode {summary['trained_frames'] // episode_steps:,}"
+    try:  # what it measured, if it says: a file to remove need not be a valid one
+        frames = json.loads((out / EVAL_JSON).read_text())["trained_frames"]
+        at = f" at episode {int(frames) // episode_steps:,}"
+    except (OSError, ValueError, KeyError, TypeError):
+        at = ""
     for name in (EVAL_JSON, EVAL_NPZ):
         (out / name).unlink(missing_ok=True)
     _note(f"removed {' and '.join(found)}, the evaluation of the checkpoint{at}: stale once training goes on; "
