@@ -1,6 +1,8 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+# a Python with the peers installed (benchmarks/requirements-peers.txt), for `make bench`; optional
+PEERS_PYTHON ?=
 
 .PHONY: install dev demo test bench clean
 
@@ -24,6 +26,7 @@ bench: dev
 	$(BIN)/python benchmarks/env_throughput.py
 	$(BIN)/python benchmarks/train_throughput.py
 	$(BIN)/python benchmarks/speedups.py
+	$(BIN)/python benchmarks/peers.py $(if $(PEERS_PYTHON),--peers-python $(PEERS_PYTHON))
 
 clean:
 	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache

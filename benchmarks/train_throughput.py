@@ -27,8 +27,9 @@ and ratio are printed too.
     python benchmarks/train_throughput.py --variants   # also RC-MADDPG's variants, 8 seeds
 
 Targets on a 2-core CPU: with >= 8 seeds a round costs at most 1.3x its FLOP floor; total
-frames/s at least 10x BenchMARL's MADDPG at the paper's cadence (``BENCHMARL_FPS``); 30
-seeds of (2,2) under 8 GB.
+frames/s at least 10x BenchMARL's MADDPG at the paper's cadence, measured side by side on
+the same machine in the same run by ``benchmarks/peers.py`` (no constant from elsewhere
+here); 30 seeds of (2,2) under 8 GB.
 """
 
 from __future__ import annotations
@@ -44,10 +45,6 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # cost_model
 
-# BenchMARL's MADDPG on Keep-Away 1v1 at the paper's cadence (one update of every agent per
-# 100 frames, batch 1024), one seed, frames/s: measured on the 2-core AMD EPYC (AVX2)
-# development machine, the same hour as a run of this benchmark (issue 16's report).
-BENCHMARL_FPS = 2453
 REPEATS = 5  # timings of a round per configuration, each followed by a measurement of the floor
 CHUNKS = 5  # a timing of a round is the fastest of this many runs of rounds / CHUNKS rounds
 
@@ -112,7 +109,8 @@ def matmul_floor(matmuls: list, batch: int, reps: int = 20):
     return floor
 
 
-def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: int, variant: str = "maddpg") -> dict:
+def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: int, variant: str = "maddpg",
+            repeats: int = REPEATS, chunks: int = CHUNKS) -> dict:
     """Steady-state cost of update rounds (collect 100 frames + one update of every agent)."""
     import jax
     import jax.numpy as jnp
@@ -131,7 +129,7 @@ def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: i
     frame = jnp.int32(0)
     runs, frame, _ = step(runs, frame, 11)  # fills past warm-up and compiles
     jax.block_until_ready(runs)
-    chunk = max(1, rounds // CHUNKS)
+    chunk = max(1, rounds // chunks)
     runs, frame, _ = step(runs, frame, chunk)  # compiles the timed length
     jax.block_until_ready(runs)
     flops = update_flops(tr)
@@ -141,9 +139,9 @@ def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: i
     # short runs, so a round is timed the same way, as its fastest of CHUNKS short runs; the
     # median run is reported too.
     rounds_s, medians, floors = [], [], []
-    for _ in range(REPEATS):
+    for _ in range(repeats):
         runs_s = []
-        for _ in range(CHUNKS):
+        for _ in range(chunks):
             t = time.perf_counter()
             runs, frame, _ = step(runs, frame, chunk)
             jax.block_until_ready(runs)
@@ -175,9 +173,11 @@ def main() -> None:
                    help=f"also measure RC-MADDPG ({', '.join(VARIANTS)}) with 8 seeds")
     p.add_argument("--one", nargs=5, type=int, metavar=("N", "M", "SEEDS", "ROUNDS", "BUFFER"), help=argparse.SUPPRESS)
     p.add_argument("--variant", default="maddpg", help=argparse.SUPPRESS)
+    p.add_argument("--repeats", type=int, default=REPEATS, help=argparse.SUPPRESS)  # with --one (smoke runs)
+    p.add_argument("--chunks", type=int, default=CHUNKS, help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.one:
-        print(json.dumps(measure(*a.one, variant=a.variant)))
+        print(json.dumps(measure(*a.one, variant=a.variant, repeats=a.repeats, chunks=a.chunks)))
         return
     seeds_list = (1, 2) if a.quick else (1, 8, 30)
     rounds = 5 if a.quick else 50
@@ -203,9 +203,9 @@ def main() -> None:
     print(f"\nmachine: {platform.machine()} {platform.processor() or ''}, {__import__('os').cpu_count()} CPUs, "
           f"jax {jax.__version__} ({jax.default_backend()}); buffer {buffer:,} transitions per seed")
     for x in results:
-        print(f"{x['algo']:>9} {x['scenario']} seeds={x['seeds']:>2}: total frames/s = "
-              f"{x['frames_per_s_total'] / BENCHMARL_FPS:.1f}x BenchMARL's {BENCHMARL_FPS:,}; "
-              f"round cost {x['cost_over_floor']:.2f}x its FLOP floor")
+        print(f"{x['algo']:>9} {x['scenario']} seeds={x['seeds']:>2}: {x['frames_per_s_total']:,.0f} frames/s "
+              f"total; round cost {x['cost_over_floor']:.2f}x its FLOP floor")
+    print("against BenchMARL and JaxMARL on this machine in one run: benchmarks/peers.py")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"results": results, "jax": jax.__version__, "cpus": __import__("os").cpu_count()}, f, indent=2)
