@@ -51,8 +51,11 @@ def _clock():
     return Clock()
 
 
-def measure(frames: int, warmup_frames: int, envs: int = 1, seed: int = 0) -> dict:
+def measure(frames: int, warmup_frames: int, envs: int = 1, threads: int | None = None, seed: int = 0) -> dict:
     import torch
+
+    if threads:
+        torch.set_num_threads(threads)
     from benchmarl.algorithms import MaddpgConfig
     from benchmarl.environments import VmasTask
     from benchmarl.experiment import Experiment, ExperimentConfig
@@ -127,10 +130,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=20_000)
     p.add_argument("--warmup-frames", type=int, default=2_000)
+    p.add_argument("--threads", type=int, help="torch's intra-op threads (default: torch's own choice)")
     p.add_argument("--envs", type=int, default=1,
                    help="vectorised VMAS envs the 100 frames of an iteration come from (1: 100 steps of one env)")
     a = p.parse_args()
-    result = measure(a.frames, a.warmup_frames, a.envs)
+    result = measure(a.frames, a.warmup_frames, a.envs, a.threads)
     sys.stdout.flush()
     print(json.dumps(result))
 

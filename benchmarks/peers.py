@@ -96,6 +96,10 @@ def main(argv=None) -> None:
     p.add_argument("--methods", nargs="+", choices=("maddpg", "rc-demo"), default=("maddpg", "rc-demo"),
                    help="riskmarl's methods (default both: MADDPG and the demo's RC-MADDPG)")
     p.add_argument("--env-sizes", type=int, nargs="+", help="env batch sizes (default 1 64 1024 8192; tiny 1)")
+    p.add_argument("--benchmarl-threads", type=int, nargs="+",
+                   help="torch thread counts BenchMARL runs with, one run each; the fastest is the yardstick "
+                        f"(default 1 and {os.cpu_count()}: on a loaded machine torch's OpenMP threads can "
+                        "spin-wait many-fold slower than one thread)")
     p.add_argument("--json", help="also write the results to this JSON file")
     a = p.parse_args(argv)
 
@@ -105,7 +109,8 @@ def main(argv=None) -> None:
     timing = ["--repeats", "1", "--chunks", "1"] if tiny else []
     sizes = a.env_sizes or ([1] if tiny else [1, 64, 1024, 8192])
     repeats = 2 if tiny else 5
-    bm_frames = a.benchmarl_frames or (400 if tiny else 6_000)
+    bm_frames = a.benchmarl_frames or (400 if tiny else 5_000)
+    bm_threads = a.benchmarl_threads or ([1] if tiny else sorted({1, os.cpu_count() or 1}))
     bm_warmup = 100 if tiny else 1_000
     info = machine()
     print("machine: " + ", ".join(f"{k}={v}" for k, v in info.items()), flush=True)
@@ -115,10 +120,16 @@ def main(argv=None) -> None:
     if py is None:
         results["benchmarl"] = NOT_INSTALLED
     else:
-        print(f"BenchMARL MADDPG, {bm_frames:,} frames ...", file=sys.stderr, flush=True)
-        results["benchmarl"] = _run_json([py, str(HERE / "peer_benchmarl.py"), "--frames", str(bm_frames),
-                                          "--warmup-frames", str(bm_warmup), "--envs", str(a.benchmarl_envs)],
-                                         timeout=1200, env=dict(os.environ, WANDB_MODE="disabled"))
+        runs = []
+        for threads in bm_threads:
+            print(f"BenchMARL MADDPG, {bm_frames:,} frames, {threads} torch thread(s) ...", file=sys.stderr, flush=True)
+            runs.append(_run_json([py, str(HERE / "peer_benchmarl.py"), "--frames", str(bm_frames),
+                                   "--warmup-frames", str(bm_warmup), "--envs", str(a.benchmarl_envs),
+                                   "--threads", str(threads)],
+                                  timeout=1200, env=dict(os.environ, WANDB_MODE="disabled")))
+        done = [x for x in runs if isinstance(x, dict)]
+        results["benchmarl_runs"] = runs
+        results["benchmarl"] = max(done, key=lambda x: x["frames_per_s"]) if done else runs[0]
     ours = []
     for variant in a.methods:
         for s in seeds:
@@ -160,7 +171,13 @@ def print_table(r: dict) -> None:
     print("| training (1v1, 100 frames + one update per round, batch 1024) | seeds | frames/s total "
           "| x BenchMARL | cost/floor |")
     print("|---|---:|---:|---:|---:|")
-    print(f"| {desc} | 1 | {_fmt(bm_fps if bm_fps else bm)} | {'1' if bm_fps else '-'} | - |")
+    for x in r.get("benchmarl_runs") or [bm]:
+        if isinstance(x, dict):
+            mark = " (the yardstick: fastest)" if x is bm or x == bm else ""
+            print(f"| {desc}, {x['torch_threads']} torch thread(s){mark} | 1 | {x['frames_per_s']:,.0f} | "
+                  f"{x['frames_per_s'] / bm_fps:.2f} | - |")
+        else:
+            print(f"| {desc} | 1 | {x} | - | - |")
     for x in r["riskmarl_train"]:
         if not isinstance(x, dict):
             print(f"| riskmarl | ? | {x} | - | - |")
