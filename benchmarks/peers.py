@@ -88,7 +88,8 @@ def main(argv=None) -> None:
     p.add_argument("--peers-python", default=os.environ.get("PEERS_PYTHON") or None,
                    help="a Python with benchmarl/vmas and jaxmarl installed (default: $PEERS_PYTHON, else this one)")
     p.add_argument("--tiny", action="store_true", help="seconds-long smoke run: tiny sizes, numbers meaningless")
-    p.add_argument("--benchmarl-frames", type=int, help="frames BenchMARL trains for (default 6,000; tiny 400)")
+    p.add_argument("--benchmarl-frames", type=int,
+                   help="frames BenchMARL trains for, per run (default 5,000, the first 1,000 untimed; tiny 400)")
     p.add_argument("--benchmarl-envs", type=int, default=1,
                    help="VMAS envs BenchMARL collects its 100 frames from (default 1: 100 sequential frames of "
                         "one env, as riskmarl collects a seed's round)")
