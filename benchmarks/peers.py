@@ -17,7 +17,7 @@ the ratios. The peers are not dependencies of riskmarl: they live in a venv of t
 (or ``PEERS_PYTHON``); without one, a peer importable by this Python is used. A peer that is
 not installed is reported as "not installed", never replaced by a figure from elsewhere.
 
-    python benchmarks/peers.py --peers-python /work/peers-venv/bin/python        # full (~10 min)
+    python benchmarks/peers.py --peers-python /work/peers-venv/bin/python        # full (~11 min)
     python benchmarks/peers.py --tiny                                            # smoke run
     python benchmarks/peers.py --json out.json ...
 """
@@ -90,9 +90,10 @@ def main(argv=None) -> None:
     p.add_argument("--tiny", action="store_true", help="seconds-long smoke run: tiny sizes, numbers meaningless")
     p.add_argument("--benchmarl-frames", type=int,
                    help="frames BenchMARL trains for, per run (default 5,000, the first 1,000 untimed; tiny 400)")
-    p.add_argument("--benchmarl-envs", type=int, default=1,
-                   help="VMAS envs BenchMARL collects its 100 frames from (default 1: 100 sequential frames of "
-                        "one env, as riskmarl collects a seed's round)")
+    p.add_argument("--benchmarl-envs", type=int, nargs="+",
+                   help="VMAS env counts BenchMARL collects its 100 frames from, one run each (default 1 and 100: "
+                        "100 sequential frames of one env, as riskmarl collects a seed's round, and one step of "
+                        "100 vectorised envs; tiny 1)")
     p.add_argument("--seeds", type=int, nargs="+", help="riskmarl's seeds (default 1 8; tiny 1)")
     p.add_argument("--methods", nargs="+", choices=("maddpg", "rc-demo"), default=("maddpg", "rc-demo"),
                    help="riskmarl's methods (default both: MADDPG and the demo's RC-MADDPG)")
@@ -113,6 +114,7 @@ def main(argv=None) -> None:
     bm_frames = a.benchmarl_frames or (400 if tiny else 5_000)
     bm_threads = a.benchmarl_threads or ([1] if tiny else sorted({1, os.cpu_count() or 1}))
     bm_warmup = 100 if tiny else 1_000
+    bm_envs = a.benchmarl_envs or ([1] if tiny else [1, 100])
     info = machine()
     print("machine: " + ", ".join(f"{k}={v}" for k, v in info.items()), flush=True)
 
@@ -122,12 +124,13 @@ def main(argv=None) -> None:
         results["benchmarl"] = NOT_INSTALLED
     else:
         runs = []
-        for threads in bm_threads:
-            print(f"BenchMARL MADDPG, {bm_frames:,} frames, {threads} torch thread(s) ...", file=sys.stderr, flush=True)
-            runs.append(_run_json([py, str(HERE / "peer_benchmarl.py"), "--frames", str(bm_frames),
-                                   "--warmup-frames", str(bm_warmup), "--envs", str(a.benchmarl_envs),
-                                   "--threads", str(threads)],
-                                  timeout=1200, env=dict(os.environ, WANDB_MODE="disabled")))
+        for envs in bm_envs:
+            for threads in bm_threads:
+                print(f"BenchMARL MADDPG, {bm_frames:,} frames, {envs} env(s), {threads} torch thread(s) ...",
+                      file=sys.stderr, flush=True)
+                runs.append(_run_json([py, str(HERE / "peer_benchmarl.py"), "--frames", str(bm_frames),
+                                       "--warmup-frames", str(bm_warmup), "--envs", str(envs), "--threads", str(threads)],
+                                      timeout=1200, env=dict(os.environ, WANDB_MODE="disabled")))
         done = [x for x in runs if isinstance(x, dict)]
         results["benchmarl_runs"] = runs
         results["benchmarl"] = max(done, key=lambda x: x["frames_per_s"]) if done else runs[0]
@@ -164,18 +167,16 @@ def print_table(r: dict) -> None:
     print(f"machine: {m['cpu']}, {m['cores']} cores, {avx}; load average {m['load_average_1min']} at the start\n")
     bm = r["benchmarl"]
     bm_fps = bm["frames_per_s"] if isinstance(bm, dict) else None
-    if isinstance(bm, dict):
-        desc = (f"BenchMARL {bm['versions']['benchmarl']} MADDPG, VMAS simple_push, {bm['envs']} env(s), "
-                f"{bm['timed_frames']:,} frames timed after {bm['warmup_frames']:,}")
-    else:
-        desc = "BenchMARL MADDPG, VMAS simple_push"
+    desc = "BenchMARL MADDPG, VMAS simple_push"
     print("| training (1v1, 100 frames + one update per round, batch 1024) | seeds | frames/s total "
           "| x BenchMARL | cost/floor |")
     print("|---|---:|---:|---:|---:|")
     for x in r.get("benchmarl_runs") or [bm]:
         if isinstance(x, dict):
             mark = " (the yardstick: fastest)" if x is bm or x == bm else ""
-            print(f"| {desc}, {x['torch_threads']} torch thread(s){mark} | 1 | {x['frames_per_s']:,.0f} | "
+            print(f"| BenchMARL {x['versions']['benchmarl']} MADDPG, VMAS simple_push, {x['envs']} env(s), "
+                  f"{x['torch_threads']} torch thread(s), {x['timed_frames']:,} frames timed after "
+                  f"{x['warmup_frames']:,}{mark} | 1 | {x['frames_per_s']:,.0f} | "
                   f"{x['frames_per_s'] / bm_fps:.2f} | - |")
         else:
             print(f"| {desc} | 1 | {x} | - | - |")
