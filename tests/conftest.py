@@ -1,5 +1,7 @@
 import os
 import pathlib
+import shutil
+import tempfile
 
 import jax
 import pytest
@@ -11,6 +13,21 @@ DATA = pathlib.Path(__file__).resolve().parent / "data"
 # and the commands the tests start.
 os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] = "1"
 jax.config.update("jax_disable_most_optimizations", True)  # should a plugin have imported jax first
+
+
+# Many tests train the same small programs: one persistent compilation cache for the session's
+# workers and the commands they start, so each program compiles once (a cache holds compiled
+# code only; results are the same). A test that sets its own cache keeps it.
+_CACHE = pathlib.Path(tempfile.gettempdir()) / f"riskmarl-tests-jax-cache-{os.environ.get('PYTEST_XDIST_TESTRUNUID', os.getpid())}"
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+
+
+def pytest_sessionfinish(session):
+    if not hasattr(session.config, "workerinput"):  # the controlling process, after its workers
+        shutil.rmtree(_CACHE, ignore_errors=True)
 
 
 def fixture_dir(task: str = "keepaway") -> pathlib.Path:
