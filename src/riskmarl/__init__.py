@@ -3,4 +3,4 @@
 from riskmarl.envs import KeepAway, PhysicalDeception, PredatorPrey
 
 __all__ = ["KeepAway", "PhysicalDeception", "PredatorPrey"]
-__version__ = "0.2.0"
+__version__ = "0.3.0"
