@@ -211,11 +211,12 @@ def read_metrics(path: Path, upto_frame: int) -> list[list]:
 
 
 def write_metrics(path: Path, rows: list[list]) -> None:
-    """A run's metrics.csv: its METRIC_COLUMNS, then one row per chunk, seed and agent."""
+    """A run's metrics.csv: its METRIC_COLUMNS, then one row per chunk, seed and agent; a float
+    at float32's precision (7 significant digits: the training's own), not float64's 17."""
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(METRIC_COLUMNS)
-    w.writerows(rows)
+    w.writerows([[f"{x:.7g}" if isinstance(x, (float, np.floating)) else x for x in row] for row in rows])
     write_text(path, buf.getvalue())
 
 
