@@ -23,15 +23,19 @@ from riskmarl.experiments.protocol import Protocol
 from riskmarl.experiments.run import read_run_config
 from riskmarl.experiments.stats import bootstrap_ci
 
-STAGE_STYLE = {"maddpg": ("MADDPG", "tab:blue"), "rc-maddpg-target": ("RC-MADDPG target", "tab:orange"),
-               "rc-maddpg-actor": ("RC-MADDPG actor", "tab:green"),
-               "rc-maddpg-target-lambda0": ("control (lambda = 0), target", "tab:brown"),
-               "rc-maddpg-actor-lambda0": ("control (lambda = 0), actor", "tab:gray"),
-               "rc-maddpg-choice": ("RC-MADDPG", "tab:green"), "rc-maddpg-choice-lambda0": ("control (lambda = 0)", "tab:gray"),
-               "rc-maddpg-step": ("RC-MADDPG step", "tab:olive"), "rc-maddpg-step-lambda0": ("control, step", "tab:gray"),
-               "rc-maddpg-cvar": ("RC-MADDPG CVaR", "tab:purple"), "rc-maddpg-cvar-lambda0": ("control, CVaR", "tab:gray"),
-               "rc-maddpg-literal": ("RC-MADDPG literal", "tab:orange"),
-               "rc-maddpg-literal-lambda0": ("control (lambda = 0), literal", "tab:brown")}
+# a method's colour, and its control's; the methods of protocols from before 0.3 by constraint mode
+METHOD_COLORS = {"choice": ("tab:green", "tab:gray"), "actor": ("tab:green", "tab:gray"),
+                 "literal": ("tab:orange", "tab:brown"), "target": ("tab:orange", "tab:brown"),
+                 "step": ("tab:olive", "tab:gray"), "cvar": ("tab:purple", "tab:gray")}
+
+
+def stage_style(name: str) -> tuple[str, str]:
+    """(label, colour) of a stage's folder name (``layout.Stage.name``)."""
+    if name == "maddpg":
+        return "MADDPG", "tab:blue"
+    method, _, held = name.removeprefix("rc-maddpg-").partition("-lambda")
+    main, control = METHOD_COLORS[method]
+    return (f"control (lambda = {held}), {method}", control) if held else (f"RC-MADDPG {method}", main)
 
 
 # each stage's line style and marker, in the order of the stages drawn: curves that lie on top
@@ -130,7 +134,7 @@ def plot_run(run_dir: Path) -> Path:
     if not (run_dir / METRICS).exists():
         raise UsageError(f"{run_dir} has no {METRICS} yet: it has not finished its first chunk")
     name = Stage(cfg.algo, cfg.method).name
-    title = (f"{run_dir.resolve().name}: {STAGE_STYLE[name][0]}, {TASKS[cfg.task].title} {cfg.adversaries},"
+    title = (f"{run_dir.resolve().name}: {stage_style(name)[0]}, {TASKS[cfg.task].title} {cfg.adversaries},"
              f"{cfg.good}, training curves\nmean over {cfg.seeds} seeds, band: 95% bootstrap CI")
     return _plot_curves([(name, run_curves([run_dir]))], cfg.adversaries, cfg.good, cfg.episodes, title,
                         run_dir / PLOTS / RUN_PLOT, risk_rows=cfg.constrained)
@@ -150,7 +154,7 @@ def _plot_curves(drawn: list[tuple[str, dict]], n: int, m: int, episodes: int, t
                              constrained_layout=True)
     first_rc = next((name for name, _ in drawn if name != "maddpg"), None)
     for (name, curves), style in zip(drawn, LINE_STYLES * len(drawn)):
-        label, color = STAGE_STYLE[name]
+        label, color = stage_style(name)
         x, ret = curves["episode"], curves["return_mean"]
         for j, (team, members) in enumerate((("good team", slice(n, A)), ("adversary team", slice(0, n)))):
             _band(axes[0, j], x, ret[:, :, members].sum(axis=2), label, color, style)
@@ -204,7 +208,7 @@ def plot_scatter(out: Path, protocol: Protocol, path: Path) -> Path:
             good = good_indices(summary)
             vor = np.asarray(summary["per_seed"]["vor"], np.float64)[:, good].sum(axis=1)
             reward = np.asarray(summary["per_seed_team"]["return_mean"], np.float64)[:, summary["teams"].index("good")]
-            label, color = STAGE_STYLE[name]
+            label, color = stage_style(name)
             ax.scatter(vor, reward, s=28, color=color, alpha=0.8, label=f"{label} (seeds)")
         delta = read_delta(scn)
         if delta is not None:
