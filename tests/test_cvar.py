@@ -108,7 +108,7 @@ def test_cvar_bound_is_satisfied_from_above():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(algo="rc-maddpg", risk="cvar", delta=(-1.0,), constraint="actor"), "needs --constraint target"),
+    (dict(algo="rc-maddpg", risk="cvar", delta=(-1.0,), constraint="actor"), "acts through its penalised critic"),
     (dict(algo="rc-maddpg", risk="cvar", delta=(-1.0,), cvar_alpha=0.0), "--cvar-alpha must be in"),
     (dict(algo="rc-maddpg", risk="cvar", delta=(-1.0,), lr_nu=0.0), "--lr-nu must be > 0"),
     (dict(algo="rc-maddpg", risk="cvaR", delta=(-1.0,)), "unknown --risk"),

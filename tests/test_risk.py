@@ -798,7 +798,7 @@ def test_rollout_estimate_is_the_evaluated_vor():
         (dict(algo="rc-maddpg", delta=(1.0,), method="Choice"),
          "unknown --method 'Choice'; allowed: choice, step, literal, cvar"),
         (dict(algo="maddpg", multiplier="fixed", margin=0.1), "--multiplier, --margin: only used with --algo rc-maddpg"),
-        (dict(algo="rc-maddpg", risk="cvar", delta=(-1.0,), method="choice"), "needs --constraint target"),
+        (dict(algo="rc-maddpg", risk="cvar", delta=(-1.0,), method="choice"), "acts through its penalised critic"),
         (dict(schedule="Constant"), "unknown --schedule 'Constant'"),
         (dict(algo="rc-maddpg", delta=(1.0,), constraint="Actor"), "unknown --constraint 'Actor'"),
         (dict(task="simple_push"), "unknown --task"),

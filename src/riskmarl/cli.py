@@ -283,6 +283,8 @@ def reproduce(
     constraint: Override[Constraint] = None,
     variance_critic: Override[VarianceCritic] = None,
     actor_variance: Override[ActorTerm] = None,
+    term_states: Override[int] = None,
+    term_rollouts: Override[int] = None,
     variance_estimate: Override[Estimate] = None,
     multiplier: Override[Multiplier] = None,
     lr_lambda: Override[float] = None,
@@ -330,7 +332,9 @@ def reproduce(
         bootstrap_at_time_limit: bootstrap through the 25-step time limit (both algorithms).
         constraint: where the constraint acts, target or actor (train --constraint).
         variance_critic: RC-MADDPG's variance critic: second-moment (W - Q^2, the paper's) or direct (Sherstan et al. 2018).
-        actor_variance: the actor-mode risk term (train --actor-variance): choice, step or action.
+        actor_variance: the actor-mode risk term (train --actor-variance): choice, step, action, pathwise or likelihood.
+        term_states: fresh start states of the rollout terms pathwise and likelihood, every update.
+        term_rollouts: rollouts per start state of the rollout terms.
         variance_estimate: the multiplier's Lambda_hat(s0): critic or rollout.
         multiplier: the multiplier's rule: gradient, normalised or fixed (lambda held).
         lr_lambda: the multiplier's step size b.
@@ -387,6 +391,8 @@ def frontier(
     constraint: Override[Constraint] = None,
     variance_critic: Override[VarianceCritic] = None,
     actor_variance: Override[ActorTerm] = None,
+    term_states: Override[int] = None,
+    term_rollouts: Override[int] = None,
     eval_episodes: Override[int] = None,
     eval_start_states: Override[int] = None,
     eval_rollouts: Override[int] = None,
@@ -418,6 +424,8 @@ def frontier(
         constraint: where the constraint acts (train --constraint).
         variance_critic: RC-MADDPG's variance critic (train --variance-critic).
         actor_variance: the actor-mode risk term (train --actor-variance).
+        term_states: fresh start states of the rollout terms (train --term-states).
+        term_rollouts: rollouts per start state of the rollout terms (train --term-rollouts).
         eval_episodes: evaluation episodes per seed.
         eval_start_states: start states S of vor.
         eval_rollouts: rollouts K per start state of vor.

@@ -42,7 +42,8 @@ GROUPS = {
                "hidden", "grad_clip", "logit_reg", "action_head", "exploration_std", "gaussian_std",
                "bootstrap_at_time_limit"),
     "risk": ("risk", "cvar_alpha", "lr_nu", "constraint", "actor_variance", "variance_critic", "variance_samples",
-             "variance_estimate", "start_states", "rollout_states", "rollout_samples", "schedule", "decay_updates"),
+             "variance_estimate", "start_states", "rollout_states", "rollout_samples", "term_states", "term_rollouts",
+             "schedule", "decay_updates"),
     "multiplier": ("multiplier", "lr_lambda", "lambda_init", "lambda_max", "variance_ema", "margin",
                    "multiplier_delay"),
 }

@@ -15,6 +15,7 @@ from typing import Literal
 
 import numpy as np
 
+from riskmarl.algos.actor_terms import ROLLOUT_TERMS
 from riskmarl.algos.methods import METHODS, default_method
 from riskmarl.envs import TASKS
 from riskmarl.errors import ConfigError
@@ -32,7 +33,7 @@ ActionHead = Literal["gumbel", "gaussian"]
 GaussianStd = Literal["fixed", "learned"]
 Constraint = Literal["target", "actor"]
 VarianceCritic = Literal["second-moment", "direct"]
-ActorTerm = Literal["action", "step", "choice"]
+ActorTerm = Literal["action", "step", "choice", "pathwise", "likelihood"]
 Estimate = Literal["critic", "rollout"]
 Multiplier = Literal["gradient", "normalised", "fixed"]
 Schedule = Literal["constant", "decay"]
@@ -126,7 +127,10 @@ class Config:
     of the agent's own action (any head); ``action`` = W(x, a) - Q(x, a)^2 at the policy's
     sampled action (the paper read literally; it rewards the variance the agent's own noise
     causes). In Keep-Away, deterministic given the joint action, the per-step terms summed
-    along a trajectory are the return's variance."""
+    along a trajectory are the return's variance. ``pathwise`` and ``likelihood`` (the variance
+    or CVaR) = the measure's own Monte Carlo estimate over ``term_states`` x ``term_rollouts``
+    fresh rollouts, differentiated through the simulator (first order) or by the likelihood
+    ratio of the agent's own action noise (zeroth order); no critic enters."""
     variance_critic: VarianceCritic | None = None
     """``second-moment``: a critic of W = E[R^2 | x, a], variance W - Q^2 (the paper, Sobel's
     equation). ``direct``: a critic of Var[R | x, a] trained on the squared TD error
@@ -144,6 +148,11 @@ class Config:
     """Rollouts per start state in the ``rollout`` estimate of Lambda_hat(s0) (>= 2)."""
     variance_samples: int = 4
     """Sampled joint actions K per state in the critics' variance estimate and the ``step`` term."""
+    term_states: int = 16
+    """Fresh start states of the rollout actor terms (``pathwise``, ``likelihood``), every update."""
+    term_rollouts: int = 8
+    """Rollouts per start state of the rollout actor terms (>= 3: the likelihood ratio's
+    leave-one-out baseline is a variance of the others)."""
     multiplier: Multiplier | None = None
     """The multiplier's rule (``riskmarl.algos.multipliers``): ``gradient`` = projected gradient
     ascent on Lambda_hat - delta (the paper); ``normalised`` = the same on (Lambda_hat - delta) /
@@ -230,7 +239,7 @@ class Config:
         c = self.resolved()
         for name in ("adversaries", "good", "episodes", "seeds", "batch_size", "buffer_size",
                      "train_every", "hidden", "start_states", "variance_samples", "decay_updates",
-                     "rollout_states", "rollout_samples"):
+                     "rollout_states", "rollout_samples", "term_states", "term_rollouts"):
             need(getattr(c, name) >= 1, f"{_flag(name)} must be an integer >= 1, got {getattr(c, name)!r}")
         need(c.seed >= 0, f"--seed must be >= 0, got {c.seed}")
         need(c.obstacles is None or c.task == "predator-prey", "--obstacles is only used with --task predator-prey")
@@ -273,14 +282,17 @@ class Config:
         d = np.asarray(self.delta, np.float64)
         need(bool(np.all(np.isfinite(d))), f"--delta must be finite, got {list(self.delta)}")
         need(self.cvar or bool(np.all(d >= 0)), f"--delta must be >= 0 (a variance's bound), got {list(self.delta)}")
-        need(not self.cvar or self.constraint == "target",
-             "--risk cvar acts through its penalised critic: it needs --constraint target (--method cvar)")
+        need(not self.cvar or self.constraint == "target" or self.actor_variance in ROLLOUT_TERMS,
+             "--risk cvar acts through its penalised critic (--constraint target, --method cvar) or a rollout "
+             f"term in the actor loss (--actor-variance {' or '.join(ROLLOUT_TERMS)})")
         if self.constraint == "actor":
             need(self.actor_variance != "choice" or self.action_head == "gumbel",
                  "--actor-variance choice needs --action-head gumbel (a discrete choice); "
                  "for the gaussian head use --method step")
             need(self.actor_variance != "step" or self.variance_samples >= 2,
                  f"--actor-variance step needs --variance-samples >= 2, got {self.variance_samples}")
+            need(self.actor_variance not in ROLLOUT_TERMS or self.term_rollouts >= 3,
+                 f"--actor-variance {self.actor_variance} needs --term-rollouts >= 3, got {self.term_rollouts}")
 
     def check_cadence(self, episode_steps: int) -> None:
         """Raise ConfigError unless rounds of ``train_every`` frames tile episodes of

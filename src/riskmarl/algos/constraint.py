@@ -55,7 +55,7 @@ class Unconstrained:
     def targets(self, tr, run, batch, x_next, q_next, key) -> dict:
         return {}
 
-    def actor_loss(self, tr, run, critics, x, others, raw, noise, q):
+    def actor_loss(self, tr, run, actors, critics, x, others, raw, noise, q, key):
         return -q
 
     def step(self, tr, run, key):
@@ -92,11 +92,12 @@ class Constrained(Unconstrained):
     def targets(self, tr, run, batch, x_next, q_next, key) -> dict:
         return self.measure.targets(tr, run, batch, x_next, q_next, key)
 
-    def actor_loss(self, tr, run, critics, x, others, raw, noise, q):
+    def actor_loss(self, tr, run, actors, critics, x, others, raw, noise, q, key):
         """-Q, plus lambda times the actor term in ``actor`` mode (the penalty is in Q's target else)."""
         if self.term is None:
             return -q
-        return risk.mean_variance_actor_loss(q, self.term(tr, critics, x, others, raw, noise), run.risk.lam[:, None])
+        term = self.term(tr, run, actors, critics, x, others, raw, noise, key)
+        return risk.mean_variance_actor_loss(q, term, run.risk.lam[:, None])
 
     def step(self, tr, run, key):
         """The measure's estimate, then the multiplier's step on it; the metrics of both."""

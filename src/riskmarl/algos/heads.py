@@ -33,6 +33,15 @@ class GumbelHead:
 
     ddpg = sample
 
+    def log_prob(self, out, noise):
+        """log p(x | logits = out) of the sample x = softmax(out' + noise) drawn at the outputs
+        out' = ``out`` held fixed, up to a constant: the Concrete density at temperature 1
+        (Maddison et al. 2017), sum_j logits_j - J logsumexp_j(logits_j - log x_j) over the J
+        choices (its term -2 sum_j log x_j does not depend on the logits).
+        Its gradient in ``out`` is the sample's score, the likelihood ratio's."""
+        log_x = jax.nn.log_softmax(jax.lax.stop_gradient(out) + noise, axis=-1)
+        return jnp.sum(out, axis=-1) - self.action_dim * jax.nn.logsumexp(out - log_x, axis=-1)
+
 
 class GaussianHead:
     """A tanh-bounded mean in [0, 1]^5 plus Gaussian noise, clipped to [0, 1]; greedy: the mean.
@@ -64,6 +73,15 @@ class GaussianHead:
 
     def ddpg(self, out, noise):
         return self.greedy(out)
+
+    def log_prob(self, out, noise):
+        """log N(z | mean, std), summed over the action's dimensions, of the unclipped sample
+        z = mean' + std' noise drawn at the outputs ``out`` held fixed, up to a constant: the
+        clip is a function of z, so z's score is the likelihood ratio's."""
+        mean, std = self.mean_std(out)
+        fixed_mean, fixed_std = self.mean_std(jax.lax.stop_gradient(out))
+        z = fixed_mean + fixed_std * noise
+        return jnp.sum(-0.5 * ((z - mean) / std) ** 2 - jnp.log(std) * jnp.ones_like(z), axis=-1)
 
 
 HEADS = {"gumbel": GumbelHead, "gaussian": GaussianHead}

@@ -228,16 +228,24 @@ class Trainer:
         return jnp.mean(self.state_variance(critics, actors, obs, states.t, k_act), axis=-1)
 
     # ------------------------------------------------------------------ rollouts
-    def rollout(self, actors, state, key, n_steps: int, mode="sample"):
+    def rollout(self, actors, state, key, n_steps: int, mode="sample", scored: bool = False):
         """One rollout of ``n_steps`` steps without reset from ``state``: (episode discounted,
-        episode undiscounted, whole-rollout discounted) returns, each (A,); ``mode`` as in ``act``."""
+        episode undiscounted, whole-rollout discounted) returns, each (A,); ``mode`` as in ``act``.
+
+        ``scored``: a fourth output, every agent's summed log-density of its own sampled actions
+        (``heads``' ``log_prob``), and the trajectory held fixed, so that a gradient reaches the
+        actors through those log-densities alone: the likelihood ratio's score (A,)."""
         env, T = self.env, self.T
         gamma = jnp.asarray(self.cfg.gamma, self.dtype)
+        fixed = jax.lax.stop_gradient if scored else (lambda v: v)
 
         def step(carry, xs):
-            state, ep_disc, ep_undisc, cont_disc = carry
+            state, ep_disc, ep_undisc, cont_disc, score = carry
             t, noise_t = xs
-            actions = self.act(self.actor_outputs(actors, env.observations(state)), noise_t, mode)
+            raw = self.actor_outputs(actors, fixed(env.observations(state)))
+            actions = self.act([fixed(out) for out in raw], noise_t, mode)
+            if scored:
+                score = score + jnp.stack([self.head.log_prob(out, noise_t[i]) for i, out in enumerate(raw)])
             state = env.physics_step(state, actions)
             r = env.rewards(state)
             r_disc = gamma**t * r
@@ -247,22 +255,23 @@ class Trainer:
                 ep_disc + jnp.where(in_episode, r_disc, 0.0),
                 ep_undisc + jnp.where(in_episode, r, 0.0),
                 cont_disc + r_disc,
+                score,
             )
             return carry, None
 
         zero = jnp.zeros((self.cfg.n_agents,), self.dtype)
         noise = self.action_noise(key, (n_steps,))
-        (_, *returns), _ = jax.lax.scan(step, (state, zero, zero, zero), (jnp.arange(n_steps), noise))
-        return tuple(returns)
+        (_, *returns, score), _ = jax.lax.scan(step, (state, zero, zero, zero, zero), (jnp.arange(n_steps), noise))
+        return (*returns, score) if scored else tuple(returns)
 
-    def rollout_returns(self, actors, key, n_states: int, n_rollouts: int, mode="sample"):
-        """``rollout``'s three returns of the policies, each (n_states, n_rollouts, A), from
-        ``n_states`` fresh start states x ``n_rollouts`` rollouts; ``mode`` as in ``act``."""
+    def rollout_returns(self, actors, key, n_states: int, n_rollouts: int, mode="sample", scored: bool = False):
+        """``rollout``'s outputs for the policies, each (n_states, n_rollouts, A), from ``n_states``
+        fresh start states x ``n_rollouts`` rollouts; ``mode`` and ``scored`` as in ``rollout``."""
         k_states, k_roll = prng.split(key)
         states = jax.vmap(self.env.reset_state)(prng.split(k_states, n_states))
         keys = prng.split(k_roll, n_states * n_rollouts).reshape((n_states, n_rollouts) + k_roll.shape)
-        per_state = lambda st, ks: jax.vmap(lambda k: self.rollout(actors, st, k, self.T, mode))(ks)  # noqa: E731
-        return jax.vmap(per_state)(states, keys)
+        one = lambda st, k: self.rollout(actors, st, k, self.T, mode, scored)  # noqa: E731
+        return jax.vmap(lambda st, ks: jax.vmap(lambda k: one(st, k))(ks))(states, keys)
 
     def rollout_start_state_variance(self, actors, key, n_states: int, n_rollouts: int, mode="sample"):
         """Monte Carlo Lambda_hat(s0), (A,): the ``vor`` of the policies (docs/algorithm.md,
@@ -365,7 +374,8 @@ class Trainer:
         def loss_fn(actors):
             raw = self.actor_outputs(actors, batch.obs)
             q = self.own_action_values(scored, x, batch.actions, self.act(raw, noise[0], "ddpg"))
-            loss = self.risk.actor_loss(self, run, run.critics, x, batch.actions, raw, noise, q)
+            loss = self.risk.actor_loss(self, run, actors, run.critics, x, batch.actions, raw, noise, q,
+                                        prng.fold_in(key, 2))
             reg = jnp.stack([jnp.mean(o**2) for o in raw])
             per = jnp.mean(loss, axis=-1) + c.logit_reg * reg
             return per.sum(), (per, q.mean(-1))

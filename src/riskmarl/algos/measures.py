@@ -60,6 +60,15 @@ class Variance:
         """Lambda(x) from the variance critic's and Q's values at K sampled joint actions on axis 0."""
         return risk.direct_state_variance(m, q) if self.direct else risk.variance_of_return(m, q)
 
+    def of_returns(self, run, returns):
+        """The measure of rollout returns (S0, K, A) the multiplier bounds from above, (A,):
+        Lambda_hat(s0) (``risk.monte_carlo_vor``)."""
+        return risk.monte_carlo_vor(returns)
+
+    def score_weights(self, run, returns):
+        """The likelihood ratio's weight of every rollout (S0, K, A) (``risk.variance_score_weights``)."""
+        return risk.variance_score_weights(returns)
+
     def estimate(self, tr, run, key):
         """(measure state, Lambda_hat(s0), the measure and bound the multiplier sees): Monte Carlo
         over rollouts of the current policies, or the critics' at fresh start states."""
@@ -76,23 +85,26 @@ class CVaR:
     a learned VaR nu per agent and a penalised critic on the augmented state [x, s_i, t / T],
     s_i the shortfall from nu of the return so far, which collecting tracks."""
 
-    critics = ("penalised",)
-    actor_critic = "penalised"
-
     def __init__(self, cfg):
         self.cfg = cfg
+        # in the actor loss (a rollout term) CVaR needs no critic of its own and tracks nothing
+        self.penalised = cfg.constraint == "target"
+        self.critics = ("penalised",) if self.penalised else ()
+        self.actor_critic = "penalised" if self.penalised else "q"
 
     def critic_sizes(self, critic_in: int) -> dict[str, int]:
-        return {"penalised": critic_in + 2}
+        return {"penalised": critic_in + 2} if self.penalised else {}
 
     def init(self, n_agents: int, dtype):
         return jnp.zeros((n_agents,), dtype)  # nu
 
     def tracked(self, n_agents: int, dtype):
-        return jnp.zeros((n_agents,), dtype)  # the episode's discounted return so far
+        return jnp.zeros((n_agents,), dtype) if self.penalised else None  # the episode's discounted return so far
 
     def track(self, so_far, rewards, t, done):
         """(the return so far after this step, the one before it: what the transition stores)."""
+        if not self.penalised:
+            return None, None
         return jnp.where(done, 0.0, risk.return_so_far(so_far, rewards, t, self.cfg.gamma)), so_far
 
     def augmented(self, tr, nu, x, so_far, t) -> list:
@@ -103,10 +115,14 @@ class CVaR:
         return [jnp.concatenate([x, s_i[..., None], time], axis=-1) for s_i in s]
 
     def inputs(self, tr, state, x, so_far, t) -> dict:
+        if not self.penalised:
+            return {"actor": x}
         pen = self.augmented(tr, state.measure, x, so_far, t)
         return {"penalised": pen, "actor": pen}
 
     def targets(self, tr, run, batch, x_next, q_next, key) -> dict:
+        if not self.penalised:
+            return {}
         c, nu = self.cfg, run.risk.measure
         so_far_next = risk.return_so_far(batch.tracked, batch.r, batch.t, c.gamma)
         q_pen_next = tr.critics_apply(run.critics_target["penalised"],
@@ -114,6 +130,16 @@ class CVaR:
         s_next = risk.shortfall_state(nu[:, None], so_far_next, batch.t_next, c.gamma)
         return {"penalised": risk.cvar_penalised_target(batch.r, q_pen_next, s_next, run.risk.lam[:, None],
                                                         c.cvar_alpha, c.gamma, batch.t_next >= tr.T)}
+
+    def of_returns(self, run, returns):
+        """-CVaR_hat at the learned nu of rollout returns (S0, K, A), all pooled, (A,): the measure
+        the multiplier bounds from above."""
+        return -risk.cvar_rockafellar_uryasev(run.risk.measure, returns.reshape(-1, returns.shape[-1]),
+                                              self.cfg.cvar_alpha)
+
+    def score_weights(self, run, returns):
+        """The likelihood ratio's weight of every rollout (S0, K, A) (``risk.shortfall_score_weights``)."""
+        return risk.shortfall_score_weights(run.risk.measure, returns, self.cfg.cvar_alpha)
 
     def estimate(self, tr, run, key):
         """nu's step, then CVaR_hat at it over one pool of rollout returns (start states and

@@ -84,6 +84,29 @@ def choice_variance(probs, q):
     return jnp.maximum(jnp.sum(probs * q**2, axis=0) - mean**2, 0.0)
 
 
+def variance_score_weights(returns):
+    """The likelihood ratio's weights for the gradient of E_s0[Var(R | s0)] (Tamar et al. 2012),
+    from K >= 3 rollouts per start state on axis -2: w_k = (R_k - m_-k)^2 - K/(K-1) v_-k, with
+    m_-k and v_-k the mean and unbiased variance of the other rollouts. As E[score] = 0,
+    grad Var(R) = E[(R^2 - 2 mu R) score] = E[((R - m)^2 - c) score] for any m and c independent
+    of the rollout, so with the other rollouts' mean_k w_k score_k is unbiased."""
+    k = returns.shape[-2]
+    r = returns - jnp.mean(returns, axis=-2, keepdims=True)  # centred: the sums below lose nothing in float32
+    total, squares = jnp.sum(r, axis=-2, keepdims=True), jnp.sum(r**2, axis=-2, keepdims=True)
+    mean_others = (total - r) / (k - 1)
+    var_others = (squares - r**2 - (k - 1) * mean_others**2) / (k - 2)
+    return (r - mean_others) ** 2 - k / (k - 1) * var_others
+
+
+def shortfall_score_weights(nu, returns, alpha):
+    """The likelihood ratio's weights for the gradient of -CVaR_alpha in the Rockafellar-Uryasev
+    form at a fixed nu (``cvar_rockafellar_uryasev``): (nu - R_k)^+ / alpha less the mean of the
+    other rollouts' from the same start state (axis -2), a baseline independent of rollout k."""
+    k = returns.shape[-2]
+    f = jnp.maximum(nu - returns, 0.0) / alpha
+    return f - (jnp.sum(f, axis=-2, keepdims=True) - f) / (k - 1)
+
+
 def cvar_rockafellar_uryasev(nu, returns, alpha):
     """CVaR_alpha(R) in the Rockafellar-Uryasev form at nu, reward convention (docs/algorithm.md,
     "CVaR"): nu - E[(nu - R)^+] / alpha over the samples on axis 0. Its maximum over nu, at the

@@ -204,7 +204,7 @@ PRESETS: dict[str, Protocol] = {
 
 # Training settings that are RC-MADDPG's (and its control's): MADDPG's stage, the reference,
 # leaves them at Config's defaults.
-RC_ONLY = tuple(f.name for f in METHOD_FIELDS) + ("decay_updates",)
+RC_ONLY = tuple(f.name for f in METHOD_FIELDS) + ("decay_updates", "term_states", "term_rollouts")
 
 # Overrides that go into Protocol.training rather than a Protocol field of their own (lambda_init is
 # one, per team)
