@@ -1,9 +1,9 @@
 """The update round's cost with each actor term, side by side in one run (docs/performance.md,
 "The rollout terms' cost").
 
-MADDPG, the choice method (the current default), the choice method with the ``entropy`` term
-in its place, and with the rollout terms ``pathwise`` and ``likelihood`` at each of --budgets
-(start states x rollouts per update; none: --budgets with no value): ms per round (100 frames collected + one update of every agent) at
+MADDPG, the choice method (the current default) and the choice method with the rollout
+terms ``pathwise`` and ``likelihood`` in its place at each of --budgets (start states x
+rollouts per update): ms per round (100 frames collected + one update of every agent) at
 the reference cadence, each the median over --repeats timings taken in turn across the
 configurations (contention comes in bursts), each timing the fastest of 3 runs of --rounds
 rounds; and the ratio to MADDPG's.
@@ -46,7 +46,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--scenarios", nargs="+", default=["1,1", "2,2"])
     p.add_argument("--seeds", type=int, default=8)
-    p.add_argument("--budgets", nargs="*", default=["16x8"], help="START_STATESxROLLOUTS of the rollout terms")
+    p.add_argument("--budgets", nargs="+", default=["16x8"], help="START_STATESxROLLOUTS of the rollout terms")
     p.add_argument("--rounds", type=int, default=20)
     p.add_argument("--repeats", type=int, default=5)
     a = p.parse_args()
@@ -56,7 +56,7 @@ def main() -> None:
     print(f"{'scenario':<9}{'variant':<24}{'ms/round':>10}{'x MADDPG':>10}")
     for scenario in a.scenarios:
         n, m = map(int, scenario.split(","))
-        variants = {"maddpg": {}, "choice": dict(rc), "entropy": dict(rc, actor_variance="entropy")}
+        variants = {"maddpg": {}, "choice": dict(rc)}
         for budget in a.budgets:
             s, k = map(int, budget.split("x"))
             for term in ("pathwise", "likelihood"):

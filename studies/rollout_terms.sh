@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # docs/results.md, "The constraint steered by its own Monte Carlo estimate": the demo's method
 # (the choice term) with MADDPG and its control, then the same method with the rollout actor
-# terms (--actor-variance pathwise, likelihood; entropy with TERMS=entropy) in its place,
+# terms (--actor-variance pathwise, likelihood; TERMS=entropy at f68d7a2) in its place,
 # against the same MADDPG runs and deltas, the multipliers started at LAMBDA_INIT (default
 # "3 0": the choice term's 30 for the adversaries over the ~10x larger whole-return variance
 # the rollout terms penalise).

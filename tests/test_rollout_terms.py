@@ -1,7 +1,6 @@
-"""The actor terms without a critic (docs/algorithm.md, "Beyond the paper", items 9 and 10): the
-rollout terms (``actor_terms.pathwise``, ``likelihood``), the gradient of the measure's own
-Monte Carlo estimate, checked against finite differences and each other and reaching each
-agent's own actor alone; and ``entropy``, each agent's own choice's."""
+"""The rollout actor terms (``actor_terms.pathwise``, ``likelihood``; docs/algorithm.md, "Beyond
+the paper", item 9): the gradient of the measure's own Monte Carlo estimate, checked against
+finite differences and each other, and reaching each agent's own actor alone."""
 
 from __future__ import annotations
 
@@ -15,7 +14,6 @@ from riskmarl.algos import actor_terms
 from riskmarl.algos.config import Config
 from riskmarl.algos.maddpg import Trainer
 from riskmarl.envs import KeepAway
-from riskmarl.errors import ConfigError
 
 pytestmark = pytest.mark.xdist_group("rollout_terms")
 
@@ -106,19 +104,3 @@ def test_likelihood_ratio_agrees_with_pathwise_on_a_smooth_task(x64):
         assert abs(lr.mean() - pw.mean()) < 4 * np.hypot(*se), (i, pw.mean(), lr.mean(), se)
         assert pw.mean() > 10 * se[0] and lr.mean() > 4 * se[1], (i, pw.mean(), lr.mean(), se)
 
-
-def test_entropy_term_is_each_agents_own_choice_entropy():
-    """The ``entropy`` term: log J for uniform logits, near 0 for a sharp choice, the Gaussian's
-    sum log std where it is learned; refused where the actor does not control its noise."""
-    tr, run = trainer("entropy")
-    raw = [jnp.zeros((3, 5)), jnp.array([[40.0, 0.0, 0.0, 0.0, 0.0]] * 3)]
-    h = np.asarray(actor_terms.entropy(tr, run, None, None, None, None, raw, None, None))
-    np.testing.assert_allclose(h[0], np.log(5.0), rtol=1e-6)
-    assert h.shape == (2, 3) and np.all(h[1] < 1e-12)
-    cfg = Config(algo="rc-maddpg", actor_variance="entropy", action_head="gaussian", gaussian_std="learned",
-                 dynamics="mpe2", delta=(0.01,), exploration_std=0.1)
-    g = Trainer(cfg)
-    np.testing.assert_allclose(np.asarray(g.head.entropy(jnp.zeros((2, 10)))), 5 * np.log(0.1), rtol=1e-5)
-    with pytest.raises(ConfigError, match="needs noise the actor controls"):
-        Config(algo="rc-maddpg", actor_variance="entropy", action_head="gaussian", dynamics="mpe2",
-               delta=(0.01,)).validate()

@@ -332,7 +332,7 @@ def reproduce(
         bootstrap_at_time_limit: bootstrap through the 25-step time limit (both algorithms).
         constraint: where the constraint acts, target or actor (train --constraint).
         variance_critic: RC-MADDPG's variance critic: second-moment (W - Q^2, the paper's) or direct (Sherstan et al. 2018).
-        actor_variance: the actor-mode risk term (train --actor-variance): choice, step, action, pathwise, likelihood or entropy.
+        actor_variance: the actor-mode risk term (train --actor-variance): choice, step, action, pathwise or likelihood.
         term_states: fresh start states of the rollout terms pathwise and likelihood, every update.
         term_rollouts: rollouts per start state of the rollout terms.
         variance_estimate: the multiplier's Lambda_hat(s0): critic or rollout.

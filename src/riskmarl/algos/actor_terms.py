@@ -69,20 +69,10 @@ def likelihood(tr, run, actors, critics, x, others, raw, noise, key):
     return (value + surrogate - jax.lax.stop_gradient(surrogate))[:, None]
 
 
-def entropy(tr, run, actors, critics, x, others, raw, noise, key):
-    """The entropy of agent i's own action noise at the replay batch (``heads``' ``entropy``): an
-    explicit control of the randomness its own noise adds, exact, with no critic and no
-    rollout; the multiplier, on the measure's Monte Carlo estimate, sets how much of it to
-    remove."""
-    return jnp.stack([tr.head.entropy(out) for out in raw])
-
-
-TERMS = {"choice": choice, "step": step, "action": action, "pathwise": pathwise, "likelihood": likelihood,
-         "entropy": entropy}
-CRITIC_FREE = ("pathwise", "likelihood", "entropy")
-"""The terms that need no critic (and so serve CVaR in the actor loss too)."""
+TERMS = {"choice": choice, "step": step, "action": action, "pathwise": pathwise, "likelihood": likelihood}
 ROLLOUT_TERMS = ("pathwise", "likelihood")
-"""The terms that differentiate the measure's own Monte Carlo estimate."""
+"""The terms that need no critic: they differentiate the measure's own Monte Carlo estimate
+(and so serve CVaR in the actor loss too)."""
 
 
 def samples(name: str, variance_samples: int) -> int:

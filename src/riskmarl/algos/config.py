@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from riskmarl.algos.actor_terms import CRITIC_FREE, ROLLOUT_TERMS
+from riskmarl.algos.actor_terms import ROLLOUT_TERMS
 from riskmarl.algos.methods import METHODS, default_method
 from riskmarl.envs import TASKS
 from riskmarl.errors import ConfigError
@@ -33,7 +33,7 @@ ActionHead = Literal["gumbel", "gaussian"]
 GaussianStd = Literal["fixed", "learned"]
 Constraint = Literal["target", "actor"]
 VarianceCritic = Literal["second-moment", "direct"]
-ActorTerm = Literal["action", "step", "choice", "pathwise", "likelihood", "entropy"]
+ActorTerm = Literal["action", "step", "choice", "pathwise", "likelihood"]
 Estimate = Literal["critic", "rollout"]
 Multiplier = Literal["gradient", "normalised", "fixed"]
 Schedule = Literal["constant", "decay"]
@@ -130,10 +130,7 @@ class Config:
     along a trajectory are the return's variance. ``pathwise`` and ``likelihood`` (the variance
     or CVaR) = the measure's own Monte Carlo estimate over ``term_states`` x ``term_rollouts``
     fresh rollouts, differentiated through the simulator (first order) or by the likelihood
-    ratio of the agent's own action noise (zeroth order); no critic enters. ``entropy`` = the
-    entropy of the agent's own action noise (its discrete choice's, or the learned Gaussian
-    std's): an explicit control of its own randomness, the multiplier on the Monte Carlo
-    estimate setting how much to remove."""
+    ratio of the agent's own action noise (zeroth order); no critic enters."""
     variance_critic: VarianceCritic | None = None
     """``second-moment``: a critic of W = E[R^2 | x, a], variance W - Q^2 (the paper, Sobel's
     equation). ``direct``: a critic of Var[R | x, a] trained on the squared TD error
@@ -285,18 +282,15 @@ class Config:
         d = np.asarray(self.delta, np.float64)
         need(bool(np.all(np.isfinite(d))), f"--delta must be finite, got {list(self.delta)}")
         need(self.cvar or bool(np.all(d >= 0)), f"--delta must be >= 0 (a variance's bound), got {list(self.delta)}")
-        need(not self.cvar or self.constraint == "target" or self.actor_variance in CRITIC_FREE,
+        need(not self.cvar or self.constraint == "target" or self.actor_variance in ROLLOUT_TERMS,
              "--risk cvar acts through its penalised critic (--constraint target, --method cvar) or a term "
-             f"without a critic in the actor loss (--actor-variance {', '.join(CRITIC_FREE)})")
+             f"without a critic in the actor loss (--actor-variance {' or '.join(ROLLOUT_TERMS)})")
         if self.constraint == "actor":
             need(self.actor_variance != "choice" or self.action_head == "gumbel",
                  "--actor-variance choice needs --action-head gumbel (a discrete choice); "
                  "for the gaussian head use --method step")
             need(self.actor_variance != "step" or self.variance_samples >= 2,
                  f"--actor-variance step needs --variance-samples >= 2, got {self.variance_samples}")
-            need(self.actor_variance != "entropy" or self.action_head == "gumbel" or self.gaussian_std == "learned",
-                 "--actor-variance entropy needs noise the actor controls: the gumbel head, or "
-                 "--gaussian-std learned")
             need(self.actor_variance not in ROLLOUT_TERMS or self.term_rollouts >= 3,
                  f"--actor-variance {self.actor_variance} needs --term-rollouts >= 3, got {self.term_rollouts}")
 

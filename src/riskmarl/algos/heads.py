@@ -33,12 +33,6 @@ class GumbelHead:
 
     ddpg = sample
 
-    def entropy(self, out):
-        """The entropy of the agent's discrete choice, Cat(softmax(logits)) (the Gumbel-max
-        trick's argmax(logits + g)): the randomness of its own choice, in nats."""
-        logp = jax.nn.log_softmax(out, axis=-1)
-        return -jnp.sum(jnp.exp(logp) * logp, axis=-1)
-
     def log_prob(self, out, noise):
         """log p(x | logits = out) of the sample x = softmax(out' + noise) drawn at the outputs
         out' = ``out`` held fixed, up to a constant: the Concrete density at temperature 1
@@ -80,11 +74,14 @@ class GaussianHead:
     def ddpg(self, out, noise):
         return self.greedy(out)
 
-    def entropy(self, out):
-        """sum log std over the action's dimensions: the noise's differential entropy less a
-        constant (a function of the actor only where its std is learned)."""
+    def log_prob(self, out, noise):
+        """log N(z | mean, std), summed over the action's dimensions, of the unclipped sample
+        z = mean' + std' noise drawn at the outputs ``out`` held fixed, up to a constant: the
+        clip is a function of z, so z's score is the likelihood ratio's."""
         mean, std = self.mean_std(out)
-        return jnp.sum(jnp.log(jnp.broadcast_to(std, mean.shape)), axis=-1)
+        fixed_mean, fixed_std = self.mean_std(jax.lax.stop_gradient(out))
+        z = fixed_mean + fixed_std * noise
+        return jnp.sum(-0.5 * ((z - mean) / std) ** 2 - jnp.log(std) * jnp.ones_like(z), axis=-1)
 
 
 HEADS = {"gumbel": GumbelHead, "gaussian": GaussianHead}
