@@ -13,12 +13,14 @@ import inspect
 import os
 import sys
 import time
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, TypeVar, Union
 
 import tyro
 
 from riskmarl.algos.config import ActorTerm, Constraint, Dynamics, Estimate, Method, Multiplier, Schedule, Task, VarianceCritic
+from riskmarl.envs.jaxmarl import PREFIX
 from riskmarl.errors import CheckpointError, Interrupted, TrainingDiverged, UsageError
 from riskmarl.experiments.evaluate import EvalSettings
 from riskmarl.experiments.protocol import PRESETS, HeldFor
@@ -267,6 +269,10 @@ class HowToRun:
 # An option of ``reproduce`` that replaces the preset's value only when given.
 T = TypeVar("T")
 Override = Annotated[Optional[T], tyro.conf.DisallowNone, tyro.conf.arg(help_behavior_hint="(default: the preset's)")]
+# A task's name: a built-in one (Task) or a JaxMARL MPE task's, jaxmarl:NAME
+TaskName = Annotated[Optional[str], tyro.conf.DisallowNone,
+                     tyro.conf.arg(metavar="{" + ",".join(typing.get_args(Task)) + f",{PREFIX}NAME}}",
+                                   help_behavior_hint="(default: the preset's, keepaway)")]
 
 
 def reproduce(
@@ -274,7 +280,7 @@ def reproduce(
     out: Path,
     scenarios: Override[tuple[str, ...]] = None,
     seed: Override[int] = None,
-    task: Override[Task] = None,
+    task: TaskName = None,
     obstacles: Override[int] = None,
     seeds: Override[int] = None,
     episodes: Override[int] = None,
@@ -322,7 +328,7 @@ def reproduce(
         out: the reproduction's directory (created, or continued).
         scenarios: N,M pairs (adversaries,good agents), e.g. --scenarios 1,1 2,2.
         seed: the first training seed (the seeds are seed, seed+1, ...; default 0).
-        task: the environment (every preset's: keepaway; the paper's numbers are shown for Keep-Away only).
+        task: the environment (every preset's: keepaway; the paper's numbers are shown for Keep-Away only), or jaxmarl:NAME, a JaxMARL MPE task, whose own counts are its only scenario.
         obstacles: predator-prey's obstacles (default 2).
         seeds: training seeds per scenario and algorithm.
         episodes: training episodes per seed (both algorithms).
@@ -373,12 +379,14 @@ def _print_results(results) -> None:
 
 def frontier(
     out: Path,
-    adversaries: int = 1,
-    good: int = 1,
+    adversaries: Annotated[Optional[int], tyro.conf.DisallowNone,
+                           tyro.conf.arg(help_behavior_hint="(default: 1; a jaxmarl task's own)")] = None,
+    good: Annotated[Optional[int], tyro.conf.DisallowNone,
+                    tyro.conf.arg(help_behavior_hint="(default: 1; a jaxmarl task's own)")] = None,
     lambdas: tuple[float, ...] = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0),
     held_for: HeldFor = "all",
     preset: Preset = "demo",
-    task: Override[Task] = None,
+    task: TaskName = None,
     obstacles: Override[int] = None,
     seed: Override[int] = None,
     seeds: Override[int] = None,
@@ -409,7 +417,7 @@ def frontier(
         lambdas: the multiplier values, one training per value.
         held_for: the agents whose multiplier is held at each value; the other team's is held at 0 (what one team's bound costs it while the other plays unconstrained).
         preset: the base settings (demo: the method at 1/6 of the paper's length; paper: the paper's length and seeds).
-        task: the environment (default keepaway).
+        task: the environment (default keepaway), or jaxmarl:NAME, a JaxMARL MPE task (its own counts: leave --adversaries and --good out).
         obstacles: predator-prey's obstacles (default 2).
         seed: the first training seed.
         seeds: training seeds per point.
@@ -428,10 +436,13 @@ def frontier(
     from riskmarl.experiments.files import check_output_dir
     from riskmarl.experiments.reproduce import reproduce as run_protocol
 
+    from riskmarl import envs
+
     if not lambdas:  # an empty frontier would mean none at all: a full reproduction instead
         raise UsageError("--lambdas needs at least one value, e.g. --lambdas 0 1 10")
     check_output_dir(out)
-    overrides |= {"scenarios": (f"{adversaries},{good}",), "frontier": tuple(lambdas), "held_for": held_for,
+    n, m = envs.counts(task or "keepaway", adversaries, good)
+    overrides |= {"scenarios": (f"{n},{m}",), "frontier": tuple(lambdas), "held_for": held_for,
                   "control": False, "methods": methods or PRESETS[preset].methods[:1]}
     _print_results(run_protocol(out, preset, overrides, **dataclasses.asdict(run)))
 

@@ -18,6 +18,7 @@ from typing import Annotated
 
 import tyro
 
+from riskmarl import envs
 from riskmarl.algos import Config
 from riskmarl.algos.config import METHOD_FIELDS
 from riskmarl.errors import ConfigError
@@ -28,7 +29,7 @@ def check_command_line(cfg: Config) -> Config:
     are mpe2's continuous action space; the classic dynamics are the paper's, driven by the
     gumbel head's soft one-hot actions (docs/algorithm.md, "Gaussian head"). Python code may
     still build that Config."""
-    if cfg.action_head == "gaussian" and cfg.dynamics == "classic":
+    if cfg.action_head == "gaussian" and cfg.dynamics == "classic" and not envs.is_jaxmarl(cfg.task):
         raise ConfigError("--action-head gaussian needs --dynamics mpe2: its actions in [0,1]^5 are mpe2's "
                           "continuous ones; the classic dynamics take the gumbel head's soft one-hot actions")
     return cfg
@@ -56,10 +57,17 @@ GROUP_HELP = {
 # what --help says instead of "(default: ...)" where the default says nothing useful
 DEFAULT_TEXT = {
     "delta": "(rc-maddpg needs it)",
+    "adversaries": "(default: 1; a jaxmarl task's own)",
+    "good": "(default: 1; a jaxmarl task's own)",
     "lr_actor": "(default: by --algo, as said)",
     "method": "(default: choice; step with --action-head gaussian; cvar with --risk cvar)",
     **{f.name: "(default: the method's)" for f in METHOD_FIELDS},
 }
+
+
+# options whose value may be left to the task: None on the command line, the task's count in the Config
+TASK_COUNTS = ("adversaries", "good")
+METAVAR = {"task": "{" + ",".join(envs.TASKS) + f",{envs.PREFIX}NAME}}"}
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -81,11 +89,13 @@ def plain(text: str) -> str:
 def _option(field: dataclasses.Field, hint, doc: str):
     """The spec of an option's field, made from a Config field, with the help --help shows."""
     markers = []
+    if field.name in TASK_COUNTS:
+        hint = hint | None
     if type(None) in typing.get_args(hint):  # float | None: None means "the algorithm's default"
         markers.append(tyro.conf.DisallowNone)
-    arg = tyro.conf.arg(help=doc, help_behavior_hint=DEFAULT_TEXT.get(field.name))
+    arg = tyro.conf.arg(help=doc, help_behavior_hint=DEFAULT_TEXT.get(field.name), metavar=METAVAR.get(field.name))
     default = (dataclasses.field(default_factory=field.default_factory) if field.default is dataclasses.MISSING
-               else dataclasses.field(default=field.default))
+               else dataclasses.field(default=None if field.name in TASK_COUNTS else field.default))
     return field.name, Annotated[(hint, *markers, arg)], default
 
 
@@ -104,11 +114,13 @@ def _train_config():
         options.append((title, Annotated[(group, *marks)], dataclasses.field(default_factory=group)))
 
     def config(self) -> Config:
-        """The Config these options give; ConfigError for a combination the command refuses
-        though Config allows it (:func:`check_command_line`)."""
+        """The Config these options give, the agent counts left out the task's (``envs.counts``);
+        ConfigError for a combination the command refuses though Config allows it
+        (:func:`check_command_line`)."""
         values = {n: getattr(self, n) for n in RUN}
         for title in groups:
             values.update(dataclasses.asdict(getattr(self, title)))
+        values["adversaries"], values["good"] = envs.counts(values["task"], values["adversaries"], values["good"])
         return check_command_line(Config(**values))
 
     return dataclasses.make_dataclass("TrainConfig", options, frozen=True, namespace={"config": config})

@@ -16,14 +16,14 @@ from typing import Literal
 import numpy as np
 
 from riskmarl.algos.methods import METHODS, default_method
-from riskmarl.envs import TASKS
+from riskmarl.envs import PREFIX, TASKS, is_jaxmarl
 from riskmarl.errors import ConfigError
 
 INT32_MAX = 2**31 - 1
 """The largest replay slot and frame count: the training program counts both in int32."""
 
 Task = Literal[tuple(TASKS)]
-"""The environments (``riskmarl.envs.TASKS``)."""
+"""The built-in environments (``riskmarl.envs.TASKS``); ``Config.task`` also takes ``jaxmarl:<name>``."""
 Algo = Literal["maddpg", "rc-maddpg"]
 Method = Literal["choice", "step", "literal", "cvar"]
 Risk = Literal["variance", "cvar"]
@@ -60,13 +60,16 @@ class Config:
     """CVaR's tail fraction alpha in (0, 1]: the worst alpha-fraction of the returns."""
     lr_nu: float = 0.01
     """Step of each agent's learned VaR variable nu (``--risk cvar``; the supplement's 0.01)."""
-    task: Task = "keepaway"
+    task: str = "keepaway"
     """The environment (``riskmarl.envs.TASKS``): ``keepaway`` (MPE's simple_push),
-    ``physical-deception`` (simple_adversary) or ``predator-prey`` (simple_tag)."""
+    ``physical-deception`` (simple_adversary), ``predator-prey`` (simple_tag), or ``jaxmarl:<name>``,
+    a JaxMARL MPE task (e.g. ``jaxmarl:MPE_simple_spread_v3``; ``pip install 'riskmarl[jaxmarl]'``)
+    with its own agent counts and physics (--dynamics does not apply)."""
     adversaries: int = 1
-    """N, the number of adversaries (>= 1; physical-deception has exactly 1)."""
+    """N, the number of adversaries (>= 1; physical-deception has exactly 1; a jaxmarl task's own, >= 0)."""
     good: int = 1
-    """M, the number of good agents (>= 1; in physical-deception also the number of landmarks)."""
+    """M, the number of good agents (>= 1; in physical-deception also the number of landmarks; a jaxmarl
+    task's own)."""
     obstacles: int | None = None
     """L, predator-prey's obstacles (>= 0; default mpe2's 2); only with --task predator-prey."""
     dynamics: Dynamics = "classic"
@@ -228,7 +231,11 @@ class Config:
             given = [f.name for f in METHOD_FIELDS if getattr(self, f.name) is not None] + (["method"] if self.method else [])
             need(not given, f"{', '.join(map(_flag, given))}: only used with --algo rc-maddpg")
         c = self.resolved()
-        for name in ("adversaries", "good", "episodes", "seeds", "batch_size", "buffer_size",
+        need(c.task in TASKS or is_jaxmarl(c.task),
+             f"unknown --task {c.task!r}; allowed: {', '.join(TASKS)}, {PREFIX}<name> (a JaxMARL MPE task)")
+        fewest = 0 if is_jaxmarl(c.task) else 1  # a jaxmarl task may have no adversaries (simple_spread)
+        need(c.adversaries >= fewest, f"--adversaries must be an integer >= {fewest}, got {c.adversaries!r}")
+        for name in ("good", "episodes", "seeds", "batch_size", "buffer_size",
                      "train_every", "hidden", "start_states", "variance_samples", "decay_updates",
                      "rollout_states", "rollout_samples"):
             need(getattr(c, name) >= 1, f"{_flag(name)} must be an integer >= 1, got {getattr(c, name)!r}")
@@ -260,6 +267,9 @@ class Config:
         """The risk part's checks, on a resolved rc-maddpg configuration."""
         need(self.lr_lambda > 0, f"--lr-lambda must be > 0, got {self.lr_lambda}")
         need(self.lambda_max > 0, f"--lambda-max must be > 0, got {self.lambda_max}")
+        need(len(self.delta) > 0, f"--delta needs 1 value or {self.n_agents} (one per agent, adversaries first), "
+             "got 0: rc-maddpg bounds every agent's vor (its CVaR with --risk cvar) by delta_i, which has no "
+             "default; e.g. half of a MADDPG run's vor (riskmarl evaluate prints it; riskmarl reproduce derives it)")
         for name in ("lambda_init", "delta"):
             size = len(getattr(self, name))
             need(size in (1, self.n_agents),
@@ -327,7 +337,7 @@ def _flag(name: str) -> str:
 
 def _check_type(name: str, value, hint) -> None:
     """Raise ConfigError unless ``value`` is of the field's annotated type: a Literal's listed
-    values, bool, int (not bool), float (int accepted), a tuple of floats, or None where allowed."""
+    values, bool, int (not bool), float (int accepted), str, a tuple of floats, or None where allowed."""
     origin, args = typing.get_origin(hint), typing.get_args(hint)
     number = (int, float, np.integer, np.floating)
     if args and type(None) in args and origin is not Literal:  # X | None
@@ -344,6 +354,8 @@ def _check_type(name: str, value, hint) -> None:
         ok = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
     elif hint is float:
         ok = isinstance(value, number) and not isinstance(value, (bool, np.bool_))
+    elif hint is str:
+        ok = isinstance(value, str)
     else:  # tuple[float, ...]
         ok = isinstance(value, tuple) and all(isinstance(v, number) and not isinstance(v, bool) for v in value)
     if not ok:

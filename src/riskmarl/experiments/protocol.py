@@ -9,6 +9,7 @@ import dataclasses
 import typing
 from typing import Any, Literal
 
+from riskmarl import envs
 from riskmarl.algos import Config, make
 from riskmarl.algos.config import METHOD_FIELDS, choices
 from riskmarl.errors import UsageError
@@ -219,7 +220,15 @@ def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
     base = PRESETS[preset]
     given = {k: v for k, v in overrides.items() if v is not None}
     training = {**base.training, **{k: given.pop(k) for k in TRAINING_OVERRIDES if k in given}}
-    if "scenarios" in given:
+    task = training.get("task", "keepaway")
+    if envs.is_jaxmarl(task):  # one scenario, the task's own counts
+        own = envs.counts(task)
+        asked = tuple(parse_scenario(s, fewest=0) for s in given.get("scenarios", ()))
+        if asked and asked != (own,):
+            raise UsageError(f"{task} has {own[0]} adversaries and {own[1]} good agents, so its only scenario is "
+                             f"{own[0]},{own[1]}; leave --scenarios out")
+        given["scenarios"] = (own,)
+    elif "scenarios" in given:
         given["scenarios"] = tuple(parse_scenario(s) for s in given["scenarios"])
     fields = {f.name for f in dataclasses.fields(Protocol)}
     unknown = set(given) - fields
@@ -228,13 +237,14 @@ def resolve(preset: str, overrides: dict[str, Any]) -> Protocol:
     return dataclasses.replace(base, training=training, **given).validate()
 
 
-def parse_scenario(text) -> tuple[int, int]:
-    """``"2,1"`` (or a pair) -> (2, 1): N adversaries, M good agents."""
+def parse_scenario(text, fewest: int = 1) -> tuple[int, int]:
+    """``"2,1"`` (or a pair) -> (2, 1): N adversaries, M good agents; N >= ``fewest`` (a JaxMARL
+    task may have none)."""
     parts = text.split(",") if isinstance(text, str) else list(text)
     try:
         n, m = (int(p) for p in parts)
     except ValueError:
         raise UsageError(f"a scenario is N,M (adversaries,good agents), e.g. 1,2; got {text!r}") from None
-    if n < 1 or m < 1:
-        raise UsageError(f"a scenario needs N >= 1 and M >= 1, got {text!r}")
+    if n < fewest or m < 1:
+        raise UsageError(f"a scenario needs N >= {fewest} and M >= 1, got {text!r}")
     return n, m
