@@ -21,10 +21,17 @@ if TYPE_CHECKING:
 TEAMS = ("adversaries", "good")
 
 
-def team_returns(returns, n_adversaries: int):
-    """Team returns (..., 2) from per-agent returns (..., A): [adversaries sum, good sum]."""
+def team_members(n_adversaries: int, n_agents: int) -> dict[str, list[int]]:
+    """Every team's agents (world indices), of the ``TEAMS`` that have any: a task without
+    adversaries (JaxMARL's simple_spread) has the good team alone."""
+    members = {"adversaries": list(range(n_adversaries)), "good": list(range(n_adversaries, n_agents))}
+    return {team: agents for team, agents in members.items() if agents}
+
+
+def team_returns(returns, members: dict[str, list[int]]):
+    """Team returns (..., T) from per-agent returns (..., A): each team's sum, ``members``' order."""
     returns = np.asarray(returns, np.float64)
-    return np.stack([returns[..., :n_adversaries].sum(-1), returns[..., n_adversaries:].sum(-1)], axis=-1)
+    return np.stack([returns[..., agents].sum(-1) for agents in members.values()], axis=-1)
 
 
 def return_mean(undiscounted):
@@ -141,7 +148,7 @@ def summarise_returns(trainer: Algorithm, raw: dict[str, np.ndarray], settings, 
     :func:`riskmarl.experiments.evaluate.simulate_returns` simulated with ``settings`` (its
     ``EvalSettings``) and ``key``."""
     c = trainer.cfg
-    N = c.adversaries
+    teams = team_members(c.adversaries, c.n_agents)
     agents_and_teams = {}  # metric -> (per agent (S, A), per team (S, 2) or None)
     for name, fn, data in (
         ("return_mean", return_mean, "returns_undiscounted"),
@@ -154,7 +161,7 @@ def summarise_returns(trainer: Algorithm, raw: dict[str, np.ndarray], settings, 
         ("cvar_total", functools.partial(cvar_total, alpha=c.cvar_alpha), "returns_discounted"),
         ("cvar_total_se", functools.partial(cvar_total_se, alpha=c.cvar_alpha), "returns_discounted"),
     ):
-        agents_and_teams[name] = (fn(raw[data]), fn(team_returns(raw[data], N)))
+        agents_and_teams[name] = (fn(raw[data]), fn(team_returns(raw[data], teams)))
     extra = {}
     if "vor_critic_states" in raw:
         reference = "vor_continuing" if c.bootstrap_at_time_limit else "vor"
@@ -188,8 +195,8 @@ def summarise_returns(trainer: Algorithm, raw: dict[str, np.ndarray], settings, 
         },
         "seeds": [int(s) for s in raw["seeds"]],
         "agents": list(trainer.env.agent_names),
-        "teams": list(TEAMS),
-        "team_members": {"adversaries": list(range(N)), "good": list(range(N, c.n_agents))},
+        "teams": list(teams),
+        "team_members": teams,
         "per_seed": {k: json_nested(a) for k, (a, _) in agents_and_teams.items()},
         "per_seed_team": {k: json_nested(t) for k, (_, t) in agents_and_teams.items() if t is not None},
         "mean_ci": {

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from riskmarl.envs import TASKS
+from riskmarl.envs import title as task_title
 from riskmarl.errors import UsageError
 from riskmarl.experiments.layout import (
     METRICS, PLOTS, RUN_PLOT, Stage, good_indices, jobs_with_metrics, paper_row, read_curves, read_delta,
@@ -122,7 +122,7 @@ def plot_learning(out: Path, protocol: Protocol, scenario, path: Path) -> Path:
     scn = out / scenario_name(scenario)
     drawn = [(st.name, run_curves(jobs)) for st in stages(protocol) if (jobs := jobs_with_metrics(scn / st.name))]
     n, m = scenario
-    title = (f"{TASKS[protocol.task].title} {n},{m}: training curves\n"
+    title = (f"{task_title(protocol.task)} {n},{m}: training curves\n"
              f"mean over {protocol.seeds} seeds, band: 95% bootstrap CI")
     return _plot_curves(drawn, n, m, protocol.episodes, title, path, risk_rows=True)
 
@@ -134,7 +134,7 @@ def plot_run(run_dir: Path) -> Path:
     if not (run_dir / METRICS).exists():
         raise UsageError(f"{run_dir} has no {METRICS} yet: it has not finished its first chunk")
     name = Stage(cfg.algo, cfg.method).name
-    title = (f"{run_dir.resolve().name}: {stage_style(name)[0]}, {TASKS[cfg.task].title} {cfg.adversaries},"
+    title = (f"{run_dir.resolve().name}: {stage_style(name)[0]}, {task_title(cfg.task)} {cfg.adversaries},"
              f"{cfg.good}, training curves\nmean over {cfg.seeds} seeds, band: 95% bootstrap CI")
     return _plot_curves([(name, run_curves([run_dir]))], cfg.adversaries, cfg.good, cfg.episodes, title,
                         run_dir / PLOTS / RUN_PLOT, risk_rows=cfg.constrained)
@@ -156,7 +156,8 @@ def _plot_curves(drawn: list[tuple[str, dict]], n: int, m: int, episodes: int, t
     for (name, curves), style in zip(drawn, LINE_STYLES * len(drawn)):
         label, color = stage_style(name)
         x, ret = curves["episode"], curves["return_mean"]
-        for j, (team, members) in enumerate((("good team", slice(n, A)), ("adversary team", slice(0, n)))):
+        teams = (("good team", slice(n, A)),) + ((("adversary team", slice(0, n)),) if n else ())
+        for j, (team, members) in enumerate(teams):
             _band(axes[0, j], x, ret[:, :, members].sum(axis=2), label, color, style)
             axes[0, j].set_title(f"{team}: summed episode return", fontsize=10)
         if name == "maddpg" or not risk_rows:
@@ -174,7 +175,7 @@ def _plot_curves(drawn: list[tuple[str, dict]], n: int, m: int, episodes: int, t
             else:  # a critics' estimate W - Q^2 can be negative
                 symlog_axis(axes[1, i], v, delta)
             axes[2, i].set_title(f"{agent}: lambda (multiplier)", fontsize=10)
-    for j in range(2, cols):
+    for j in range(2 if n else 1, cols):
         axes[0, j].axis("off")
     for i in range(A, cols if risk_rows else A):
         axes[1, i].axis("off")
@@ -219,7 +220,7 @@ def plot_scatter(out: Path, protocol: Protocol, path: Path) -> Path:
                        edgecolor="black", label="paper, unconstrained")
             ax.scatter([paper["con_vor"]], [paper["con_reward"]], marker="*", s=160, color="tab:orange",
                        edgecolor="black", label="paper, constrained")
-        ax.set_title(f"{TASKS[protocol.task].title} {s[0]},{s[1]}")
+        ax.set_title(f"{task_title(protocol.task)} {s[0]},{s[1]}")
         ax.set_xscale("log")  # ours and the paper's differ by orders of magnitude
         ax.set_xlabel("vor of the good agents (summed; log scale)")
         ax.set_ylabel("good team's episode return")

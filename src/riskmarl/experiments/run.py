@@ -397,7 +397,8 @@ def _train(trainer: Algorithm, out: Path, resume: bool, chunk_episodes: int, che
                 frame = int(frame_j)
                 new_rows = _chunk_rows(cfg, trainer, chunk_out, frame)
                 rows.extend(new_rows)
-                progress.update(frame // T, _team_returns(cfg, new_rows), steady=bool(chunk_out["updated"].all()))
+                progress.update(frame // T, _team_returns(cfg, trainer.env.agent_names, new_rows),
+                                steady=bool(chunk_out["updated"].all()))
                 write_metrics(metrics_path, rows)
                 due = ckpt_time is None or time.monotonic() - ckpt_time >= checkpoint_seconds  # the first soon
                 if frame < total_frames and (due or stop.requested()):
@@ -449,11 +450,13 @@ def _check_chunk(chunk_episodes: int, episode_steps: int, train_every: int) -> N
                          f"--train-every ({train_every}), got {chunk_episodes}")
 
 
-def _team_returns(cfg: Config, rows: list[list]) -> dict[str, float]:
-    """Mean over seeds of each team's summed episode return, for the progress line."""
+def _team_returns(cfg: Config, names: tuple[str, ...], rows: list[list]) -> dict[str, float]:
+    """Mean over seeds of each team's summed episode return, for the progress line (the adversaries'
+    only where there are any); ``names``: the agents, world order."""
+    adversaries = set(names[:cfg.adversaries])
     adv = np.zeros(cfg.seeds)
     good = np.zeros(cfg.seeds)
     for r in rows:
         s = r[2] - cfg.seed
-        (adv if str(r[3]).startswith("adversary") else good)[s] += r[4]
-    return {"adv": float(adv.mean()), "good": float(good.mean())}
+        (adv if r[3] in adversaries else good)[s] += r[4]
+    return ({"adv": float(adv.mean())} if adversaries else {}) | {"good": float(good.mean())}

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from riskmarl.envs import TASKS
+from riskmarl import envs
 from riskmarl.errors import UsageError
 from riskmarl.experiments.layout import (
     PLOTS, PROTOCOL_JSON, TABLE_MD, Stage, good_indices, merge_summaries, paper_row, read_delta, read_protocol,
@@ -178,7 +178,7 @@ PER_AGENT_HEADER = ["N,M", "mode", "agent", "MADDPG vor", "delta", "RC-MADDPG vo
 
 def task_title(protocol: Protocol) -> str:
     """The environment's name as the plots and tables print it."""
-    return TASKS[protocol.task].title
+    return envs.title(protocol.task)
 
 
 def collect(out: Path, more: tuple[Path, ...] = ()) -> tuple[str, Protocol, list[dict]]:
