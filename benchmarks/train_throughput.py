@@ -25,6 +25,7 @@ and ratio are printed too.
     python benchmarks/train_throughput.py --quick    # smoke run
     python benchmarks/train_throughput.py --json out.json
     python benchmarks/train_throughput.py --variants   # also RC-MADDPG's variants, 8 seeds
+    python benchmarks/train_throughput.py --jaxmarl    # JaxMARL's simple_push beside Keep-Away (1v1)
 
 Targets on a 2-core CPU: with >= 8 seeds a round costs at most 1.3x its FLOP floor; total
 frames/s at least 10x BenchMARL's MADDPG at the paper's cadence, measured side by side on
@@ -165,12 +166,58 @@ def measure(adversaries: int, good: int, seeds: int, rounds: int, buffer_size: i
     }
 
 
+JAXMARL_TASK = "jaxmarl:MPE_simple_push_v3"
+
+
+def compare_tasks(seeds: int, rounds: int, buffer_size: int, repeats: int = REPEATS, chunks: int = CHUNKS) -> dict:
+    """MADDPG's frames/s per seed on Keep-Away 1v1 (mpe2, the same physics) and on JaxMARL's
+    simple_push through ``riskmarl.envs.jaxmarl`` (1v1), the same configuration, in one process.
+    The two programs take turns, a chunk of ``rounds / chunks`` rounds each, ``repeats x chunks``
+    times, so that bursts of contention on a shared machine fall on both alike: frames/s are each
+    program's fastest chunk, and the ratio is theirs (with the median and quartiles of the
+    turn-by-turn ratios beside it)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from riskmarl.algos import Config, Trainer
+    from riskmarl.experiments.xla_options import training_compiler_options
+
+    chunk = max(1, rounds // chunks)
+    programs = {}
+    for task, extra in (("keepaway", {"dynamics": "mpe2"}), (JAXMARL_TASK, {})):
+        tr = Trainer(Config(task=task, seeds=seeds, buffer_size=buffer_size, warmup=1024, **extra))
+        step = jax.jit(tr.train_chunk, static_argnums=2, donate_argnums=0, compiler_options=training_compiler_options())
+        runs, frame, _ = step(jax.jit(jax.vmap(tr.init))(jnp.arange(seeds)), jnp.int32(0), 11)  # past warm-up
+        runs, frame, _ = step(runs, frame, chunk)  # compiles the timed length
+        jax.block_until_ready(runs)
+        programs[task] = [step, runs, frame]
+    seconds = {task: [] for task in programs}
+    for _ in range(repeats * chunks):
+        for task, program in programs.items():
+            step, runs, frame = program
+            t = time.perf_counter()
+            runs, frame, _ = step(runs, frame, chunk)
+            jax.block_until_ready(runs)
+            seconds[task].append((time.perf_counter() - t) / chunk)
+            program[1:] = runs, frame
+    ours, theirs = (np.asarray(seconds[t]) for t in programs)
+    turns = theirs / ours  # > 1: Keep-Away faster
+    train_every = Config().train_every
+    return {"seeds": seeds, "keepaway_frames_per_s_per_seed": train_every / ours.min(),
+            "jaxmarl_frames_per_s_per_seed": train_every / theirs.min(),
+            "keepaway_over_jaxmarl": float(theirs.min() / ours.min()),
+            "turns_median": float(np.median(turns)), "turns_quartiles": np.quantile(turns, [0.25, 0.75]).tolist()}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="small smoke run (1 and 2 seeds, few rounds)")
     p.add_argument("--json", help="also write the results to this JSON file")
     p.add_argument("--variants", action="store_true",
                    help=f"also measure RC-MADDPG ({', '.join(VARIANTS)}) with 8 seeds")
+    p.add_argument("--jaxmarl", action="store_true",
+                   help=f"instead: MADDPG on {JAXMARL_TASK} beside Keep-Away 1v1 (mpe2), 1 and 8 seeds, in one run")
     p.add_argument("--one", nargs=5, type=int, metavar=("N", "M", "SEEDS", "ROUNDS", "BUFFER"), help=argparse.SUPPRESS)
     p.add_argument("--variant", default="maddpg", help=argparse.SUPPRESS)
     p.add_argument("--repeats", type=int, default=REPEATS, help=argparse.SUPPRESS)  # with --one (smoke runs)
@@ -182,6 +229,17 @@ def main() -> None:
     seeds_list = (1, 2) if a.quick else (1, 8, 30)
     rounds = 5 if a.quick else 50
     buffer = 20_000 if a.quick else 1_000_000
+    if a.jaxmarl:
+        results = [compare_tasks(s, rounds, buffer, *((2, 2) if a.quick else ())) for s in seeds_list[:2]]
+        for x in results:
+            print(f"MADDPG 1v1 seeds={x['seeds']}: Keep-Away {x['keepaway_frames_per_s_per_seed']:,.0f} frames/s/seed, "
+                  f"{JAXMARL_TASK} {x['jaxmarl_frames_per_s_per_seed']:,.0f}: Keep-Away {x['keepaway_over_jaxmarl']:.2f}x "
+                  f"as fast (turn by turn: median {x['turns_median']:.2f}, quartiles "
+                  f"{x['turns_quartiles'][0]:.2f}-{x['turns_quartiles'][1]:.2f})", flush=True)
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump({"jaxmarl": results}, f, indent=2)
+        return
     runs = [("maddpg", n, m, s) for n, m in ((1, 1), (2, 2)) for s in seeds_list]
     if a.variants:
         runs += [(v, n, m, seeds_list[-1] if a.quick else 8) for v in VARIANTS for n, m in ((1, 1), (2, 2))]
