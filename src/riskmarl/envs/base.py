@@ -7,8 +7,9 @@ agents, with one observation vector each and a ``action_dim``-vector action each
 has a field ``t``, the step within the episode (what evaluation and the critics' optional
 time input read).
 
-A second task implements these members, registers itself in ``riskmarl.envs.TASKS`` and
-adds its name to ``Config.task`` (docs/environment.md, "Adding a task").
+A second task implements these members and registers itself in ``riskmarl.envs.TASKS``
+(docs/environment.md, "Adding a task"), or is given to the trainer as it is
+(``Trainer(config, env)``); ``riskmarl.envs.jaxmarl`` puts JaxMARL's MPE tasks behind them.
 """
 
 from __future__ import annotations
