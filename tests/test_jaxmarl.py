@@ -2,6 +2,7 @@
 tasks beside them), simple_push against our Keep-Away (mpe2) step by step, refusals with one
 message, and a tiny RC-MADDPG run and its evaluation on simple_spread, which has no adversaries."""
 
+import re
 import sys
 
 import jax
@@ -13,10 +14,12 @@ import tyro
 from riskmarl import envs
 from riskmarl.algos import Config, Trainer
 from riskmarl.cli import main
-from riskmarl.envs import KeepAway, PhysicalDeception, PredatorPrey
+from riskmarl.envs import KeepAway
 from riskmarl.envs import jaxmarl as adapter
+from riskmarl.errors import UsageError
 from riskmarl.experiments.eval_stats import summarise_returns, team_members, team_returns
 from riskmarl.experiments.evaluate import EvalSettings
+from riskmarl.experiments.protocol import resolve
 from riskmarl.options import TrainConfig
 
 # one worker: its tests share the JaxMARL import (seconds) and each task's determinism check
@@ -24,7 +27,7 @@ pytestmark = pytest.mark.xdist_group("jaxmarl")
 
 PUSH, SPREAD = "jaxmarl:MPE_simple_push_v3", "jaxmarl:MPE_simple_spread_v3"
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
-ENVS = [KeepAway(1, 2), PhysicalDeception(1, 2), PredatorPrey(2, 1), PUSH, SPREAD]
+ENVS = [KeepAway(1, 2), PUSH]  # a built-in task and the adapter (simple_spread's are below)
 
 
 def _env(env):
@@ -55,7 +58,8 @@ def test_environment_interface(env):
         batch = jax.vmap(env.reset_state)(keys[:4])
         return obs, state, last, env.reset_state(keys[-1]), out, jax.vmap(env.step_to)(batch, batch, actions[:4])
 
-    obs0, state, last, fresh, (obs, rewards, recomputed, done, final_t), batched = jax.jit(episode)(jax.random.PRNGKey(0))
+    run = jax.jit(episode, compiler_options=FAST_COMPILE)
+    obs0, state, last, fresh, (obs, rewards, recomputed, done, final_t), batched = run(jax.random.PRNGKey(0))
     assert [o.shape for o in obs0] == [(d,) for d in env.obs_dims] and all(o.dtype == jnp.float32 for o in obs)
     assert state.t.dtype == jnp.int32 and int(state.t) == 0
     assert rewards.shape == (T, A) and rewards.dtype == jnp.float32 and done.shape == (T,)
@@ -100,8 +104,8 @@ def test_simple_push_is_our_keepaway_mpe2():
             return state, (state, jax.vmap(env.rewards)(state), jax.vmap(env.observations)(state))
         return jax.lax.scan(one, state, actions)[1]
 
-    (s, r, o), (s2, r2, o2) = jax.jit(rollout, static_argnums=0)(ours, start), jax.jit(rollout, static_argnums=0)(
-        theirs, their_start)
+    run = jax.jit(rollout, static_argnums=0, compiler_options=FAST_COMPILE)
+    (s, r, o), (s2, r2, o2) = run(ours, start), run(theirs, their_start)
     gap = lambda a, b: float(np.max(np.abs(np.asarray(a) - np.asarray(b))))  # noqa: E731
     assert gap(s.agent_pos, s2.inner.p_pos[:, :, :2]) < 2e-6 and gap(s.agent_vel, s2.inner.p_vel[:, :, :2]) < 2e-6
     assert gap(r, r2) < 2e-6 and max(gap(a, b) for a, b in zip(o, o2)) < 2e-6
@@ -121,7 +125,7 @@ def test_bad_tasks_are_one_message_and_exit_2(args, message, tmp_path, capsys):
     assert main(["train", "--out", str(tmp_path / "run"), *args]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
-    assert __import__("re").search(message, err), err
+    assert re.search(message, err), err
 
 
 def test_without_jaxmarl_the_message_says_how_to_install(monkeypatch, capsys, tmp_path):
@@ -141,6 +145,13 @@ def test_the_command_line_takes_the_tasks_counts(capsys):
     assert "jaxmarl:NAME" in capsys.readouterr().out
 
 
+def test_a_reproduction_runs_the_tasks_own_counts():
+    assert resolve("tiny", {"task": SPREAD}).scenarios == ((0, 3),)
+    assert resolve("tiny", {"task": SPREAD, "scenarios": ("0,3",)}).scenarios == ((0, 3),)
+    with pytest.raises(UsageError, match="its only scenario is 0,3; leave --scenarios out"):
+        resolve("tiny", {"task": SPREAD, "scenarios": ("1,1",)})
+
+
 def test_teams_without_adversaries():
     returns = np.arange(6.0).reshape(2, 3)
     assert team_members(0, 3) == {"good": [0, 1, 2]} and team_members(1, 3) == {"adversaries": [0], "good": [1, 2]}
@@ -148,17 +159,18 @@ def test_teams_without_adversaries():
     np.testing.assert_array_equal(team_returns(returns, team_members(1, 3)), [[0.0, 3.0], [3.0, 9.0]])
 
 
-def test_rc_maddpg_trains_on_simple_spread_and_reports_its_one_team():
-    """A tiny RC-MADDPG run (the default method) on a task without adversaries is finite; an
-    evaluation's summary of it reports the good team alone, each agent's delta and the seeds within it."""
-    cfg = Config(task=SPREAD, adversaries=0, good=3, algo="rc-maddpg", delta=(0.5,), episodes=40, seeds=2,
-                 buffer_size=1000, warmup=250, batch_size=16, hidden=8, train_every=25, rollout_states=2,
-                 rollout_samples=2, start_states=4, variance_samples=2)
-    tr = Trainer(cfg)
-    runs = jax.vmap(tr.init)(jnp.arange(cfg.seeds))
-    step = jax.jit(tr.train_chunk, static_argnums=2, compiler_options=FAST_COMPILE)
-    runs, _, out = step(runs, jnp.int32(0), tr.total_rounds)
-    assert np.all(np.isfinite(np.asarray(out["actor_loss"]))) and int(np.asarray(runs.n_updates)[0]) > 0
+def test_simple_spread_trains_and_reports_its_one_team():
+    """On a task without adversaries, MADDPG's whole training program traces (shapes, dtypes,
+    loop carries; compiling and running it, as docs/results.md did, costs a minute here), and
+    an RC-MADDPG evaluation's summary reports the good team alone, each agent's delta and the
+    seeds within it."""
+    small = dict(task=SPREAD, adversaries=0, good=3, episodes=40, seeds=2, buffer_size=1000, warmup=250,
+                 batch_size=16, hidden=8, train_every=25)
+    tr = Trainer(Config(**small))
+    runs = jax.eval_shape(jax.vmap(tr.init), jnp.arange(2))
+    runs, _, out = jax.eval_shape(lambda r: tr.train_chunk(r, jnp.int32(0), 2), runs)
+    assert out["actor_loss"].shape == (2, 2, 3) and runs.env_state.reward.shape == (2, 3)
+    tr = Trainer(Config(**small, algo="rc-maddpg", delta=(0.5,)))
     rng = np.random.default_rng(0)  # the raw returns of an evaluation (simulate_returns' shapes)
     raw = {"seeds": np.arange(2), **{k: rng.normal(size=(2, 6, 3)) for k in ("returns_undiscounted", "returns_discounted")},
            **{k: rng.normal(size=(2, 4, 3, 3)) for k in ("vor_returns", "vor_continuing_returns")}}

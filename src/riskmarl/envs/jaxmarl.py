@@ -36,7 +36,7 @@ from riskmarl.errors import ConfigError
 PREFIX = "jaxmarl:"
 INSTALL = "pip install 'riskmarl[jaxmarl]'"
 CONTINUOUS = "Continuous"  # JaxMARL's MPE action_type of continuous actions
-STEP_KEY = 0  # the seed of the key physics_step gives JaxMARL's step: any, the step being checked not to read it
+STEP_KEY = 0  # the seed of the key physics_step gives JaxMARL's step: any does, the step is checked not to read it
 CHECK_STATES, CHECK_STEPS = 8, 3  # the determinism check: start states, and steps from each
 
 
@@ -90,9 +90,11 @@ class JaxMARLTask:
     deterministic = True  # checked when made (``check_deterministic``)
 
     def __post_init__(self):
-        for agent in self.agent_names:
+        from jaxmarl.environments.spaces import Box
+
+        for agent in self.agent_names:  # (making the environment first, which checks the name)
             space = self.env.action_space(agent)
-            if type(space).__name__ != "Box" or len(space.shape) != 1:
+            if not isinstance(space, Box) or len(space.shape) != 1:
                 raise ConfigError(f"{self.name}: agent {agent} has no continuous action vector ({space!r}); riskmarl's "
                                   "actors take continuous actions")
         check_deterministic(self)
@@ -112,16 +114,19 @@ class JaxMARLTask:
         return jaxmarl_env(self.env_name)
 
     @functools.cached_property
-    def agent_names(self) -> tuple[str, ...]:
-        """JaxMARL's agent names, its adversaries first."""
-        adversaries = set(getattr(self.env, "adversaries", ())) | {getattr(self.env, "leader", None)}
-        agents = list(self.env.agents)
-        return tuple([a for a in agents if a in adversaries] + [a for a in agents if a not in adversaries])
+    def adversaries(self) -> frozenset[str]:
+        """The names JaxMARL calls adversaries: its ``adversaries`` and ``leader`` (simple_world_comm's)."""
+        return (frozenset(getattr(self.env, "adversaries", ())) | {getattr(self.env, "leader", None)}) - {None}
 
     @functools.cached_property
+    def agent_names(self) -> tuple[str, ...]:
+        """JaxMARL's agent names, its adversaries first, each group in JaxMARL's order."""
+        agents = list(self.env.agents)
+        return tuple([a for a in agents if a in self.adversaries] + [a for a in agents if a not in self.adversaries])
+
+    @property
     def n_adversaries(self) -> int:
-        adversaries = set(getattr(self.env, "adversaries", ())) | {getattr(self.env, "leader", None)}
-        return sum(a in adversaries for a in self.agent_names)
+        return len(self.adversaries)
 
     @property
     def n_good(self) -> int:

@@ -24,7 +24,7 @@ TEAMS = ("adversaries", "good")
 def team_members(n_adversaries: int, n_agents: int) -> dict[str, list[int]]:
     """Every team's agents (world indices), of the ``TEAMS`` that have any: a task without
     adversaries (JaxMARL's simple_spread) has the good team alone."""
-    members = {"adversaries": list(range(n_adversaries)), "good": list(range(n_adversaries, n_agents))}
+    members = dict(zip(TEAMS, (list(range(n_adversaries)), list(range(n_adversaries, n_agents)))))
     return {team: agents for team, agents in members.items() if agents}
 
 
