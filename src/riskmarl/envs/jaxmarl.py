@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import sys
+import unittest.mock
 from typing import Any
 
 import jax
@@ -59,10 +61,14 @@ def is_jaxmarl(task: str) -> bool:
 def jaxmarl_env(name: str):
     """JaxMARL's environment ``name`` with continuous actions, one object per name (so that adapters of
     the same name are equal), or ConfigError for a name that is not an MPE task of JaxMARL."""
+    streams = sys.stdout, sys.stderr
     try:
-        import jaxmarl
+        with unittest.mock.patch("builtins.print"):  # it prints its search for optional submodules
+            import jaxmarl
     except ImportError:
         raise ConfigError(f"--task {PREFIX}{name} needs the JaxMARL package: {INSTALL}") from None
+    finally:  # its import of mabrax resets them to sys.__stdout__ and sys.__stderr__, a caller's redirection lost
+        sys.stdout, sys.stderr = streams
     from jaxmarl.environments.mpe.simple import SimpleMPE
 
     mpe = [n for n in jaxmarl.registration.registered_envs if n.startswith("MPE_")]
@@ -90,10 +96,11 @@ class JaxMARLTask:
     deterministic = True  # checked when made (``check_deterministic``)
 
     def __post_init__(self):
+        env = self.env  # first: it checks the name, and imports JaxMARL
         from jaxmarl.environments.spaces import Box
 
-        for agent in self.agent_names:  # (making the environment first, which checks the name)
-            space = self.env.action_space(agent)
+        for agent in self.agent_names:
+            space = env.action_space(agent)
             if not isinstance(space, Box) or len(space.shape) != 1:
                 raise ConfigError(f"{self.name}: agent {agent} has no continuous action vector ({space!r}); riskmarl's "
                                   "actors take continuous actions")
