@@ -86,17 +86,8 @@ def test_simple_push_is_our_keepaway_mpe2():
     ours, theirs = KeepAway(1, 1, "mpe2"), envs.make(PUSH)
     E, T = 32, 25
     rng = np.random.default_rng(0)
-    keys = jax.random.split(jax.random.PRNGKey(0), E)
-    start = jax.vmap(ours.reset_state)(keys)
-    pos = np.array(start.agent_pos)
-    pos[: E // 2, 1] = pos[: E // 2, 0] + rng.uniform(-0.08, 0.08, (E // 2, 2))  # touching: contact forces
-    start = ours.make_state(pos, start.landmark_pos, start.goal, rng.uniform(-1, 1, pos.shape))
-    template = jax.vmap(theirs.reset_state)(keys)
-    inner = template.inner.replace(p_pos=jnp.concatenate([start.agent_pos, start.landmark_pos], axis=1),
-                                   p_vel=jnp.concatenate([start.agent_vel, jnp.zeros_like(start.landmark_pos)], axis=1),
-                                   goal=start.goal)
-    their_start = adapter.JaxMARLState(inner, template.reward, start.t)
-    actions = jnp.asarray(rng.uniform(0, 1, (T, E, 2, 5)), jnp.float32)
+    touch = rng.uniform(-0.08, 0.08, (E // 2, 2))  # half the episodes start touching: contact forces
+    vel, actions = rng.uniform(-1, 1, (E, 2, 2)), rng.uniform(0, 1, (T, E, 2, 5)).astype(np.float32)
 
     def rollout(env, state):
         def one(state, a):
@@ -104,13 +95,25 @@ def test_simple_push_is_our_keepaway_mpe2():
             return state, (state, jax.vmap(env.rewards)(state), jax.vmap(env.observations)(state))
         return jax.lax.scan(one, state, actions)[1]
 
-    run = jax.jit(rollout, static_argnums=0, compiler_options=FAST_COMPILE)
-    (s, r, o), (s2, r2, o2) = run(ours, start), run(theirs, their_start)
+    def both(keys):  # one program: eager vmaps of JaxMARL's functions compile op by op
+        start = jax.vmap(ours.reset_state)(keys)
+        pos = start.agent_pos.at[: E // 2, 1].set(start.agent_pos[: E // 2, 0] + touch)
+        start = ours.make_state(pos, start.landmark_pos, start.goal, vel)
+        template = jax.vmap(theirs.reset_state)(keys)
+        inner = template.inner.replace(p_pos=jnp.concatenate([start.agent_pos, start.landmark_pos], axis=1),
+                                       p_vel=jnp.concatenate([start.agent_vel, jnp.zeros_like(start.landmark_pos)], 1),
+                                       goal=start.goal)
+        their_start = adapter.JaxMARLState(inner, template.reward, start.t)
+        at_start = jax.vmap(ours.observations)(start), jax.vmap(theirs.observations)(their_start)
+        return rollout(ours, start), rollout(theirs, their_start), at_start, jax.vmap(ours.contact_forces)(pos)
+
+    run = jax.jit(both, compiler_options=FAST_COMPILE)
+    ((s, r, o), (s2, r2, o2), (o0, o0_theirs), contact) = run(jax.random.split(jax.random.PRNGKey(0), E))
     gap = lambda a, b: float(np.max(np.abs(np.asarray(a) - np.asarray(b))))  # noqa: E731
     assert gap(s.agent_pos, s2.inner.p_pos[:, :, :2]) < 2e-6 and gap(s.agent_vel, s2.inner.p_vel[:, :, :2]) < 2e-6
     assert gap(r, r2) < 2e-6 and max(gap(a, b) for a, b in zip(o, o2)) < 2e-6
-    assert gap(jax.vmap(ours.observations)(start)[1], jax.vmap(theirs.observations)(their_start)[1]) == 0
-    assert float(jnp.abs(jax.vmap(ours.contact_forces)(start.agent_pos)).max()) > 0.1  # the contacts were tested
+    assert max(gap(a, b) for a, b in zip(o0, o0_theirs)) == 0
+    assert float(jnp.abs(contact).max()) > 0.1  # the contacts were tested
 
 
 @pytest.mark.parametrize("args,message", [
