@@ -62,10 +62,10 @@ def likelihood(tr, run, actors, critics, x, others, raw, noise, key):
     own sampled actions (``score_weights``, ``rollout(scored=True)``). Its value is the
     estimate; its gradient needs no derivative of the simulator or the rewards."""
     c = tr.cfg
+    # a scored rollout's returns carry no gradient: only ``score`` reaches the actors
     returns, _, _, score = tr.rollout_returns(actors, key, c.term_states, c.term_rollouts, scored=True)
-    value = tr.risk.measure.of_returns(run, jax.lax.stop_gradient(returns))
-    weights = jax.lax.stop_gradient(tr.risk.measure.score_weights(run, returns))
-    surrogate = jnp.mean(weights * score, axis=(0, 1))  # (A,): its gradient is the estimator
+    value = tr.risk.measure.of_returns(run, returns)
+    surrogate = jnp.mean(tr.risk.measure.score_weights(run, returns) * score, axis=(0, 1))  # its gradient: the estimator
     return (value + surrogate - jax.lax.stop_gradient(surrogate))[:, None]
 
 

@@ -7,7 +7,8 @@ agents, with one observation vector each and a ``action_dim``-vector action each
 has a field ``t``, the step within the episode (what evaluation and the critics' optional
 time input read).
 
-A second task implements these members and registers itself in ``riskmarl.envs.TASKS``
+A second task implements these members (``step`` and ``step_to`` by inheriting
+``AutoReset``) and registers itself in ``riskmarl.envs.TASKS``
 (docs/environment.md, "Adding a task"), or is given to the trainer as it is
 (``Trainer(config, env)``); ``riskmarl.envs.jaxmarl`` puts JaxMARL's MPE tasks behind them.
 """
@@ -68,3 +69,27 @@ class Environment(Protocol):
 
     def step_to(self, fresh, state, actions: jax.Array):
         """``step`` with the next episode's start state ``fresh`` given instead of drawn."""
+
+
+class AutoReset:
+    """``step`` and ``step_to`` of an environment from its ``physics_step``, ``rewards``,
+    ``observations``, ``reset_state`` and ``max_steps``: the auto-resetting step every task shares."""
+
+    def step(self, key: jax.Array, state, actions: jax.Array):
+        """One environment step with auto-reset after ``max_steps``.
+
+        Returns ``(obs, state, rewards, done, info)``. When ``done`` is True the episode
+        was truncated: ``obs`` and ``state`` are those of a fresh episode drawn with
+        ``key``, and ``info["final_state"]`` / ``info["final_obs"]`` hold the last state
+        of the finished one (``rewards`` always belong to the step just taken).
+        """
+        return self.step_to(self.reset_state(key), state, actions)
+
+    def step_to(self, fresh, state, actions: jax.Array):
+        """``step`` with the next episode's start state given (drawn in advance, e.g. for a
+        block of frames at once) instead of drawn from a key."""
+        final = self.physics_step(state, actions)
+        done = final.t >= self.max_steps
+        new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), fresh, final)
+        info = {"final_state": final, "final_obs": self.observations(final)}
+        return self.observations(new_state), new_state, self.rewards(final), done, info

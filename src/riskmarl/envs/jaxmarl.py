@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from riskmarl.envs.base import float_dtype
+from riskmarl.envs.base import AutoReset, float_dtype
 from riskmarl.errors import ConfigError
 
 PREFIX = "jaxmarl:"
@@ -87,10 +87,11 @@ def jaxmarl_env(name: str):
 
 
 @dataclasses.dataclass(frozen=True)
-class JaxMARLTask:
+class JaxMARLTask(AutoReset):
     """JaxMARL's MPE task ``env_name`` (e.g. ``MPE_simple_spread_v3``) behind riskmarl's
     ``Environment`` interface (the module's docstring). Its agent counts are the task's own;
-    made only if its step is deterministic given the state and joint action."""
+    made only if its step is deterministic given the state and joint action. ``step`` and
+    ``step_to`` are every task's (``base.AutoReset``)."""
 
     env_name: str
     deterministic = True  # checked when made (``check_deterministic``)
@@ -198,20 +199,6 @@ class JaxMARLTask:
         _, new, reward, _, _ = self.env.step_env(key, inner, joint)
         new = jax.tree_util.tree_map(lambda x, old: jnp.asarray(x, old.dtype), new, inner)
         return new, jnp.stack([reward[a] for a in self.agent_names]).astype(float_dtype())
-
-    # ---------------------------------------------------------------- step
-    def step(self, key: jax.Array, state: JaxMARLState, actions: jax.Array):
-        """(observations, state, rewards, done, info), resetting with ``key`` after ``max_steps`` (as
-        ``ParticleTask.step``; info holds ``final_state`` and ``final_obs``)."""
-        return self.step_to(self.reset_state(key), state, actions)
-
-    def step_to(self, fresh: JaxMARLState, state: JaxMARLState, actions: jax.Array):
-        """``step`` with the next episode's start state ``fresh`` given instead of drawn."""
-        final = self.physics_step(state, actions)
-        done = final.t >= self.max_steps
-        new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), fresh, final)
-        info = {"final_state": final, "final_obs": self.observations(final)}
-        return self.observations(new_state), new_state, final.reward, done, info
 
 
 @functools.lru_cache(maxsize=None)

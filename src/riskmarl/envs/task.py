@@ -19,7 +19,7 @@ import numpy as np
 
 from riskmarl import prng
 from riskmarl.envs import physics
-from riskmarl.envs.base import float_dtype
+from riskmarl.envs.base import AutoReset, float_dtype
 from riskmarl.envs.physics import ACTION_DIM, ACTION_FORMS, DYNAMICS, ActionForm, Dynamics
 from riskmarl.errors import ConfigError
 
@@ -51,7 +51,7 @@ def check_count(name: str, value: Any, minimum: int = 1) -> int:
 
 
 @dataclasses.dataclass(frozen=True)
-class ParticleTask:
+class ParticleTask(AutoReset):
     """An MPE task with ``n_adversaries`` adversaries and ``n_good`` good agents.
 
     Args:
@@ -208,29 +208,6 @@ class ParticleTask:
         return dataclasses.replace(state, agent_pos=pos, agent_vel=vel, t=state.t + 1)
 
     # ---------------------------------------------------------------- step
-    def step(
-        self, key: jax.Array, state, actions: jax.Array
-    ) -> tuple[tuple[jax.Array, ...], Any, jax.Array, jax.Array, dict]:
-        """One environment step with auto-reset after ``max_steps``.
-
-        Returns ``(obs, state, rewards, done, info)``. When ``done`` is True the episode
-        was truncated: ``obs`` and ``state`` are those of a fresh episode drawn with
-        ``key``, and ``info["final_state"]`` / ``info["final_obs"]`` hold the last state
-        of the finished one (``rewards`` always belong to the step just taken).
-        """
-        return self.step_to(self.reset_state(key), state, actions)
-
-    def step_to(
-        self, fresh, state, actions: jax.Array
-    ) -> tuple[tuple[jax.Array, ...], Any, jax.Array, jax.Array, dict]:
-        """``step`` with the next episode's start state given (drawn in advance, e.g. for a
-        block of frames at once) instead of drawn from a key."""
-        final = self.physics_step(state, actions)
-        rewards = self.rewards(final)
-        done = final.t >= self.max_steps
-        new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), fresh, final)
-        info = {"final_state": final, "final_obs": self.observations(final)}
-        return self.observations(new_state), new_state, rewards, done, info
 
 
 @dataclasses.dataclass(frozen=True)
