@@ -15,9 +15,6 @@ from riskmarl.algos.config import Config
 from riskmarl.algos.maddpg import Trainer
 from riskmarl.envs import KeepAway
 
-pytestmark = pytest.mark.xdist_group("rollout_terms")
-
-
 class StateStopped(KeepAway):
     """A broken variant: the actors see the state with its gradient stopped (no feedback of
     earlier actions through what later actions observe)."""
@@ -67,20 +64,19 @@ def test_pathwise_gradient_equals_central_differences(x64, risk):
         fd = float((shifted[0] - shifted[1]) / (2 * h))
         errors = [abs(float(flat_blocks(j, i)[i] @ d) - fd) / abs(fd) for j in (jac, broken)]
         assert errors[0] < 1e-4 <= errors[1], (risk, i, fd, errors)
-        assert not np.any(flat_blocks(jac, i)[1 - i]), "the other agent's actor receives agent i's term"
-
-
-@pytest.mark.parametrize("name", ["pathwise", "likelihood"])
-def test_rollout_terms_reach_the_own_actor_alone(x64, name):
-    tr, run = trainer(name)
-    key = jax.random.PRNGKey(7)
-    jac = jax.jacrev(term_of(tr, run, name))(run.actors, key)
-    for i in range(2):
         own, other = flat_blocks(jac, i)[i], flat_blocks(jac, i)[1 - i]
-        assert np.abs(own).max() > 1e-6 and not np.any(other), (name, i)
-    if name == "pathwise":  # the check can fail: every actor live in the same rollouts reaches the other's
+        assert np.abs(own).max() > 1e-6 and not np.any(other), "the other agent's actor receives agent i's term"
+    if risk == "variance":  # the check can fail: every actor live in the same rollouts reaches the other's
         naive = jax.jacrev(lambda a: tr.risk.measure.of_returns(run, tr.rollout_returns(a, key, 4, 4)[0]))(run.actors)
         assert np.abs(flat_blocks(naive, 0)[1]).max() > 1e-6
+
+
+def test_the_likelihood_ratio_reaches_the_own_actor_alone(x64):
+    tr, run = trainer("likelihood")
+    jac = jax.jacrev(term_of(tr, run, "likelihood"))(run.actors, jax.random.PRNGKey(7))
+    for i in range(2):
+        own, other = flat_blocks(jac, i)[i], flat_blocks(jac, i)[1 - i]
+        assert np.abs(own).max() > 1e-6 and not np.any(other), i
 
 
 def test_likelihood_ratio_agrees_with_pathwise_on_a_smooth_task(x64):
