@@ -40,7 +40,7 @@ def readings(run_dir: Path, n_states: int, n_rollouts: int, seed: int = 0) -> di
             state = env.physics_step(state, acts)
             return state, env.rewards(state)
 
-        return jax.lax.scan(step, state, trainer.action_noise(key, (T,)))[1]
+        return jax.lax.scan(step, state, trainer.action_noise(actors, key, (T,)))[1]
 
     def one_seed(actors, key):
         k_s, k_r = jax.random.split(key)

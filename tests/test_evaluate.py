@@ -32,10 +32,11 @@ def untrained_runs(trainer, seeds):
     rng = np.random.default_rng(7)
 
     def glorot(path, x):
-        if getattr(path[-1], "key", None) == "w":
+        name = getattr(path[-1], "key", None)
+        if name == "w":
             limit = np.sqrt(6.0 / (x.shape[-2] + x.shape[-1]))
             return jnp.asarray(rng.uniform(-limit, limit, x.shape), x.dtype)
-        return jnp.zeros(x.shape, x.dtype)
+        return (jnp.ones if name == "noise" else jnp.zeros)(x.shape, x.dtype)  # the actors' noise scale is 1
 
     shapes = jax.eval_shape(jax.vmap(trainer.init), jnp.arange(seeds))
     runs = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
@@ -132,7 +133,7 @@ def test_returns_match_a_plain_rollout(setup, sampled):
             state = trainer.env.physics_step(state, trainer.act(raw, noise_t, "sample"))
             return state, trainer.env.rewards(state)
 
-        _, r = jax.lax.scan(body, state, trainer.action_noise(key, (SETTINGS["continuing_steps"],)))  # (steps, A)
+        _, r = jax.lax.scan(body, state, trainer.action_noise(actors, key, (SETTINGS["continuing_steps"],)))  # (steps, A)
         w = gamma ** jnp.arange(r.shape[0])[:, None]
         return (w * r)[:T].sum(0), r[:T].sum(0), (w * r).sum(0)
 

@@ -226,7 +226,7 @@ def test_a_policy_earns_the_same_returns_inside_mpe2(task):
 
     cl = _closed_loop()
     trainer = Trainer(Config(dynamics="mpe2", **task))
-    actors = jax.tree_util.tree_map(lambda w: 3.0 * w, trainer.init(0).actors)
+    actors = tuple({**a, "layers": jax.tree_util.tree_map(lambda w: 3.0 * w, a["layers"])} for a in trainer.init(0).actors)
     ours, theirs = cl.riskmarl_returns(trainer, actors, 100), cl.mpe2_returns(trainer, actors, 100)
     assert np.abs(ours.mean(0)).min() > 1.0  # the policy earns something to compare
     assert all(row["agree"] for row in cl.compare(ours, theirs)), cl.compare(ours, theirs)

@@ -86,3 +86,13 @@ def test_scatter_and_frontier_are_publishable(drawn):
     plots.plot_frontier(points, "Keep-Away", "1v1", "choice", Path("unused.png"))
     for fig in drawn:
         check_publishable(fig)
+
+
+def test_every_method_has_its_colours():
+    """Each method of ``train --method`` (and its control) has a style in the plots."""
+    from riskmarl.algos.config import choices
+    from riskmarl.experiments.plots import stage_style
+
+    for method in choices("method"):
+        assert stage_style(f"rc-maddpg-{method}")[0] == f"RC-MADDPG {method}"
+        assert stage_style(f"rc-maddpg-{method}-lambda0")[0].startswith("control")

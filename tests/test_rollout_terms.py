@@ -38,12 +38,13 @@ def term_of(tr, run, name: str):
 
 
 def flat_blocks(jacobian, i: int) -> list:
-    """Row i (agent i's term) of the actors' jacobian (``jax.jacrev``), one flat array per actor."""
-    return [ravel_pytree(jax.tree_util.tree_map(lambda x: x[i], block))[0] for block in jacobian]
+    """Row i (agent i's term) of the actors' jacobian (``jax.jacrev``), one flat array per actor's network."""
+    return [ravel_pytree(jax.tree_util.tree_map(lambda x: x[i], block["layers"]))[0] for block in jacobian]
 
 
-def with_actor(actors, i: int, params):
-    return tuple(params if j == i else a for j, a in enumerate(actors))
+def with_actor(actors, i: int, layers):
+    """The actors with agent i's network's parameters replaced by ``layers``."""
+    return tuple({**a, "layers": layers} if j == i else a for j, a in enumerate(actors))
 
 
 @pytest.mark.parametrize("risk", ["variance", "cvar"])
@@ -57,7 +58,7 @@ def test_pathwise_gradient_equals_central_differences(x64, risk):
     f = jax.jit(term_of(tr, run, "pathwise"))
     jac, broken = (jax.jacrev(term_of(t, run, "pathwise"))(run.actors, key) for t in (tr, broken_tr))
     for i in range(2):
-        flat, unravel = ravel_pytree(run.actors[i])
+        flat, unravel = ravel_pytree(run.actors[i]["layers"])
         d = jax.random.normal(jax.random.PRNGKey(i), flat.shape, flat.dtype)
         d = d / jnp.linalg.norm(d)
         shifted = [f(with_actor(run.actors, i, unravel(flat + s * h * d)), key)[i] for s in (1, -1)]

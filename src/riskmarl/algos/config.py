@@ -26,12 +26,12 @@ INT32_MAX = 2**31 - 1
 Task = Literal[tuple(TASKS)]
 """The built-in environments (``riskmarl.envs.TASKS``); ``Config.task`` also takes ``jaxmarl:<name>``."""
 Algo = Literal["maddpg", "rc-maddpg"]
-Method = Literal["choice", "step", "literal", "cvar"]
+Method = Literal["choice", "noise", "step", "literal", "cvar"]
 Risk = Literal["variance", "cvar"]
 Dynamics = Literal["classic", "mpe2"]
 ActionHead = Literal["gumbel", "gaussian"]
 GaussianStd = Literal["fixed", "learned"]
-Constraint = Literal["target", "actor"]
+Constraint = Literal["target", "actor", "noise"]
 VarianceCritic = Literal["second-moment", "direct"]
 ActorTerm = Literal["action", "step", "choice", "pathwise", "likelihood"]
 Estimate = Literal["critic", "rollout"]
@@ -121,8 +121,11 @@ class Config:
     variance's upper bound (>= 0), or with ``--risk cvar`` CVaR's lower bound (any sign)."""
     constraint: Constraint | None = None
     """Where the constraint acts: ``target`` = Algorithm 1 line 9, the penalty in the actor's
-    critic's target (a penalised critic; CVaR's only form); ``actor`` = a risk term in the
-    actor loss (``actor_variance``)."""
+    critic's target (a penalised critic); ``actor`` = a risk term in the actor loss
+    (``actor_variance``); ``noise`` = no term: the multiplier sets the scale exp(-lambda_i) of
+    agent i's own action noise, in every sample it draws (behaviour, rollouts, evaluation), so
+    the policy moves from MADDPG's towards its deterministic action as long as the bound is
+    violated (the variance or CVaR)."""
     actor_variance: ActorTerm | None = None
     """``actor`` mode's risk term (``riskmarl.algos.actor_terms``): ``choice`` (gumbel head) = the
     variance of Q over the agent's own discrete choice, exactly (one-hot actions weighted by
@@ -292,9 +295,10 @@ class Config:
         d = np.asarray(self.delta, np.float64)
         need(bool(np.all(np.isfinite(d))), f"--delta must be finite, got {list(self.delta)}")
         need(self.cvar or bool(np.all(d >= 0)), f"--delta must be >= 0 (a variance's bound), got {list(self.delta)}")
-        need(not self.cvar or self.constraint == "target" or self.actor_variance in ROLLOUT_TERMS,
-             "--risk cvar acts through its penalised critic (--constraint target, --method cvar) or a term "
-             f"without a critic in the actor loss (--actor-variance {' or '.join(ROLLOUT_TERMS)})")
+        need(not self.cvar or self.constraint != "actor" or self.actor_variance in ROLLOUT_TERMS,
+             "--risk cvar acts through its penalised critic (--constraint target, --method cvar), its agents' "
+             f"own noise (--constraint noise) or a term without a critic in the actor loss (--actor-variance "
+             f"{' or '.join(ROLLOUT_TERMS)})")
         if self.constraint == "actor":
             need(self.actor_variance != "choice" or self.action_head == "gumbel",
                  "--actor-variance choice needs --action-head gumbel (a discrete choice); "

@@ -1,8 +1,10 @@
 """RC-MADDPG's risk part, composed of its plug-ins; MADDPG's is ``Unconstrained``.
 
 ``Constrained`` holds a risk measure (``measures``), the multiplier (``multipliers.Lagrange``)
-and, where the constraint acts in the actor loss, an actor term (``actor_terms``). The trainer
-calls the same methods on either object and branches on none of them.
+and, where the constraint acts in the actor loss, an actor term (``actor_terms``); where it
+acts on the agents' own noise (``constraint="noise"``), the multiplier sets each actor's noise
+scale (``risk.own_noise_scale``). The trainer calls the same methods on either object and
+branches on none of them.
 """
 
 from __future__ import annotations
@@ -64,7 +66,8 @@ class Unconstrained:
 
 class Constrained(Unconstrained):
     """RC-MADDPG: the measure's critics and state, its penalty in the actor's critic's target
-    (``constraint="target"``) or an actor term (``"actor"``), and the multiplier's step."""
+    (``constraint="target"``), an actor term (``"actor"``) or the agents' own noise scales
+    (``"noise"``), and the multiplier's step."""
 
     def __init__(self, cfg):
         self.measure = MEASURES[cfg.risk](cfg)
@@ -72,6 +75,7 @@ class Constrained(Unconstrained):
         self.critics, self.actor_critic = self.measure.critics, self.measure.actor_critic
         self.term = actor_terms.TERMS[cfg.actor_variance] if cfg.constraint == "actor" else None
         self.own_samples = actor_terms.samples(cfg.actor_variance, cfg.variance_samples) if self.term else 1
+        self.steers_noise = cfg.constraint == "noise"
 
     def critic_sizes(self, critic_in: int) -> dict[str, int]:
         return self.measure.critic_sizes(critic_in)
@@ -100,8 +104,13 @@ class Constrained(Unconstrained):
         return risk.mean_variance_actor_loss(q, term, run.risk.lam[:, None])
 
     def step(self, tr, run, key):
-        """The measure's estimate, then the multiplier's step on it; the metrics of both."""
+        """The measure's estimate, then the multiplier's step on it (and under ``"noise"`` each
+        actor's noise scale from it); the metrics of both."""
         measure_state, estimate, measure, bound = self.measure.estimate(tr, run, key)
         lam, smoothed = self.multiplier.step(run.risk.lam, run.risk.smoothed, measure, bound, run.n_updates)
-        run = dataclasses.replace(run, risk=RiskState(lam=lam, smoothed=smoothed, measure=measure_state))
+        actors = run.actors
+        if self.steers_noise:
+            scale = risk.own_noise_scale(lam)
+            actors = tuple({**a, "noise": scale[i]} for i, a in enumerate(actors))
+        run = dataclasses.replace(run, actors=actors, risk=RiskState(lam=lam, smoothed=smoothed, measure=measure_state))
         return run, {"lambda": lam, "risk_s0": estimate}

@@ -36,7 +36,7 @@ from riskmarl.errors import ConfigError
 class RunState:
     """Everything one seed's run needs to continue (a pytree; vmapped over seeds)."""
 
-    actors: tuple  # one MLP per agent
+    actors: tuple  # one policy per agent: {"layers": its MLP, "noise": its own noise scale ()}
     actors_target: tuple
     critics: dict  # critic name -> one MLP per agent: "q" (every algorithm) and the risk part's
     critics_target: dict
@@ -123,7 +123,8 @@ class Trainer:
         c = self.cfg
         key = jax.random.PRNGKey(seed)
         key, k_act, k_crit, k_env = jax.random.split(key, 4)
-        actors = tuple(mlp_init(k, s, self.dtype) for k, s in zip(jax.random.split(k_act, c.n_agents), self.actor_sizes))
+        actors = tuple({"layers": mlp_init(k, s, self.dtype), "noise": jnp.ones((), self.dtype)}
+                       for k, s in zip(jax.random.split(k_act, c.n_agents), self.actor_sizes))
         crit_keys = dict(zip(self.critic_names, jax.random.split(k_crit, len(self.critic_names))))
         critics = {name: tuple(mlp_init(k, self.critic_sizes[name], self.dtype)
                                for k in jax.random.split(crit_keys[name], c.n_agents))
@@ -151,18 +152,21 @@ class Trainer:
         """Joint action (..., A, action_dim) of all agents from their observations, and the
         actors' raw outputs: ``act`` of ``actor_outputs`` with fresh ``action_noise``."""
         raw = self.actor_outputs(actors, obs)
-        return self.act(raw, self.action_noise(key, raw[0].shape[:-1]), mode), raw
+        return self.act(raw, self.action_noise(actors, key, raw[0].shape[:-1]), mode), raw
 
     @staticmethod
     def actor_outputs(actors, obs) -> list:
         """Every actor's raw output (logits, or the Gaussian head's pre-tanh mean and, learned, its
         pre-sigmoid std) on its observation."""
-        return [mlp_apply(p, o) for p, o in zip(actors, obs)]
+        return [mlp_apply(p["layers"], o) for p, o in zip(actors, obs)]
 
-    def action_noise(self, key, batch: tuple[int, ...]):
+    def action_noise(self, actors, key, batch: tuple[int, ...]):
         """The behaviour noise of every agent for ``batch`` joint actions, (*batch, A, action_dim),
-        in one draw (the head's: Gumbel or standard normal)."""
-        return self.head.noise(key, batch + (self.cfg.n_agents, self.action_dim), self.dtype)
+        in one draw: the head's (Gumbel or standard normal) times each actor's own noise scale.
+        The scale is 1 but where the risk part steers it (``constraint="noise"``); no gradient
+        reaches it."""
+        scale = jnp.stack([jax.lax.stop_gradient(a["noise"]) for a in actors])
+        return self.head.noise(key, batch + (self.cfg.n_agents, self.action_dim), self.dtype) * scale[:, None]
 
     def act(self, raw, noise, mode: Literal["sample", "argmax", "ddpg"]):
         """The joint action from the actors' outputs and pre-drawn ``action_noise``: ``sample`` =
@@ -260,7 +264,7 @@ class Trainer:
             return carry, None
 
         zero = jnp.zeros((self.cfg.n_agents,), self.dtype)
-        noise = self.action_noise(key, (n_steps,))
+        noise = self.action_noise(actors, key, (n_steps,))
         (_, *returns, score), _ = jax.lax.scan(step, (state, zero, zero, zero, zero), (jnp.arange(n_steps), noise))
         return (*returns, score) if scored else tuple(returns)
 
@@ -285,7 +289,7 @@ class Trainer:
         # sequential loop cost far more than their arithmetic on a CPU
         key, k_noise, k_fresh = prng.split(run.key, 3)
         n = self.cfg.train_every
-        noise = self.action_noise(k_noise, (n,))
+        noise = self.action_noise(run.actors, k_noise, (n,))
         fresh = jax.vmap(self.env.reset_state)(prng.split(k_fresh, n))
 
         def frame(carry, xs):
@@ -369,7 +373,7 @@ class Trainer:
         x = self.risk.inputs(self, run.risk, batch.x, batch.tracked, batch.t)["actor"]
         scored = run.critics[self.risk.actor_critic]
         own_keys = prng.split(prng.fold_in(key, 1), self.risk.own_samples)
-        noise = jax.vmap(lambda k: self.action_noise(k, batch.t.shape))(own_keys)  # (K, B, A, action_dim)
+        noise = jax.vmap(lambda k: self.action_noise(run.actors, k, batch.t.shape))(own_keys)  # (K, B, A, action_dim)
 
         def loss_fn(actors):
             raw = self.actor_outputs(actors, batch.obs)

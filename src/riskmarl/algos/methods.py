@@ -26,6 +26,13 @@ METHODS: dict[str, dict] = {
         multiplier="normalised", lr_lambda=0.1, lambda_init=(30.0, 0.0), lambda_max=300.0, variance_ema=0.05,
         margin=0.25, multiplier_delay=150, schedule="decay",
     ),
+    # the multiplier steers each agent's own action noise, sigma_i = exp(-lambda_i), no actor
+    # term; the estimate, the multiplier's wait, margin and decaying steps of ``choice``
+    "noise": dict(
+        LITERAL, constraint="noise", actor_variance=None, variance_critic="direct", variance_estimate="rollout",
+        multiplier="normalised", lr_lambda=0.01, lambda_init=(0.0, 0.0), lambda_max=10.0, variance_ema=0.05,
+        margin=0.25, multiplier_delay=150, schedule="decay",
+    ),
     # continuous actions (the gaussian head): the variance of the agent's own sampled noise
     "step": dict(
         LITERAL, constraint="actor", actor_variance="step", variance_critic="direct", variance_estimate="rollout",

@@ -159,6 +159,15 @@ def mean_variance_actor_loss(q, variance, lam):
     return -q + lam * variance
 
 
+def own_noise_scale(lam):
+    """The noise scale sigma_i = exp(-lambda_i) on agent i's own action noise under
+    ``constraint="noise"`` (beyond the paper): the multiplier actuates the agent's own
+    randomness, which carries most of its return's variance, instead of pricing a risk term.
+    The gumbel head then samples softmax(logits + sigma g), the gaussian clip(mean + sigma std n):
+    at lambda = 0 the policy of MADDPG, as lambda grows its deterministic action."""
+    return jnp.exp(-lam)
+
+
 def lagrange_update(lam, variance_s0, delta, step, lam_max):
     """Projected gradient ascent on the multiplier (eq. 4; Algorithm 1 line 12).
 

@@ -26,7 +26,7 @@ from riskmarl.experiments.stats import bootstrap_ci
 # a method's colour, and its control's; the methods of protocols from before 0.3 by constraint mode
 METHOD_COLORS = {"choice": ("tab:green", "tab:gray"), "actor": ("tab:green", "tab:gray"),
                  "literal": ("tab:orange", "tab:brown"), "target": ("tab:orange", "tab:brown"),
-                 "step": ("tab:olive", "tab:gray"), "cvar": ("tab:purple", "tab:gray")}
+                 "step": ("tab:olive", "tab:gray"), "cvar": ("tab:purple", "tab:gray"), "noise": ("tab:red", "tab:gray")}
 
 
 def stage_style(name: str) -> tuple[str, str]:
