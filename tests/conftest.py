@@ -47,3 +47,9 @@ def x64():
     jax.config.update("jax_enable_x64", True)
     yield
     jax.config.update("jax_enable_x64", old)
+
+
+def pytest_collection_modifyitems(items):
+    """The ``slow`` tests first (their xdist groups with them): started last, one of them keeps a
+    worker busy for a minute or two while the others have nothing left to run."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: otherwise as collected

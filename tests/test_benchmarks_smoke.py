@@ -4,6 +4,7 @@ import importlib.util
 import pathlib
 
 import numpy as np
+import pytest
 
 BENCHMARKS = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -26,6 +27,7 @@ def test_benchmark_measures():
 
 
 
+@pytest.mark.slow
 def test_peers_side_by_side_without_peers(tmp_path):
     """benchmarks/peers.py in its tiny mode, with a Python that has no peers: each peer is
     reported "not installed" (no constant from elsewhere) and riskmarl's rows and ratios print."""

@@ -23,6 +23,7 @@ def made(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_each_lambda_is_held_and_reported(made):
     out = made
     for lam in (30,):

@@ -74,22 +74,28 @@ def test_a_zero_noise_scale_is_the_deterministic_action(head):
     assert np.all(vor(still) <= 1e-9 * vor(run.actors))  # rounding alone
 
 
-def test_no_gradient_reaches_the_noise_scale():
-    """MADDPG and the choice method train with every noise scale at exactly 1 (the actor loss's
-    gradient in it is zero, so Adam leaves it), and a noise run with its multiplier held at
-    lambda = 1 trains its policies at exp(-1), their targets following."""
-    base = dict(episodes=40, warmup=200, batch_size=32, buffer_size=1000, seeds=1, hidden=16)
-
-    def train(cfg):
-        tr = Trainer(cfg)
-        program = lambda s: tr.train_chunk(jax.vmap(tr.init)(s), jnp.int32(0), tr.total_rounds)[0]  # noqa: E731
-        return jax.jit(program, compiler_options=_FAST_COMPILE)(jnp.arange(1))
-
-    for cfg in (Config(**base), Config(**base, algo="rc-maddpg", method="choice", delta=(0.01,), multiplier_delay=0)):
-        runs = train(cfg)
-        for a in (*runs.actors, *runs.actors_target):
-            assert float(a["noise"][0]) == 1.0, cfg.algo
-    runs = train(Config(**base, algo="rc-maddpg", method="noise", delta=(0.01,), multiplier="fixed", lambda_init=(1.0,)))
+def test_a_held_multiplier_trains_at_its_noise_scale():
+    """A noise run with its multiplier held at lambda = 1 trains its policies at exp(-1), their
+    targets following by soft updates (the actor loss's gradient in the scale is zero, so Adam
+    leaves it; MADDPG's and the actor terms' stay at exactly 1: tests/test_training.py,
+    tests/test_risk.py)."""
+    cfg = Config(episodes=40, warmup=200, batch_size=32, buffer_size=1000, seeds=1, hidden=16, algo="rc-maddpg",
+                 method="noise", delta=(0.01,), multiplier="fixed", lambda_init=(1.0,))
+    tr = Trainer(cfg)
+    program = lambda s: tr.train_chunk(jax.vmap(tr.init)(s), jnp.int32(0), tr.total_rounds)[0]  # noqa: E731
+    runs = jax.jit(program, compiler_options=_FAST_COMPILE)(jnp.arange(1))
     np.testing.assert_allclose([float(a["noise"][0]) for a in runs.actors], np.exp(-1.0), rtol=1e-6)
     targets = np.asarray([float(a["noise"][0]) for a in runs.actors_target])
     assert np.all((targets < 1.0) & (targets > np.exp(-1.0)))  # soft updates: on their way
+
+
+def test_the_cvar_bound_steers_the_noise_without_a_critic_of_its_own():
+    """``--risk cvar --method noise``: the multiplier sees -CVaR_hat at the learned nu; no
+    penalised critic and nothing tracked along the episode, as with a rollout actor term."""
+    tr = Trainer(Config(algo="rc-maddpg", risk="cvar", method="noise", delta=(-5.0,), hidden=16, buffer_size=100,
+                        warmup=100))
+    run = tr.init(jnp.int32(0))
+    assert tr.cfg.constraint == "noise" and tr.risk.term is None and tr.critic_names == ("q",)
+    assert run.tracked is None and run.risk.measure.shape == (2,)
+    new, metrics = jax.jit(tr.multiplier_step, compiler_options=_FAST_COMPILE)(run, jax.random.PRNGKey(0))
+    np.testing.assert_allclose([float(a["noise"]) for a in new.actors], np.exp(-np.asarray(new.risk.lam)), rtol=1e-6)

@@ -616,6 +616,7 @@ def gradient_runs():
     }
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("gradient_runs")  # one worker: its cases share the fixture's four runs
 @pytest.mark.parametrize("name", list(GRADIENT_RUNS))
 def test_trainer_gradient_multiplier(gradient_runs, name):
@@ -637,6 +638,8 @@ def test_trainer_gradient_multiplier(gradient_runs, name):
         np.testing.assert_allclose(lam[k], want, rtol=1e-5, atol=1e-9, err_msg=f"update {k}")
         prev = lam[k]
     np.testing.assert_array_equal(np.asarray(runs.risk.lam), lam[-1])
+    # an actor term or a penalised critic leaves each agent's own noise scale at exactly 1
+    assert all(np.all(np.asarray(a["noise"]) == 1.0) for a in (*runs.actors, *runs.actors_target))
     # the critics of each mode: Q and the variance critic, and the penalised Q in target mode
     losses = {"q_loss", "moment_loss"} | ({"penalised_loss"} if mode == "target" else set())
     assert losses == {k for k in out if k.endswith("_loss") and k != "actor_loss"}

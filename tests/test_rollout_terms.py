@@ -47,6 +47,7 @@ def with_actor(actors, i: int, layers):
     return tuple({**a, "layers": layers} if j == i else a for j, a in enumerate(actors))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("risk", ["variance", "cvar"])
 def test_pathwise_gradient_equals_central_differences(x64, risk):
     """Float64, the noise held fixed, h = 1e-4: relative error below 1e-4 along a direction of
@@ -80,6 +81,7 @@ def test_the_likelihood_ratio_reaches_the_own_actor_alone(x64):
         assert np.abs(own).max() > 1e-6 and not np.any(other), i
 
 
+@pytest.mark.slow
 def test_likelihood_ratio_agrees_with_pathwise_on_a_smooth_task(x64):
     """Five steps from the start states (smooth: no contact yet): the two estimators' means along
     a direction of each agent's own parameters agree within their standard errors, and both are

@@ -41,9 +41,11 @@ def _train_in_memory(cfg: Config, fast_compile: bool = False):
 
 
 def test_learns_to_beat_a_random_policy():
-    """1v1 classic, short: the good agent ends far closer to its goal than the untrained policy."""
+    """1v1 classic, short: the good agent ends far closer to its goal than the untrained policy;
+    its own noise scale stays exactly 1 (MADDPG's policy: no gradient reaches it)."""
     cfg = Config(episodes=600, buffer_size=20000, batch_size=256, warmup=2500, train_every=25, seeds=1)
-    _, (_, _, out) = _train_in_memory(cfg)
+    _, (runs, _, out) = _train_in_memory(cfg)
+    assert all(float(a["noise"][0]) == 1.0 for a in (*runs.actors, *runs.actors_target))
     ret = np.asarray(out["return_sum"])[:, 0, :] / np.maximum(np.asarray(out["episodes"])[:, 0], 1)[:, None]
     good = ret[:, 1]
     before, after = good[:100].mean(), good[-100:].mean()  # 100 rounds = 100 episodes at train_every 25
@@ -51,6 +53,7 @@ def test_learns_to_beat_a_random_policy():
     assert after > before + 10, (before, after)
 
 
+@pytest.mark.slow
 def test_same_seed_gives_bitwise_identical_parameters():
     cfg = Config(**TINY, seeds=2, algo="rc-maddpg", delta=(0.1,))
     tr = Trainer(cfg)
