@@ -1,8 +1,9 @@
 """The update round's cost with each actor term, side by side in one run (docs/performance.md,
 "The rollout terms' cost").
 
-MADDPG, the choice method (the current default) and the choice method with the rollout
-terms ``pathwise`` and ``likelihood`` in its place at each of --budgets (start states x
+MADDPG, the choice method (the current default), the noise method (no term: the multiplier
+steers each agent's own noise) and the choice method with the rollout terms ``pathwise``
+and ``likelihood`` in its place at each of --budgets (start states x
 rollouts per update): ms per round (100 frames collected + one update of every agent) at
 the reference cadence, each the median over --repeats timings taken in turn across the
 configurations (contention comes in bursts), each timing the fastest of 3 runs of --rounds
@@ -56,7 +57,7 @@ def main() -> None:
     print(f"{'scenario':<9}{'variant':<24}{'ms/round':>10}{'x MADDPG':>10}")
     for scenario in a.scenarios:
         n, m = map(int, scenario.split(","))
-        variants = {"maddpg": {}, "choice": dict(rc)}
+        variants = {"maddpg": {}, "choice": dict(rc), "noise": dict(rc, method="noise")}
         for budget in a.budgets:
             s, k = map(int, budget.split("x"))
             for term in ("pathwise", "likelihood"):

@@ -10,6 +10,8 @@
 # CVaR up to its mean. The CVaR's multiplier is held in [0, 1]: its penalty is lambda / alpha per
 # unit of shortfall (10x the return at lambda = 1), and at the variance's lambda_max = 100 the
 # penalised critic's targets reach 1e4 and training falls apart (docs/results.md).
+# METHOD=noise runs both bounds with that method instead (--methods noise; --risk cvar --method
+# noise), MADDPG copied from OUT_FROM=DIR (an OUT of this script) when given.
 # Rerun the same command after a stop: every step resumes or is skipped.
 # Needs the venv on PATH (`source .venv/bin/activate`).
 set -euo pipefail
@@ -18,7 +20,7 @@ out=$1; task=$2; scenario=$3; seeds=${4:-5}; episodes=${5:-10000}
 n=${scenario%,*}; m=${scenario#*,}
 
 riskmarl reproduce --preset demo --task "$task" --scenarios "$scenario" --seeds "$seeds" --episodes "$episodes" \
-  --no-control --out "$out/vor"
+  --no-control ${METHOD:+--methods "$METHOD"} ${OUT_FROM:+--maddpg-from "$OUT_FROM/vor"} --out "$out/vor"
 
 maddpg="$out/vor/${n}v${m}/maddpg"
 delta=$(python - "$maddpg" <<'PY'
@@ -34,9 +36,10 @@ PY
 )
 echo "CVaR bounds: $delta"
 cvar="$out/cvar"
+if [ -n "${METHOD:-}" ]; then method=(--method "$METHOD")
+else method=(--multiplier normalised --lr-lambda 0.01 --lambda-max 1 --variance-ema 0.05); fi
 args=(--algo rc-maddpg --risk cvar --delta $delta --task "$task" --adversaries "$n" --good "$m" --seeds "$seeds"
-      --episodes "$episodes" --multiplier normalised --lr-lambda 0.01 --lambda-max 1 --variance-ema 0.05
-      --chunk-episodes 200 --out "$cvar")
+      --episodes "$episodes" "${method[@]}" --chunk-episodes 200 --out "$cvar")
 if [ -f "$cvar/params.npz" ]; then :
 elif [ -d "$cvar" ]; then riskmarl train "${args[@]}" --resume
 else riskmarl train "${args[@]}"; fi
