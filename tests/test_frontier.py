@@ -132,3 +132,17 @@ def test_frontier_text_names_the_cost_against_the_papers():
     v |= {"cheapest_under_delta": None, "lowest_vor": 0.009}
     assert frontier_text(v) == "out of reach: lowest 0.0090 > delta 0.0040 (good held)"
     assert frontier_text(None) == "n/a"
+
+
+@pytest.mark.parametrize("methods, lambdas", [([], (0.0, 1.0, 3.0, 10.0, 30.0, 100.0)),
+                                              (["--methods", "noise"], (0.0, 0.25, 0.5, 1.0, 2.0, 4.0))])
+def test_the_default_lambdas_follow_the_method(methods, lambdas, tmp_path, monkeypatch):
+    """Without --lambdas a frontier holds the method's own values: noise's lambda is the log of its
+    inverse noise scale, where 10 and more are all but deterministic."""
+    from riskmarl.experiments import reproduce
+
+    seen = {}
+    monkeypatch.setattr(reproduce, "reproduce", lambda out, preset, overrides, **kw: seen.update(overrides))
+    monkeypatch.setattr("riskmarl.cli._print_results", lambda results: None)
+    assert main(["frontier", "--preset", "tiny", *methods, "--quiet", "--out", str(tmp_path / "f")]) == 0
+    assert seen["frontier"] == lambdas

@@ -362,10 +362,11 @@ def test_bad_input_exits_2_before_writing(tmp_path, capsys, monkeypatch):
 
 def test_risk_overrides_reach_rc_maddpg_and_are_validated():
     demo = resolve("demo", {})
-    rc = demo.config((1, 1), "rc-maddpg", "choice", (0.1,))
-    assert (rc.actor_variance, rc.variance_estimate, rc.multiplier) == ("choice", "rollout", "normalised")
+    assert demo.methods == ("noise",)
+    rc = demo.config((1, 1), "rc-maddpg", "noise", (0.1,))
+    assert (rc.constraint, rc.variance_estimate, rc.multiplier) == ("noise", "rollout", "normalised")
     paper = resolve("paper", {})
-    assert paper.methods == ("choice", "literal")  # the method, and the paper's mechanism beside it
+    assert paper.methods == ("noise", "literal")  # the method, and the paper's mechanism beside it
     literal = paper.config((1, 1), "rc-maddpg", "literal", (0.1,))
     assert (literal.constraint, literal.variance_estimate, literal.multiplier) == ("target", "critic", "gradient")
     changed = resolve("paper", {"actor_variance": "step", "variance_estimate": "critic", "lr_lambda": 0.2})
@@ -373,7 +374,7 @@ def test_risk_overrides_reach_rc_maddpg_and_are_validated():
     assert (rc.actor_variance, rc.variance_estimate, rc.lr_lambda) == ("step", "critic", 0.2)
     with pytest.raises(UsageError, match="--lr-lambda must be > 0"):
         resolve("paper", {"lr_lambda": -1.0})
-    with pytest.raises(UsageError, match="--methods needs distinct methods of choice, step, literal, cvar"):
+    with pytest.raises(UsageError, match="--methods needs distinct methods of noise, choice, step, literal, cvar"):
         resolve("demo", {"methods": ("choice", "choice")})
 
 
@@ -400,12 +401,12 @@ def test_control_and_first_seed():
     """The first method has a control with the multiplier held at 0 and otherwise its settings;
     --seed shifts every stage's seeds and job folders alike."""
     demo = resolve("demo", {"seed": 100})
-    assert [st.name for st in stages(demo)] == ["maddpg", "rc-maddpg-choice", "rc-maddpg-choice-lambda0"]
+    assert [st.name for st in stages(demo)] == ["maddpg", "rc-maddpg-noise", "rc-maddpg-noise-lambda0"]
     rc, ctrl = (stage_config(demo, (1, 1), st, (0.1,)) for st in stages(demo)[1:])
     assert (ctrl.multiplier, ctrl.lambda_init) == ("fixed", (0.0,)) and rc.multiplier == "normalised"
     assert dataclasses.replace(ctrl, multiplier=rc.multiplier, lambda_init=rc.lambda_init) == rc
     assert rc.seed == ctrl.seed == stage_config(demo, (1, 1), stages(demo)[0]).seed == 100
-    record = {"jobs": {"1v1/rc-maddpg-choice-lambda0": [[0, 1], [2, 2]]}}
+    record = {"jobs": {"1v1/rc-maddpg-noise-lambda0": [[0, 1], [2, 2]]}}
     jobs = stage_jobs(Path("/x"), record, demo, 60.0, (1, 1), stages(demo)[2], (0.1,))
     assert [Path(j.run_dir).name for j in jobs] == ["seeds_100-101", "seeds_102-102"]
     assert [(j.config["seed"], j.config["seeds"]) for j in jobs] == [(100, 2), (102, 1)]
@@ -415,21 +416,23 @@ def test_control_and_first_seed():
 
 
 def test_the_learned_multipliers_start_per_team():
-    """The demo starts the adversaries' multipliers at 30 and the good agents' at 0, for any
-    count; held stages (the control, a frontier's points) hold their own values."""
-    demo = resolve("demo", {"scenarios": ("2,1",)})
+    """The choice method starts the adversaries' multipliers at 30 and the good agents' at 0, for
+    any count (the demo's noise method every agent's at 0); held stages (the control, a
+    frontier's points) hold their own values."""
+    assert stage_config(resolve("demo", {}), (2, 1), stages(resolve("demo", {}))[1], (0.1,)).lambda_init == (0.0,)
+    demo = resolve("demo", {"scenarios": ("2,1",), "methods": ("choice",)})
     rc, ctrl = (stage_config(demo, (2, 1), st, (0.1,)) for st in stages(demo)[1:])
     assert rc.lambda_init == (30.0, 30.0, 0.0) and ctrl.lambda_init == (0.0,)
     assert stage_config(resolve("paper", {}), (1, 2), Stage("rc-maddpg", "literal"), (0.1,)).lambda_init == (0.0,)
-    same = resolve("demo", {"lambda_init": (5.0, 5.0)})
+    same = resolve("demo", {"lambda_init": (5.0, 5.0), "methods": ("choice",)})
     assert stage_config(same, (1, 1), stages(same)[1], (0.1,)).lambda_init == (5.0,)
     with pytest.raises(UsageError, match="--lambda-init needs 2 values >= 0"):
         resolve("demo", {"lambda_init": (-1.0, 0.0)})
     # the multipliers' range is the method's own: 30 is out of [0, 10], 200 inside [0, 300]
     with pytest.raises(UsageError, match=r"--lambda-init must be in \[0, lambda-max=10.0\]"):
-        resolve("demo", {"lambda_max": 10.0})
+        resolve("demo", {"lambda_max": 10.0, "methods": ("choice",)})
     wide = resolve("demo", {"lambda_max": 400.0, "lambda_init": (200.0, 0.0), "schedule": "constant",
-                            "multiplier_delay": 50})
+                            "multiplier_delay": 50, "methods": ("choice",)})
     cfg = stage_config(wide, (1, 1), stages(wide)[1], (0.1,))
     assert (cfg.lambda_max, cfg.lambda_init, cfg.schedule, cfg.multiplier_delay) == (400.0, (200.0, 0.0), "constant", 50)
     with pytest.raises(UsageError, match="--lambda-max must be > 0"):

@@ -852,11 +852,16 @@ def test_config_validate_accepts(kwargs):
 # ------------------------------------------------------------------ methods and the risk part's pieces
 
 def test_an_rc_maddpg_config_takes_its_methods_values():
-    """An rc-maddpg configuration that names no method is the choice method: every risk option at
-    choice's value, the adversaries' lambda_init 30 and the good agents' 0, one per agent; an
-    option given replaces the method's value alone; the other methods by name or by risk and head."""
-    c = Config(algo="rc-maddpg", delta=(0.1,)).validate()
-    assert c.method == "choice"
+    """An rc-maddpg configuration that names no method is the noise method, every risk option at
+    its value; the choice method's lambda_init is 30 for the adversaries and 0 for the good
+    agents, one per agent; an option given replaces the method's value alone; the other methods
+    by name or by risk and head."""
+    default = Config(algo="rc-maddpg", delta=(0.1,)).validate()
+    assert default.method == "noise" and default.lambda_init == (0.0,)
+    assert (default.constraint, default.actor_variance, default.variance_estimate, default.multiplier) == (
+        "noise", None, "rollout", "normalised")
+    assert all(getattr(default, f.name) == METHODS["noise"][f.name] for f in METHOD_FIELDS if f.name != "lambda_init")
+    c = Config(algo="rc-maddpg", method="choice", delta=(0.1,)).validate()
     assert (c.constraint, c.actor_variance, c.variance_critic, c.variance_estimate, c.multiplier, c.schedule) == (
         "actor", "choice", "direct", "rollout", "normalised", "decay")
     assert (c.lr_lambda, c.lambda_max, c.variance_ema, c.margin, c.multiplier_delay) == (0.1, 300.0, 0.05, 0.25, 150)
@@ -865,10 +870,11 @@ def test_an_rc_maddpg_config_takes_its_methods_values():
     for f in METHOD_FIELDS:
         if f.name != "lambda_init":
             assert getattr(c, f.name) == METHODS["choice"][f.name], f.name
-    teams = Config(algo="rc-maddpg", delta=(0.1,), adversaries=2, good=3).validate()
+    teams = Config(algo="rc-maddpg", method="choice", delta=(0.1,), adversaries=2, good=3).validate()
     assert teams.lambda_init == (30.0, 30.0, 0.0, 0.0, 0.0)
     # an option given replaces the method's, the others keep it
-    given = Config(algo="rc-maddpg", delta=(0.1,), multiplier="fixed", lambda_init=(1.0,), margin=0.0).validate()
+    given = Config(algo="rc-maddpg", method="choice", delta=(0.1,), multiplier="fixed", lambda_init=(1.0,),
+                   margin=0.0).validate()
     assert (given.method, given.multiplier, given.lambda_init, given.margin) == ("choice", "fixed", (1.0,), 0.0)
     assert (given.variance_estimate, given.multiplier_delay, given.lr_lambda) == ("rollout", 150, 0.1)
     literal = Config(algo="rc-maddpg", delta=(0.1,), method="literal").validate()
@@ -881,8 +887,9 @@ def test_an_rc_maddpg_config_takes_its_methods_values():
     # MADDPG has no risk part: nothing resolved
     assert Config().validate() == Config() and all(getattr(Config().validate(), f.name) is None for f in METHOD_FIELDS)
     # the trainer composes the plug-ins the resolved options name
-    tr = Trainer(Config(algo="rc-maddpg", delta=(0.1,), hidden=16, buffer_size=100, warmup=100))
-    assert tr.cfg == Config(algo="rc-maddpg", delta=(0.1,), hidden=16, buffer_size=100, warmup=100).resolved()
+    tr = Trainer(Config(algo="rc-maddpg", method="choice", delta=(0.1,), hidden=16, buffer_size=100, warmup=100))
+    assert tr.cfg == Config(algo="rc-maddpg", method="choice", delta=(0.1,), hidden=16, buffer_size=100,
+                            warmup=100).resolved()
     assert tr.risk.term is actor_terms.choice and tr.risk.multiplier.rule is multipliers.normalised
     assert tr.risk.multiplier.delay == 150 and tr.risk.multiplier.decays
     assert tr.critic_names == ("q", "moment") and tr.risk.actor_critic == "q"

@@ -333,7 +333,7 @@ def test_a_bug_keeps_its_traceback(tmp_path, monkeypatch):
 
 
 def test_a_config_json_round_trips_and_an_older_lambda_init_reads_for_every_agent():
-    cfg = Config(algo="rc-maddpg", delta=(0.1, 0.2), lambda_init=(0.0, 30.0))
+    cfg = Config(algo="rc-maddpg", method="choice", delta=(0.1, 0.2), lambda_init=(0.0, 30.0))
     saved = config_to_dict(cfg)
     assert saved["method"] == "choice" and saved["multiplier"] == "normalised"  # the method's values written out
     assert config_from_dict(saved) == cfg.resolved()

@@ -20,6 +20,7 @@ from typing import Annotated, Any, Literal, Optional, TypeVar, Union
 import tyro
 
 from riskmarl.algos.config import ActorTerm, Constraint, Dynamics, Estimate, Method, Multiplier, Schedule, Task, VarianceCritic
+from riskmarl.algos.methods import FRONTIER_LAMBDAS
 from riskmarl.envs.jaxmarl import PREFIX
 from riskmarl.errors import CheckpointError, Interrupted, TrainingDiverged, UsageError
 from riskmarl.experiments.evaluate import EvalSettings
@@ -387,7 +388,8 @@ def frontier(
                            tyro.conf.arg(help_behavior_hint="(default: 1; a jaxmarl task's own)")] = None,
     good: Annotated[Optional[int], tyro.conf.DisallowNone,
                     tyro.conf.arg(help_behavior_hint="(default: 1; a jaxmarl task's own)")] = None,
-    lambdas: tuple[float, ...] = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0),
+    lambdas: Annotated[Optional[tuple[float, ...]], tyro.conf.DisallowNone, tyro.conf.arg(
+        help_behavior_hint="(default: 0 1 3 10 30 100; for noise 0 0.25 0.5 1 2 4)")] = None,
     held_for: HeldFor = "all",
     preset: Preset = "demo",
     task: TaskName = None,
@@ -420,7 +422,7 @@ def frontier(
         out: the frontier's directory (created, or continued).
         adversaries: N, the number of adversaries.
         good: M, the number of good agents.
-        lambdas: the multiplier values, one training per value.
+        lambdas: the multiplier values, one training per value (noise's lambda is the log of its inverse noise scale, so its own default).
         held_for: the agents whose multiplier is held at each value; the other team's is held at 0 (what one team's bound costs it while the other plays unconstrained).
         preset: the base settings (demo: the method at 1/6 of the paper's length; paper: the paper's length and seeds).
         task: the environment (default keepaway), or jaxmarl:NAME, a JaxMARL MPE task (its own counts: leave --adversaries and --good out).
@@ -446,12 +448,14 @@ def frontier(
 
     from riskmarl import envs
 
-    if not lambdas:  # an empty frontier would mean none at all: a full reproduction instead
+    if lambdas is not None and not lambdas:  # an empty frontier would mean none at all: a full reproduction
         raise UsageError("--lambdas needs at least one value, e.g. --lambdas 0 1 10")
     check_output_dir(out)
     n, m = envs.counts(task or "keepaway", adversaries, good)
+    methods = methods or PRESETS[preset].methods[:1]
+    lambdas = lambdas or FRONTIER_LAMBDAS.get(methods[0], FRONTIER_LAMBDAS["default"])
     overrides |= {"scenarios": (f"{n},{m}",), "frontier": tuple(lambdas), "held_for": held_for,
-                  "control": False, "methods": methods or PRESETS[preset].methods[:1]}
+                  "control": False, "methods": methods}
     _print_results(run_protocol(out, preset, overrides, **dataclasses.asdict(run)))
 
 

@@ -26,7 +26,7 @@ INT32_MAX = 2**31 - 1
 Task = Literal[tuple(TASKS)]
 """The built-in environments (``riskmarl.envs.TASKS``); ``Config.task`` also takes ``jaxmarl:<name>``."""
 Algo = Literal["maddpg", "rc-maddpg"]
-Method = Literal["choice", "noise", "step", "literal", "cvar"]
+Method = Literal["noise", "choice", "step", "literal", "cvar"]
 Risk = Literal["variance", "cvar"]
 Dynamics = Literal["classic", "mpe2"]
 ActionHead = Literal["gumbel", "gaussian"]
@@ -47,11 +47,12 @@ class Config:
     """``maddpg`` (risk-neutral) or ``rc-maddpg`` (risk-constrained)."""
     method: Method | None = None
     """rc-maddpg's method, a named setting of every risk option below (docs/algorithm.md,
-    "Methods"): ``choice`` (the default: the project's method, the variance of each agent's own
-    discrete choice in its actor loss, a Monte Carlo estimate and a normalised multiplier that
-    waits and aims under the bound), ``step`` (the same for ``--action-head gaussian``), ``cvar``
-    (the default with ``--risk cvar``) or ``literal`` (the paper's Algorithm 1 as written: it
-    diverges). An option given on its own replaces the method's value."""
+    "Methods"): ``noise`` (the default: the project's method; the multiplier steers each agent's
+    own action noise, from a Monte Carlo estimate, waiting and aiming under the bound),
+    ``choice`` (the previous method: the variance of each agent's own discrete choice in its
+    actor loss), ``step`` (the default with ``--action-head gaussian``: the variance of its
+    sampled noise), ``cvar`` (the default with ``--risk cvar``) or ``literal`` (the paper's
+    Algorithm 1 as written: it diverges). An option given on its own replaces the method's value."""
     risk: Risk = "variance"
     """rc-maddpg's constrained risk measure: ``variance`` = the variance of return (the paper),
     vor_i <= delta_i; ``cvar`` = CVaR_alpha of the discounted 25-step return, the mean of its

@@ -17,20 +17,22 @@ LITERAL = dict(
 variance W - Q^2, the critics' estimate at the start states, gradient ascent on lambda."""
 
 METHODS: dict[str, dict] = {
-    # the project's method (Table 1 at 30 seeds; the demo): the variance of each agent's own
+    # the project's method (the demo; issue 42's study): the multiplier steers each agent's own
+    # action noise, sigma_i = exp(-lambda_i), no actor term; the Monte Carlo estimate, the
+    # normalised multiplier that waits 150 updates, aims 25% under the bound and decays with
+    # every step
+    "noise": dict(
+        LITERAL, constraint="noise", actor_variance=None, variance_critic="direct", variance_estimate="rollout",
+        multiplier="normalised", lr_lambda=0.01, lambda_init=(0.0, 0.0), lambda_max=10.0, variance_ema=0.05,
+        margin=0.25, multiplier_delay=150, schedule="decay",
+    ),
+    # the previous method (Table 1 at 30 seeds in results/paper): the variance of each agent's own
     # discrete choice in its actor loss, the Monte Carlo estimate, the normalised multiplier
     # that waits 150 updates, aims 25% under the bound and decays with every step; the
     # adversaries' multipliers start where their own frontier meets their bound
     "choice": dict(
         LITERAL, constraint="actor", actor_variance="choice", variance_critic="direct", variance_estimate="rollout",
         multiplier="normalised", lr_lambda=0.1, lambda_init=(30.0, 0.0), lambda_max=300.0, variance_ema=0.05,
-        margin=0.25, multiplier_delay=150, schedule="decay",
-    ),
-    # the multiplier steers each agent's own action noise, sigma_i = exp(-lambda_i), no actor
-    # term; the estimate, the multiplier's wait, margin and decaying steps of ``choice``
-    "noise": dict(
-        LITERAL, constraint="noise", actor_variance=None, variance_critic="direct", variance_estimate="rollout",
-        multiplier="normalised", lr_lambda=0.01, lambda_init=(0.0, 0.0), lambda_max=10.0, variance_ema=0.05,
         margin=0.25, multiplier_delay=150, schedule="decay",
     ),
     # continuous actions (the gaussian head): the variance of the agent's own sampled noise
@@ -48,8 +50,13 @@ METHODS: dict[str, dict] = {
 }
 
 
+FRONTIER_LAMBDAS = {"default": (0.0, 1.0, 3.0, 10.0, 30.0, 100.0), "noise": (0.0, 0.25, 0.5, 1.0, 2.0, 4.0)}
+"""``riskmarl frontier``'s multipliers by method: noise's lambda is the log of its inverse noise scale
+(exp(-4) = 0.018; at 10 and above the policy is as good as deterministic)."""
+
+
 def default_method(risk: str, action_head: str) -> str:
     """The method of an rc-maddpg configuration that names none: by its risk measure and head."""
     if risk == "cvar":
         return "cvar"
-    return "step" if action_head == "gaussian" else "choice"
+    return "step" if action_head == "gaussian" else "noise"

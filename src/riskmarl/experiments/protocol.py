@@ -186,12 +186,12 @@ PRESETS: dict[str, Protocol] = {
     # docs/algorithm.md, "Protocol": the paper's scenarios, seeds, length and evaluation, with the
     # project's method (and its control) and the paper's mechanism as written beside it
     "paper": Protocol(
-        scenarios=((1, 1), (1, 2), (2, 1), (2, 2)), seeds=30, episodes=60_000, methods=("choice", "literal"),
+        scenarios=((1, 1), (1, 2), (2, 1), (2, 2)), seeds=30, episodes=60_000, methods=("noise", "literal"),
         bootstrap_at_time_limit=True,
     ),
     # 1v1 with 1/6 of the paper's training: the method and its control, a few minutes
     "demo": Protocol(
-        scenarios=((1, 1),), seeds=3, episodes=10_000, methods=("choice",), bootstrap_at_time_limit=True,
+        scenarios=((1, 1),), seeds=3, episodes=10_000, methods=("noise",), bootstrap_at_time_limit=True,
         chunk_episodes=200,
     ),
     # For tests and smoke runs: seconds, not learning.
