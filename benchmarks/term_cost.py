@@ -1,5 +1,5 @@
 """The update round's cost with each actor term, side by side in one run (docs/performance.md,
-"The rollout terms' cost").
+"The risk terms' cost").
 
 MADDPG, the choice method (the current default), the noise method (no term: the multiplier
 steers each agent's own noise) and the choice method with the rollout terms ``pathwise``
@@ -9,7 +9,7 @@ the reference cadence, each the median over --repeats timings taken in turn acro
 configurations (contention comes in bursts), each timing the fastest of 3 runs of --rounds
 rounds; and the ratio to MADDPG's.
 
-    python benchmarks/term_cost.py [--scenarios 1,1 2,2] [--seeds 8] [--budgets 16x8 64x8]
+    python benchmarks/term_cost.py [--scenarios 1,1 2,2] [--seeds 8] [--budgets [16x8 64x8 ...]]
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--scenarios", nargs="+", default=["1,1", "2,2"])
     p.add_argument("--seeds", type=int, default=8)
-    p.add_argument("--budgets", nargs="+", default=["16x8"], help="START_STATESxROLLOUTS of the rollout terms")
+    p.add_argument("--budgets", nargs="*", default=["16x8"],
+                   help="START_STATESxROLLOUTS of the rollout terms (none: MADDPG, choice and noise alone)")
     p.add_argument("--rounds", type=int, default=20)
     p.add_argument("--repeats", type=int, default=5)
     a = p.parse_args()

@@ -49,6 +49,6 @@ PY
     done
   done
 fi
-riskmarl reproduce --preset demo --scenarios "${scenarios[@]}" --seeds "$seeds" --episodes "$episodes" \
-  ${OPTIONS:-} --out "$out"
+riskmarl reproduce --preset demo --methods choice --scenarios "${scenarios[@]}" --seeds "$seeds" \
+  --episodes "$episodes" ${OPTIONS:-} --out "$out"
 riskmarl report "$out"

@@ -17,7 +17,7 @@ decay=${3:-6000}
 seeds=${4:-10}
 shift $(($# < 4 ? $# : 4))
 if [[ $# -gt 0 ]]; then scenarios=("$@"); else scenarios=(1,1); fi
-riskmarl reproduce --preset demo --scenarios "${scenarios[@]}" --seeds "$seeds" --seed 0 --episodes 60000 \
+riskmarl reproduce --preset demo --methods choice --scenarios "${scenarios[@]}" --seeds "$seeds" --seed 0 --episodes 60000 \
   --eval-episodes 1000 --eval-start-states 200 --eval-rollouts 32 --decay-updates "$decay" \
   --maddpg-from "$maddpg_from" --out "$out"
 riskmarl report "$out"

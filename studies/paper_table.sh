@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Table 1 at the paper's scale: scenarios 1,1 1,2 2,1 2,2, 60,000 training episodes per seed,
 # evaluation 1000 episodes and vor over S=200 start states x K=32 rollouts, into
-#   OUT/method   MADDPG, the method that holds the bound (preset demo's settings) and its control;
+#   OUT/method   MADDPG, the choice method (--methods choice, the demo's before noise) and its control;
 #   OUT/literal  the paper's mechanism as written (preset paper, target mode), against the same
 #                MADDPG runs (--maddpg-from OUT/method), so the same deltas;
 # then one Table 1 of both: riskmarl report OUT.
@@ -25,7 +25,7 @@ seeds=${2:-10}
 first=${3:-0}
 scale=(--scenarios 1,1 1,2 2,1 2,2 --seeds "$seeds" --seed "$first" --episodes 60000
        --eval-episodes 1000 --eval-start-states 200 --eval-rollouts 32)
-riskmarl reproduce --preset demo "${scale[@]}" ${MADDPG_FROM:+--maddpg-from "$MADDPG_FROM"} \
+riskmarl reproduce --preset demo --methods choice "${scale[@]}" ${MADDPG_FROM:+--maddpg-from "$MADDPG_FROM"} \
   ${DELTA_FROM:+--delta-from "$DELTA_FROM/method"} --out "$out/method"
 riskmarl reproduce --preset paper --constraint target --no-control "${scale[@]}" --maddpg-from "$out/method" \
   ${DELTA_FROM:+--delta-from "$DELTA_FROM/literal"} --out "$out/literal"

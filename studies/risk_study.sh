@@ -12,7 +12,8 @@ set -euo pipefail
 out=$1
 seeds=${2:-10}
 episodes=${3:-10000}
-common=(--preset demo --seeds "$seeds" --episodes "$episodes" --eval-start-states 10000 --eval-rollouts 32)
+common=(--preset demo --methods choice --seeds "$seeds" --episodes "$episodes" --eval-start-states 10000
+        --eval-rollouts 32)
 riskmarl reproduce "${common[@]}" --scenarios 1,1 2,1 --variance-critic to-go --actor-variance state \
   --out "$out/to-go"
 riskmarl reproduce "${common[@]}" --scenarios 1,1 --variance-critic direct --actor-variance step \

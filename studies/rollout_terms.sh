@@ -19,10 +19,11 @@ shift $(($# < 3 ? $# : 3))
 if [[ $# -gt 0 ]]; then scenarios=("$@"); else scenarios=(1,1); fi
 lambda_init=(${LAMBDA_INIT:-3 0})
 scale=(--scenarios "${scenarios[@]}" --seeds "$seeds" --episodes "$episodes")
-riskmarl reproduce --preset demo "${scale[@]}" --out "$out/choice"
+riskmarl reproduce --preset demo --methods choice "${scale[@]}" --out "$out/choice"
 budget=(${BUDGET:-})
 for term in ${TERMS:-pathwise likelihood}; do
-  riskmarl reproduce --preset demo "${scale[@]}" --actor-variance "$term" --lambda-init "${lambda_init[@]}" \
+  riskmarl reproduce --preset demo --methods choice "${scale[@]}" --actor-variance "$term" \
+    --lambda-init "${lambda_init[@]}" \
     ${BUDGET:+--term-states "${budget[0]}" --term-rollouts "${budget[1]}"} ${OPTIONS:-} \
     --no-control --maddpg-from "$out/choice" --out "$out/$term${BUDGET:+-${budget[0]}x${budget[1]}}${SUFFIX:+-$SUFFIX}"
 done

@@ -369,7 +369,8 @@ def test_risk_overrides_reach_rc_maddpg_and_are_validated():
     assert paper.methods == ("noise", "literal")  # the method, and the paper's mechanism beside it
     literal = paper.config((1, 1), "rc-maddpg", "literal", (0.1,))
     assert (literal.constraint, literal.variance_estimate, literal.multiplier) == ("target", "critic", "gradient")
-    changed = resolve("paper", {"actor_variance": "step", "variance_estimate": "critic", "lr_lambda": 0.2})
+    changed = resolve("paper", {"methods": ("choice", "literal"), "actor_variance": "step", "variance_estimate": "critic",
+                                "lr_lambda": 0.2})
     rc = changed.config((2, 1), "rc-maddpg", "choice", (0.1,))
     assert (rc.actor_variance, rc.variance_estimate, rc.lr_lambda) == ("step", "critic", 0.2)
     with pytest.raises(UsageError, match="--lr-lambda must be > 0"):

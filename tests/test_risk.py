@@ -793,13 +793,15 @@ def test_rollout_estimate_is_the_evaluated_vor():
         (dict(algo="rc-maddpg", delta=(1.0,), multiplier_delay=-1), "--multiplier-delay must be >= 0"),
         (dict(algo="rc-maddpg", delta=(1.0,), margin=-0.1), "--margin must be in"),
         (dict(algo="rc-maddpg", delta=(1.0,), lr_lambda=0.0), "--lr-lambda must be > 0"),
-        (dict(algo="rc-maddpg", delta=(1.0,), actor_variance="step", variance_samples=1),
+        (dict(algo="rc-maddpg", method="choice", delta=(1.0,), actor_variance="step", variance_samples=1),
          "--actor-variance step needs --variance-samples >= 2"),
+        (dict(algo="rc-maddpg", delta=(1.0,), actor_variance="step"), "--constraint noise has none"),
+        (dict(algo="rc-maddpg", delta=(1.0,), constraint="actor"), "--constraint actor needs --actor-variance"),
         (dict(algo="rc-maddpg", delta=(1.0,), rollout_samples=1), "--rollout-samples must be >= 2"),
         (dict(algo="rc-maddpg", delta=(1.0,), variance_ema=0.0), r"--variance-ema must be in \(0, 1\]"),
         # a choice field takes exactly its listed values: a typo is an error, not another default
         (dict(algo="rc-maddpg", delta=(1.0,), method="Choice"),
-         "unknown --method 'Choice'; allowed: choice, step, literal, cvar"),
+         "unknown --method 'Choice'; allowed: noise, choice, step, literal, cvar"),
         (dict(algo="maddpg", multiplier="fixed", margin=0.1), "--multiplier, --margin: only used with --algo rc-maddpg"),
         (dict(algo="rc-maddpg", risk="cvar", delta=(-1.0,), method="choice"), "acts through its penalised critic"),
         (dict(schedule="Constant"), "unknown --schedule 'Constant'"),
@@ -843,7 +845,9 @@ def test_config_validate_accepts(kwargs):
     assert valid == cfg.resolved() and valid.validate() == valid
     if cfg.constrained:
         assert valid.deltas().shape == valid.lambda_inits().shape == (cfg.n_agents,)
-        assert all(getattr(valid, f.name) is not None for f in METHOD_FIELDS)
+        # every option at a value, but the actor term where the constraint acts on the noise
+        assert all(getattr(valid, f.name) is not None for f in METHOD_FIELDS
+                   if not (f.name == "actor_variance" and valid.constraint == "noise"))
         assert all(getattr(valid, name) == value for name, value in kwargs.items())
     else:
         assert valid is cfg

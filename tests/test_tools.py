@@ -228,3 +228,19 @@ def test_pool_refuses_overlapping_seeds_before_writing(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "overlapping seeds" in err and str(out) in err and ".tmp" not in err and err.count("\n") == 1
     assert not out.exists() and not list(tmp_path.glob(".pooled.*"))
+
+
+def test_compare_keeps_every_cell_of_wide_figures_within_80_columns(tmp_path):
+    """Predator-Prey's figures (vor in the tens, CVaR bounds of two digits): every column, the
+    last one whole, within 80 columns (the header "within (95%)" takes two lines)."""
+    vor = [[70.1234, 48.5586], [89.1924, 71.9642], [49.8093, 89.8591]]
+    run = write_eval(tmp_path / "tag", vor=vor, returns=[[23.58, -29.21], [15.36, -36.82], [31.06, -19.74]],
+                     seeds=[0, 1, 2], delta=[5.7204, -30.8691], algo="rc-maddpg", risk="cvar",
+                     cvar_total=[[0.0, -52.22], [0.0, -63.82], [0.0, -41.00]])
+    console = Console(width=80, record=True, file=io.StringIO())
+    print_compare(compared_runs([write_eval(tmp_path / "maddpg", vor=vor, returns=[[1.0, -2.0]] * 3, seeds=[0, 1, 2]),
+                                 run]), console)
+    text = console.export_text()
+    assert max(map(len, text.splitlines())) <= 80
+    good = next(line for line in text.splitlines() if line.split()[:2] == ["2", "agent_0"])
+    assert good.split()[-5:] == ["-52.35", "-30.87", "0/3", "(0/3)", "-28.59"], good

@@ -320,7 +320,7 @@ def reproduce(
     Resumable: rerun the same command to continue or skip finished work. Every setting
     is recorded in OUT/protocol.json; another setting on the same OUT is refused.
     Presets: paper = 1,1 1,2 2,1 2,2 x 30 seeds x 60,000 episodes, the project's method
-    (choice) with its control and the paper's mechanism as written (literal) beside it,
+    (noise) with its control and the paper's mechanism as written (literal) beside it,
     evaluation 1000 episodes and S=24,000 x K=8; demo = 1,1 x 3 seeds x 10,000 episodes,
     the method and its control, the same evaluation (a few minutes on a 2-core CPU); tiny =
     seconds, for tests. The first method gets a control with its multiplier held at 0

@@ -61,7 +61,7 @@ DEFAULT_TEXT = {
     "adversaries": "(default: 1; a jaxmarl task's own)",
     "good": "(default: 1; a jaxmarl task's own)",
     "lr_actor": "(default: by --algo, as said)",
-    "method": "(default: choice; step with --action-head gaussian; cvar with --risk cvar)",
+    "method": "(default: noise; step with --action-head gaussian; cvar with --risk cvar)",
     **{f.name: "(default: the method's)" for f in METHOD_FIELDS},
 }
 

@@ -273,6 +273,11 @@ class Config:
         for name in ("grad_clip", "exploration_std", "logit_reg"):
             need(getattr(c, name) >= 0, f"{_flag(name)} must be >= 0, got {getattr(c, name)}")
         if c.constrained:
+            need(c.constraint != "noise" or self.actor_variance is None,
+                 "--actor-variance is a term of the actor loss (--constraint actor); --constraint noise has none "
+                 "(e.g. --method choice for the choice term)")
+            need(c.constraint != "actor" or c.actor_variance is not None,
+                 f"--constraint actor needs --actor-variance ({', '.join(choices('actor_variance'))})")
             c._validate_risk()
         return c
 

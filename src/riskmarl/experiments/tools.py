@@ -185,8 +185,9 @@ def print_compare(runs: list[Compared], console=None) -> None:
     for title, header, rows, left in tables:  # left: the columns aligned left
         table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False,
                       collapse_padding=True)
-        for i, h in enumerate(header):  # only a run's path folds
-            table.add_column(h, justify="left" if i < left else "right", overflow="fold", no_wrap=h != "run")
+        for i, h in enumerate(header):  # only a run's path folds; a two-word header takes two lines
+            table.add_column(h.replace(" (", "\n("), justify="left" if i < left else "right", overflow="fold",
+                             no_wrap=h != "run")
         for row, after in zip(rows, rows[1:] + [None]):
             table.add_row(*row, end_section=after is not None and after[0] != row[0])  # a gap between runs
         console.print(table)
