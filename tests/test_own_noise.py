@@ -60,10 +60,9 @@ def test_a_zero_noise_scale_is_the_deterministic_action(head):
     np.testing.assert_allclose(np.asarray(acts[:, 0]), np.broadcast_to(deterministic, acts[:, 0].shape), rtol=1e-6)
     assert np.ptp(np.asarray(acts[:, 1]), axis=0).max() > 1e-3
     still = with_noise(run.actors, (0.0, 0.0))
-    returns = jax.jit(tr.rollout_returns, static_argnums=(2, 3))(still, jax.random.PRNGKey(2), 4, 3)[0]
-    assert np.ptp(np.asarray(returns), axis=1).max() == 0.0  # (states, rollouts, A): one return per state
-    noisy = jax.jit(tr.rollout_returns, static_argnums=(2, 3))(run.actors, jax.random.PRNGKey(2), 4, 3)[0]
-    assert np.ptp(np.asarray(noisy), axis=1).min() > 0.0
+    returns = jax.jit(lambda actors: tr.rollout_returns(actors, jax.random.PRNGKey(2), 4, 3)[0])
+    assert np.ptp(np.asarray(returns(still)), axis=1).max() == 0.0  # (states, rollouts, A): one return per state
+    assert np.ptp(np.asarray(returns(run.actors)), axis=1).min() > 0.0
 
     def vor(actors):  # what ``evaluate`` reports
         runs = jax.tree_util.tree_map(lambda x: x[None], dataclasses.replace(run, actors=actors))
@@ -72,21 +71,6 @@ def test_a_zero_noise_scale_is_the_deterministic_action(head):
         return np.asarray(summary["per_seed"]["vor"])[0]
 
     assert np.all(vor(still) <= 1e-9 * vor(run.actors))  # rounding alone
-
-
-def test_a_held_multiplier_trains_at_its_noise_scale():
-    """A noise run with its multiplier held at lambda = 1 trains its policies at exp(-1), their
-    targets following by soft updates (the actor loss's gradient in the scale is zero, so Adam
-    leaves it; MADDPG's and the actor terms' stay at exactly 1: tests/test_training.py,
-    tests/test_risk.py)."""
-    cfg = Config(episodes=40, warmup=200, batch_size=32, buffer_size=1000, seeds=1, hidden=16, algo="rc-maddpg",
-                 method="noise", delta=(0.01,), multiplier="fixed", lambda_init=(1.0,))
-    tr = Trainer(cfg)
-    program = lambda s: tr.train_chunk(jax.vmap(tr.init)(s), jnp.int32(0), tr.total_rounds)[0]  # noqa: E731
-    runs = jax.jit(program, compiler_options=_FAST_COMPILE)(jnp.arange(1))
-    np.testing.assert_allclose([float(a["noise"][0]) for a in runs.actors], np.exp(-1.0), rtol=1e-6)
-    targets = np.asarray([float(a["noise"][0]) for a in runs.actors_target])
-    assert np.all((targets < 1.0) & (targets > np.exp(-1.0)))  # soft updates: on their way
 
 
 def test_the_cvar_bound_steers_the_noise_without_a_critic_of_its_own():

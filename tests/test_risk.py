@@ -649,13 +649,18 @@ def test_trainer_gradient_multiplier(gradient_runs, name):
 
 def test_trainer_fixed_multiplier_holds_each_agents_lambda_init():
     """``multiplier="fixed"`` holds each agent's lambda at its lambda_init (a frontier point, here
-    one per agent) while the direct variance critic learns; the actor's loss then carries lambda
-    times the choice variance."""
-    cfg = Config(**TINY, constraint="actor", actor_variance="choice", variance_critic="direct", multiplier="fixed",
-                 lambda_init=(0.0, 0.5), delta=DELTA)
+    one per agent) while the direct variance critic learns; under ``constraint="noise"`` each
+    policy trains at its noise scale exp(-lambda_i), its target following by soft updates (no
+    gradient reaches the scale, so Adam leaves it; tests/test_own_noise.py)."""
+    cfg = Config(**TINY, constraint="noise", variance_critic="direct", multiplier="fixed", lambda_init=(0.0, 0.5),
+                 delta=DELTA)
     tr, runs, out = _train(cfg)
     held = np.asarray([0.0, 0.5], np.float32)
     assert np.all(out["lambda"] == held) and np.all(np.asarray(runs.risk.lam) == held)
+    scales = np.stack([np.asarray(a["noise"]) for a in runs.actors], -1)  # (seeds, A)
+    np.testing.assert_allclose(scales, np.broadcast_to(np.exp(-held), scales.shape), rtol=1e-6)
+    target = np.stack([np.asarray(a["noise"]) for a in runs.actors_target], -1)[:, 1]
+    assert np.all((target < 1.0) & (target > np.exp(-0.5)))
     assert np.all(np.isfinite(out["moment_loss"])) and np.all(out["moment_loss"] > 0)
     assert np.all(np.isfinite(out["risk_s0"])) and np.any(out["risk_s0"] != 0)
 
