@@ -276,8 +276,6 @@ class Config:
             need(c.constraint != "noise" or self.actor_variance is None,
                  "--actor-variance is a term of the actor loss (--constraint actor); --constraint noise has none "
                  "(e.g. --method choice for the choice term)")
-            need(c.constraint != "actor" or c.actor_variance is not None,
-                 f"--constraint actor needs --actor-variance ({', '.join(choices('actor_variance'))})")
             c._validate_risk()
         return c
 
@@ -306,6 +304,8 @@ class Config:
              f"own noise (--constraint noise) or a term without a critic in the actor loss (--actor-variance "
              f"{' or '.join(ROLLOUT_TERMS)})")
         if self.constraint == "actor":
+            need(self.actor_variance is not None,
+                 f"--constraint actor needs --actor-variance ({', '.join(choices('actor_variance'))})")
             need(self.actor_variance != "choice" or self.action_head == "gumbel",
                  "--actor-variance choice needs --action-head gumbel (a discrete choice); "
                  "for the gaussian head use --method step")

@@ -110,7 +110,6 @@ class Constrained(Unconstrained):
         lam, smoothed = self.multiplier.step(run.risk.lam, run.risk.smoothed, measure, bound, run.n_updates)
         actors = run.actors
         if self.steers_noise:
-            scale = risk.own_noise_scale(lam)
-            actors = tuple({**a, "noise": scale[i]} for i, a in enumerate(actors))
+            actors = tuple({**a, "noise": s} for a, s in zip(actors, risk.own_noise_scale(lam)))
         run = dataclasses.replace(run, actors=actors, risk=RiskState(lam=lam, smoothed=smoothed, measure=measure_state))
         return run, {"lambda": lam, "risk_s0": estimate}
